@@ -1,27 +1,30 @@
 """Run configuration: one dataclass, validated in ``__post_init__``, exposed through argparse,
-loadable from a TOML/JSON file (``--config``), and written into results with its hash.
+loadable from a TOML/JSON file (``--config``), and written into results. Which of its fields make a
+run's identity (the config hash) is :mod:`taravln_local.identity`'s business.
 
-The hash covers everything that determines an episode's outputs (models, prompts, protocol, ...),
-and deliberately not what only decides *which* episodes run or *how fast* (batch size, scenes,
-limit, resume): a run can be resumed with a different batch size or extended to more episodes.
+The choices of ``--model``, ``--protocol``, ``--protocol_variant`` and ``--complexity`` are read from
+their owners (the backend registry, the protocols, the aggregation), never repeated here.
 
     cfg = RunConfig(dataset="demo", output_path="out/demo", model="random")
-    cfg.hash(prompt_hashes)  # -> "3f2a..."
+    cfg.to_dict()["protocol"]   # 'faithful'
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import tomllib
-from dataclasses import MISSING, asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from taravln_local.backends.registry import LANGUAGE_BACKENDS, MODEL_MAPPING
 from taravln_local.data.episode import SCENES as SCENE_NAMES
 from taravln_local.errors import UsageError
+from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
+from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS
 from taravln_local.roles.prompt_set import PRINCIPLES as PRINCIPLE_NAMES
+from taravln_local.runner.prepare import STL_FALLBACKS
 
 
 def _opt(default: Any, help: str, choices: tuple[str, ...] | None = None) -> Any:
@@ -45,18 +48,18 @@ class RunConfig:
     dataset: str = _opt(None, "A2A dataset folder ({place}_{id}/...) or 'demo' for the bundled synthetic set")
     output_path: str = _opt(None, "output folder (samples_a2a.jsonl, results.json, profile.json)")
     model: str = _opt(None, "backend for the navigator (and for translator/STL unless --llm_model)",
-                      ("hf", "openai", "replay", "random", "fixed"))
+                      tuple(MODEL_MAPPING))
     model_args: str = _opt("", "backend options k=v,k=v (e.g. llm=...,vlm=...,dtype=bfloat16,quant=4bit)")
     llm_model: str | None = _opt(None, "separate backend for the translator and the subtask list",
-                                 ("hf", "openai", "replay"))
+                                 LANGUAGE_BACKENDS)
     llm_model_args: str = _opt("", "options of --llm_model, k=v,k=v")
     translator: str = _opt("on", "'off' gives the AgriVLN baseline (instruction straight to the subtask list)",
                            ("on", "off"))
     principles: str = _opt(",".join(PRINCIPLE_NAMES), "translation principles, any subset of IR,ER,HL,RR,RM "
                            "(empty string: none)")
     protocol: str = _opt("faithful", "evaluation protocol: the authors' code bit-exact, or the corrected one",
-                         ("faithful", "corrected"))
-    protocol_variant: str = _opt("tara", "evaluation start 4.0 s (T-araVLN) or 2.0 s (AgriVLN)", ("tara", "agrivln"))
+                         PROTOCOLS)
+    protocol_variant: str = _opt("tara", "evaluation start 4.0 s (T-araVLN) or 2.0 s (AgriVLN)", VARIANTS)
     early_stop: str = _opt("on", "stop calling the VLM once an episode's outcome is decided (same metrics)",
                            ("on", "off"))
     batch_size: int = _opt(8, "episodes stepped together; one backend batch per step")
@@ -69,21 +72,14 @@ class RunConfig:
     bertscore_layers: int | None = _opt(None, "encoder layer for BERTScore (required for a local path)")
     bertscore: str = _opt("on", "compute BERTScore of original vs translated instruction", ("on", "off"))
     complexity: str = _opt("auto", "subtask count for low/high: labelled (info.json subtask_count), "
-                           "STL length, or auto (labelled when every episode has it)", ("auto", "label", "stl"))
+                           "STL length, or auto (labelled where the episode has it)", COMPLEXITY_CHOICES)
     stl_fallback: str = _opt("abort", "an unparsable subtask list aborts the episode (as upstream), or becomes "
-                             "one subtask holding the whole instruction (recorded per episode)", ("abort", "single"))
+                             "one subtask holding the whole instruction (recorded per episode)", STL_FALLBACKS)
     max_new_tokens: int = _opt(256, "generation budget of one navigator decision")
     llm_max_new_tokens: int = _opt(1024, "generation budget of the translator and the subtask list")
     export_upstream: bool = _opt(False, "also write runs/<exp>/<episode>/*.json in the authors' layout under OUT")
     progress: str = _opt("auto", "progress bar on stderr (auto: only on a TTY outside CI)", ("auto", "on", "off"))
     offline: bool = _opt(False, "set the Hugging Face offline variables before any model library loads")
-
-    # fields that never change what an episode's outputs are
-    NON_OUTPUT_FIELDS = ("output_path", "batch_size", "scenes", "episodes", "limit", "resume",
-                         "export_upstream", "progress", "offline")
-    # model_args keys that only say where or how fast (a vLLM server on a new port is the same model)
-    NON_OUTPUT_MODEL_ARGS = ("base_url", "concurrency", "timeout", "max_retries", "backoff", "api_key_env",
-                             "batch_size", "device_map")
 
     def __post_init__(self) -> None:
         check_fields(self, ("dataset", "output_path", "model"))
@@ -113,17 +109,6 @@ class RunConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-    def hash(self, extra: dict[str, Any]) -> str:
-        """sha256 over the output-determining fields plus ``extra`` (prompt hashes, dataset path)."""
-        from taravln_local.backends.base import parse_model_args
-
-        keyed = {k: v for k, v in self.to_dict().items() if k not in self.NON_OUTPUT_FIELDS}
-        for name in ("model_args", "llm_model_args"):
-            args = parse_model_args(keyed[name])
-            keyed[name] = {k: v for k, v in sorted(args.items()) if k not in self.NON_OUTPUT_MODEL_ARGS}
-        blob = json.dumps({"config": keyed, "extra": extra}, sort_keys=True, default=str)
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 def load_config_file(path: str, cls: type | None = None) -> dict[str, Any]:
@@ -164,7 +149,4 @@ def config_from_args(ns: argparse.Namespace, cls: type = RunConfig) -> Any:
         values.update(load_config_file(ns.config, cls))
     names = {f.name for f in fields(cls)}
     values.update({k: v for k, v in vars(ns).items() if k in names})
-    for f in fields(cls):
-        if f.name not in values and f.default is MISSING:
-            raise UsageError(f"--{f.name} is required")
     return cls(**values)

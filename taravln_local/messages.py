@@ -7,7 +7,7 @@ Prompt logic is therefore tested once, not once per backend.
     conv = Conversation(
         system="You are a navigator.",
         user=[TextPart("<subtask_list> ... </subtask_list>"), ImagePart(Path("frame_0'0.jpg"))],
-        meta={"role": "decide", "episode_id": "farm_1", "time": "0'0"},
+        meta={"stage": "decide", "episode_id": "farm_1", "time": "0'0"},
     )
     conv.to_openai_messages()   # [{"role": "system", ...}, {"role": "user", "content": [...]}]
 """

@@ -11,8 +11,8 @@ minutes of loading weights.
 
 from __future__ import annotations
 
+import logging
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -20,14 +20,20 @@ from typing import Any
 from taravln_local.backends.base import Backend, GenerationConfig, parse_model_args
 from taravln_local.backends.registry import create_backend
 from taravln_local.config import RunConfig
+from taravln_local.data.episode import scene_of
 from taravln_local.errors import UsageError
+from taravln_local.identity import config_hash
 from taravln_local.outputs.results import build_results, write_results
 from taravln_local.outputs.run_lock import claim_output_folder
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
 from taravln_local.profiling import Profiler
+from taravln_local.record import EpisodeRecord
 from taravln_local.runner.loop import Runner, Stages
 from taravln_local.runner.progress import ProgressBar
+from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STL, TRANSLATE
+
+log = logging.getLogger(__name__)
 
 OFFLINE_VARS = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE")
 
@@ -35,7 +41,7 @@ OFFLINE_VARS = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE")
 def select_episodes(all_ids: list[str], cfg: RunConfig) -> list[str]:
     ids = list(all_ids)
     if cfg.scene_list:
-        ids = [e for e in ids if e.rsplit("_", 1)[0] in cfg.scene_list]
+        ids = [e for e in ids if scene_of(e) in cfg.scene_list]
     if cfg.episode_list:
         missing = [e for e in cfg.episode_list if e not in all_ids]
         if missing:
@@ -43,8 +49,8 @@ def select_episodes(all_ids: list[str], cfg: RunConfig) -> list[str]:
         wanted = set(cfg.episode_list)
         ids = [e for e in ids if e in wanted]
     if cfg.limit is not None:
-        print(f"[taravln] WARNING: --limit {cfg.limit} runs only the first {cfg.limit} episodes. "
-              "Use it for testing only; the results are NOT comparable to the paper.", file=sys.stderr)
+        log.warning("WARNING: --limit %d runs only the first %d episodes. "
+                    "Use it for testing only; the results are NOT comparable to the paper.", cfg.limit, cfg.limit)
         ids = ids[: cfg.limit]
     if not ids:
         raise UsageError("no episodes selected (check --scenes / --episodes)")
@@ -57,11 +63,11 @@ def build_backends(cfg: RunConfig) -> tuple[Backend, Backend | None]:
     if cfg.model == "random":
         nav_args.setdefault("seed", str(cfg.seed))
     if cfg.llm_model:
-        navigator = create_backend(cfg.model, nav_args, frozenset({"decide"}))
-        llm = create_backend(cfg.llm_model, parse_model_args(cfg.llm_model_args), frozenset({"translator", "stl"}))
+        navigator = create_backend(cfg.model, nav_args, frozenset({DECIDE}))
+        llm = create_backend(cfg.llm_model, parse_model_args(cfg.llm_model_args), LANGUAGE_STAGES)
         return navigator, llm
-    roles = frozenset({"decide", "stl"} | ({"translator"} if cfg.translator == "on" else set()))
-    navigator = create_backend(cfg.model, nav_args, roles)
+    stages = frozenset({DECIDE, STL} | ({TRANSLATE} if cfg.translator == "on" else set()))
+    navigator = create_backend(cfg.model, nav_args, stages)
     return navigator, (navigator if navigator.needs_language else None)
 
 
@@ -72,7 +78,7 @@ def _bertscorer(cfg: RunConfig, uses_translator: bool) -> tuple[Any, dict[str, A
 
     scorer, reason = load_bertscorer(cfg.bertscore_model, cfg.bertscore_layers)
     if scorer is None:
-        print(f"[taravln] BERTScore disabled for this run: {reason}", file=sys.stderr)
+        log.warning("BERTScore disabled for this run: %s", reason)
         return None, {"enabled": False, "reason": reason}
     return scorer, {"enabled": True, **scorer.describe()}
 
@@ -82,7 +88,8 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
     if cfg.offline:
         for var in OFFLINE_VARS:
             os.environ[var] = "1"
-    from taravln_local.data.load import discover_episodes, load_episode, resolve_dataset_root
+    from taravln_local.data.dataset_root import resolve_dataset_root
+    from taravln_local.data.load import discover_episodes, load_episode
     from taravln_local.data.validate import check_frame_readable
     from taravln_local.roles.navigator import Navigator
     from taravln_local.roles.prompt_set import PromptSet
@@ -95,19 +102,20 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
     selected = select_episodes(all_ids, cfg)
     prompts = PromptSet()
     prompt_hashes = prompts.hashes(cfg.principle_list)
-    config_hash = cfg.hash({"dataset_path": str(root), "prompt_hashes": prompt_hashes})
+    run_hash = config_hash(cfg.to_dict(), {"dataset_path": str(root), "prompt_hashes": prompt_hashes})
     out = Path(cfg.output_path)
-    claim_output_folder(out, config_hash, {**cfg.to_dict(), "dataset_path": str(root)}, cfg.resume == "on")
+    claim_output_folder(out, run_hash, {**cfg.to_dict(), "dataset_path": str(root), "prompt_hashes": prompt_hashes},
+                        cfg.resume == "on")
     samples = SamplesFile(out / SAMPLES_NAME)
-    done = samples.latest_by_episode(config_hash) if cfg.resume == "on" else {}
-    retry = sorted(e for e in selected if e in done and done[e].get("abort_transient"))
+    done = samples.latest_by_episode(run_hash) if cfg.resume == "on" else {}
+    retry = sorted(e for e in selected if e in done and done[e].abort_transient)
     if retry:
-        print(f"[taravln] resuming: retrying {len(retry)} episodes a backend gave up on "
-              f"({', '.join(retry[:5])}{' ...' if len(retry) > 5 else ''})", file=sys.stderr)
+        log.info("resuming: retrying %d episodes a backend gave up on (%s%s)", len(retry),
+                 ", ".join(retry[:5]), " ..." if len(retry) > 5 else "")
     todo = [e for e in selected if e not in done or e in retry]
     if len(todo) < len(selected):
-        print(f"[taravln] resuming: {len(selected) - len(todo)} of {len(selected)} episodes already done "
-              f"in {out / SAMPLES_NAME}", file=sys.stderr)
+        log.info("resuming: %d of %d episodes already done in %s", len(selected) - len(todo), len(selected),
+                 out / SAMPLES_NAME)
 
     navigator_backend, llm_backend = build_backends(cfg)
     mode = cfg.protocol
@@ -127,8 +135,9 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
     profiler = Profiler()
     progress = ProgressBar(total=len(selected), already=len(selected) - len(todo), mode=cfg.progress)
 
-    def on_record(record: dict[str, Any]) -> None:
-        samples.append({**record, "config_hash": config_hash})
+    def on_record(record: EpisodeRecord) -> None:
+        record.config_hash = run_hash
+        samples.append(record)
 
     try:
         Runner(stages, cfg.batch_size, on_record, profiler, progress.update).run(
@@ -139,10 +148,12 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
         if llm_backend is not None and llm_backend is not navigator_backend:
             llm_backend.close()
 
-    records = [r for eid, r in samples.latest_by_episode(config_hash).items() if eid in set(selected)]
+    wanted = set(selected)
+    records = [r for eid, r in samples.latest_by_episode(run_hash).items() if eid in wanted]
+    config = {**cfg.to_dict(), "dataset_path": str(root), "hash": run_hash, "command": "run"}
     results = build_results(
-        records, cfg=cfg, config_hash=config_hash, dataset_path=root, prompt_hashes=prompt_hashes,
-        profile=profiler.summary(), started=started,
+        records, config=config, prompt_hashes=prompt_hashes, profile=profiler.summary(), started=started,
+        complexity=cfg.complexity, limit=cfg.limit,
         backends={"navigator": navigator_backend.describe(),
                   "llm": llm_backend.describe() if llm_backend is not None else None},
         bertscore=bertscore_info, n_selected=len(selected), n_in_dataset=len(all_ids),
@@ -151,6 +162,6 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
     if cfg.export_upstream:
         from taravln_local.outputs.upstream import export_run
 
-        export_run(records, out / "runs" / "taravln_local", root)
+        export_run(records, out / "runs" / "taravln_local")
     print(format_table(results))
     return results

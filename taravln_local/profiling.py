@@ -8,7 +8,7 @@ throughput per stage, wall time, peak memory, device.
     with prof.batch("decide") as rec:
         gens = backend.chat(convs, gen_cfg)
         rec.add(gens)
-    prof.summary(n_decision_calls_upstream=120)
+    prof.summary()
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Iterator
 
-STAGES = ("translate", "stl", "decide")
+from taravln_local.stages import STAGES
+
 
 
 def _percentile(values: list[float], q: float) -> float | None:
@@ -94,9 +95,9 @@ class Profiler:
             rec.seconds = time.perf_counter() - rec.started
             stats.batch_seconds += rec.seconds
 
-    def summary(self, n_decision_calls_upstream: int | None = None) -> dict[str, Any]:
+    def summary(self) -> dict[str, Any]:
+        """The profile block; ``build_results`` adds the authors' decision-call count beside ``decide``."""
         out: dict[str, Any] = {s: st.to_dict() for s, st in self.stages.items()}
-        out["decide"]["n_decision_calls_upstream"] = n_decision_calls_upstream
         out["wall_s"] = time.perf_counter() - self.started
         out["peak_memory_bytes"] = peak_memory()
         out["device"] = device_name()

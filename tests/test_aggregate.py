@@ -8,12 +8,13 @@ from __future__ import annotations
 import pytest
 
 from taravln_local.protocol.aggregate import aggregate, complexity_count
+from taravln_local.record import EpisodeRecord
 
 
 def rec(eid, scene, SR=0, NE=0.0, ISR=(0, 2), status="ok", bert=None, count=None, source="label", **extra):
-    return {"episode_id": eid, "scene": scene, "status": status, "SR": SR, "NE": NE,
-            "ISR": list(ISR) if ISR is not None else None, "bertscore_f1": bert,
-            "subtask_count": count, "subtask_count_source": source if count is not None else None, **extra}
+    return EpisodeRecord(eid, scene, status=status, SR=SR, NE=NE, ISR=list(ISR) if ISR is not None else None,
+                         bertscore_f1=bert, subtask_count=count,
+                         subtask_count_source=source if count is not None else None, **extra)
 
 
 RECORDS = [
@@ -77,7 +78,7 @@ def test_complexity_source_choice(complexity, source, low_ids, high_ids, unsplit
             rec("c", "farm", ISR=(1, 2), count=None)]
     out = aggregate(recs, complexity=complexity)
     assert out["complexity_source"] == source and out["unsplit"] == unsplit
-    by_id = {r["episode_id"]: r for r in recs}
+    by_id = {r.episode_id: r for r in recs}
     assert out["results"]["low"]["n"] == len(low_ids)
     assert out["results"]["high"]["n"] == len(high_ids)
     assert {e for e in by_id if complexity_count(by_id[e], complexity)[0] == 2} == low_ids

@@ -4,13 +4,8 @@ import json
 
 import pytest
 
-from taravln_local.data.load import (
-    discover_episodes,
-    episode_sort_key,
-    load_episode,
-    load_episodes,
-    resolve_dataset_root,
-)
+from taravln_local.data.dataset_root import resolve_dataset_root
+from taravln_local.data.load import discover_episodes, episode_sort_key, load_episode
 from taravln_local.errors import EpisodeAborted, UsageError
 from taravln_local.timecode import horizon_tara, to_seconds
 
@@ -99,13 +94,16 @@ def test_missing_episode_folder_is_an_abort(tmp_path):
         load_episode(tmp_path, "farm_7")
 
 
-def test_load_episodes_keeps_aborted_ones_in_order(tmp_path):
-    write_episode(tmp_path, "farm_1")
+def test_frames_are_needed_to_run_but_not_to_score(tmp_path):
+    write_episode(tmp_path, "farm_1", frames=False)
     write_episode(tmp_path, "farm_2", labels=LABELS[:-1])  # no STOP
-    out = load_episodes(tmp_path, strict=False)
-    assert [eid for eid, _ in out] == ["farm_1", "farm_2"]
-    assert out[0][1].episode_id == "farm_1"
-    assert isinstance(out[1][1], EpisodeAborted) and out[1][1].reason == "farm_2: label.json: no [STOP] segment"
+    (tmp_path / "farm_1" / "frames").rmdir()
+    with pytest.raises(EpisodeAborted, match=r"^farm_1: frames/: missing folder$"):
+        load_episode(tmp_path, "farm_1")
+    ep = load_episode(tmp_path, "farm_1", frames=False)
+    assert (ep.episode_id, ep.stop_start_time) == ("farm_1", 3.3)
+    with pytest.raises(EpisodeAborted, match=r"^farm_2: label.json: no \[STOP\] segment$"):
+        load_episode(tmp_path, "farm_2", frames=False)
 
 
 def test_sort_key_handles_odd_names():

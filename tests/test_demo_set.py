@@ -10,7 +10,8 @@ from PIL import Image
 
 from taravln_local.data import demo
 from taravln_local.data.instructions import DEMO_EPISODES
-from taravln_local.data.load import discover_episodes, load_episode, resolve_dataset_root
+from taravln_local.data.dataset_root import resolve_dataset_root
+from taravln_local.data.load import discover_episodes, load_episode
 from taravln_local.data.validate import validate_episode_dir
 from taravln_local.timecode import horizon_tara, to_timecode
 

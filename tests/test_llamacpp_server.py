@@ -107,17 +107,17 @@ INSTRUCTIONS = ["Walk along the row of tomato plants and stop next to the blue w
 
 
 def _conversations(system: str, role: str) -> list[Conversation]:
-    return [Conversation(system=system, user=text, meta={"role": role, "episode_id": f"farm_{i}"})
+    return [Conversation(system=system, user=text, meta={"stage": role, "episode_id": f"farm_{i}"})
             for i, text in enumerate(INSTRUCTIONS)]
 
 
 def test_translator_and_stl_conversations_through_llamacpp(llama_server):
     gen_cfg = GenerationConfig(max_new_tokens=48, temperature=0.0, seed=0)
     args = {"base_url": llama_server, "llm": ALIAS, "concurrency": "2", "timeout": "120", "max_retries": "2"}
-    with create(args, frozenset({"translator", "stl"})) as backend:
+    with create(args, frozenset({"translate", "stl"})) as backend:
         results = {role: backend.chat(_conversations(system, role), gen_cfg)
-                   for role, system in (("translator", TRANSLATOR_SYSTEM), ("stl", STL_SYSTEM))}
-        again = backend.chat(_conversations(TRANSLATOR_SYSTEM, "translator")[:1], gen_cfg)
+                   for role, system in (("translate", TRANSLATOR_SYSTEM), ("stl", STL_SYSTEM))}
+        again = backend.chat(_conversations(TRANSLATOR_SYSTEM, "translate")[:1], gen_cfg)
     for role, gens in results.items():
         assert len(gens) == 2
         for g in gens:
@@ -128,7 +128,7 @@ def test_translator_and_stl_conversations_through_llamacpp(llama_server):
             print(f"{role}: {g.latency_s:.2f} s, {g.prompt_tokens} prompt + {g.completion_tokens} completion "
                   f"tokens, wall {g.extra['wall_s']:.2f} s: {g.text[:70]!r}")
     # temperature 0 with a seed: the same conversation gives the same answer (runs must repeat)
-    assert again[0].text == results["translator"][0].text
+    assert again[0].text == results["translate"][0].text
 
 
 def test_real_server_404_is_an_error_after_one_try(llama_server):

@@ -29,7 +29,7 @@ def test_conversation_shape(prompts):
     assert conv.system == prompts.navigator_system
     assert conv.user == [TextPart(DOC_EXAMPLE), ImagePart(Path("d/forest_4/frames/frame_3'6.jpg"))]
     assert isinstance(conv.user[-1], ImagePart)  # static text first, image last (prefix caching)
-    assert conv.meta == {"role": "decide", "episode_id": "forest_4", "time": "3'6"}
+    assert conv.meta == {"stage": "decide", "episode_id": "forest_4", "time": "3'6"}
 
 
 def test_user_text_keeps_key_order_and_non_ascii():

@@ -29,11 +29,11 @@ FAST = {"backoff": "0.01", "timeout": "10"}  # tiny back-off: tests count tries,
 GEN = GenerationConfig(max_new_tokens=32)
 
 
-def conv(text: str = "hello", role: str = "translator") -> Conversation:
-    return Conversation(system="You are a careful assistant.", user=text, meta={"role": role, "episode_id": "farm_1"})
+def conv(text: str = "hello", role: str = "translate") -> Conversation:
+    return Conversation(system="You are a careful assistant.", user=text, meta={"stage": role, "episode_id": "farm_1"})
 
 
-def backend_for(server: ChatServer, roles=("translator", "stl"), **args: str):
+def backend_for(server: ChatServer, roles=("translate", "stl"), **args: str):
     return create({"base_url": server.base_url, "llm": "llm-x", "vlm": "vlm-y", **FAST, **args}, frozenset(roles))
 
 
@@ -63,7 +63,7 @@ def test_image_conversation_sends_jpeg_data_url_last(tmp_path):
     frame = tmp_path / "frame_0'0.jpg"
     Image.new("RGB", (640, 360), (40, 120, 30)).save(frame, format="JPEG")
     c = Conversation(system="You are a navigator.", user=[TextPart("<subtask_list>walk</subtask_list>"),
-                                                          ImagePart(frame)], meta={"role": "decide", "time": "0'0"})
+                                                          ImagePart(frame)], meta={"stage": "decide", "time": "0'0"})
     with ChatServer() as server, backend_for(server, roles=("decide",)) as backend:
         [gen] = backend.chat([c], GenerationConfig(max_new_tokens=8, seed=7, temperature=0.3))
         [req] = server.chat_requests
@@ -177,7 +177,7 @@ def test_connection_refused_gives_error_after_budget():
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     args = {"base_url": f"http://127.0.0.1:{port}/v1", "model": "m", "max_retries": "1", **FAST}
-    with create(args, frozenset({"translator"})) as backend:
+    with create(args, frozenset({"translate"})) as backend:
         [gen] = backend.chat([conv()], GEN)
     assert gen.text == "" and "ConnectError" in gen.error and "after 2 tries" in gen.error
 
@@ -219,26 +219,26 @@ def test_absent_key_sends_no_authorization(monkeypatch):
 # ------------------------------------------------------------------------------------- args, parsing
 def test_describe_and_bad_args():
     args = {"base_url": "http://user:pw@127.0.0.1:9/v1/", "llm": "a", "vlm": "b", "concurrency": "3"}
-    with create(args, frozenset({"translator", "stl", "decide"})) as backend:
+    with create(args, frozenset({"translate", "stl", "decide"})) as backend:
         desc = backend.describe()
         assert backend.name == "openai" and backend.needs_language is True
     assert desc == {"backend": "openai", "base_url": "http://***@127.0.0.1:9/v1",
-                    "models": {"decide": "b", "stl": "a", "translator": "a"}, "concurrency": 3,
+                    "models": {"decide": "b", "stl": "a", "translate": "a"}, "concurrency": 3,
                     "timeout_s": 120.0, "max_retries": 4, "backoff_s": 0.5, "extra_body": {}}
-    bad = [({"model": "m", "concurency": "2"}, "unknown model_args"), ({"llm": "a"}, "no model for role 'decide'"),
+    bad = [({"model": "m", "concurency": "2"}, "unknown model_args"), ({"llm": "a"}, "no model for stage 'decide'"),
            ({"model": "m", "concurrency": "0"}, "concurrency must be >= 1"),
            ({"model": "m", "timeout": "soon"}, "not a number"), ({"model": "m", "base_url": "127.0.0.1:8000"}, "http(s)"),
            ({"model": "m", "extra_body": '{"model": "x"}'}, "may not set"), ({"model": "m", "extra_body": "[1"}, "not JSON")]
     for args, message in bad:
         with pytest.raises(BackendError, match=message.replace("(", r"\(").replace(")", r"\)")):
-            create(args, frozenset({"translator", "decide"}))
+            create(args, frozenset({"translate", "decide"}))
 
 
 def test_unreadable_frame_is_an_error_for_that_conversation_only(tmp_path):
-    missing = Conversation(system="s", user=[TextPart("t"), ImagePart(tmp_path / "gone.jpg")], meta={"role": "decide"})
+    missing = Conversation(system="s", user=[TextPart("t"), ImagePart(tmp_path / "gone.jpg")], meta={"stage": "decide"})
     with ChatServer() as server, backend_for(server, roles=("decide",)) as backend:
         gens = backend.chat([missing, conv("fine", role="decide")], GEN)
-        with pytest.raises(BackendError, match="role 'stl' is not served"):
+        with pytest.raises(BackendError, match="stage 'stl' is not served"):
             backend.chat([conv(role="stl")], GEN)
         assert len(server.chat_requests) == 1
     assert "FileNotFoundError" in gens[0].error and gens[1].text == "echo: fine"

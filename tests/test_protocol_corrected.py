@@ -9,7 +9,8 @@ import pytest
 
 from taravln_local.data.episode import Segment
 from taravln_local.errors import EpisodeAborted
-from taravln_local.protocol.scoring import EpisodeScore, score_episode
+from taravln_local.protocol.episode_score import EpisodeScore
+from taravln_local.protocol.scoring import score_episode
 
 F, L, R, S, W = "[FORWARD]", "[LEFT ROTATE]", "[RIGHT ROTATE]", "[STOP]", "[WAIT]"
 

@@ -14,7 +14,8 @@ import random
 
 import pytest
 
-from taravln_local.data.episode import ACTIONS, Segment
+from taravln_local.actions import ACTIONS
+from taravln_local.data.episode import Segment, first_stop_start as sst_of
 from taravln_local.errors import EpisodeAborted
 from taravln_local.protocol.faithful import isr_ratio
 from taravln_local.protocol.judge import (
@@ -27,10 +28,10 @@ from taravln_local.protocol.judge import (
     judge_one,
     judge_predictions,
     stop_at,
-    stop_start_time as sst_of,
     window_deviates,
 )
-from taravln_local.protocol.scoring import EpisodeScore, outcome_decided, score_episode
+from taravln_local.protocol.episode_score import EpisodeScore
+from taravln_local.protocol.scoring import outcome_decided, score_episode
 from taravln_local.timecode import to_seconds
 
 F, L, R, S, W = "[FORWARD]", "[LEFT ROTATE]", "[RIGHT ROTATE]", "[STOP]", "[WAIT]"

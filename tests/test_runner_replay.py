@@ -136,7 +136,9 @@ def test_replay_matches_the_authors_loop_step_by_step(replay_setup, tmp_path):
     # the third-STOP break: farm_1 stops calling after 2'2 although its horizon runs to 6'8
     assert recs["farm_1"]["steps"][-1]["time"] == "2'2"
     assert recs["farm_1"]["end_reason"] == "third_stop"
-    assert recs["farm_1"]["n_decision_calls_upstream"] == 35
+    # the authors' loop makes exactly these 12 calls too, not the 35 of its horizon
+    assert recs["farm_1"]["n_decision_calls_upstream"] == 12 == recs["farm_1"]["n_decision_calls"]
+    assert recs["farm_1"]["n_decision_calls_upstream_range"] == [12, 12]
     # sst 3.5 < 4.0: the evaluation loop never runs (Q2)
     assert (recs["forest_1"]["type"], recs["forest_1"]["SR"], recs["forest_1"]["NE"]) == ("no_stop", 0, 0)
 
@@ -162,6 +164,11 @@ def test_early_stop_gives_identical_metrics_with_fewer_calls(tmp_path):
     for eid in off:
         assert {f: on[eid][f] for f in fields} == {f: off[eid][f] for f in fields}, eid
         assert on[eid]["n_decision_calls"] <= off[eid]["n_decision_calls"]
+        # without early stop we make the authors' calls exactly; with it, their count stays within the range
+        assert off[eid]["n_decision_calls_upstream"] == off[eid]["n_decision_calls"]
+        lo, hi = on[eid]["n_decision_calls_upstream_range"]
+        assert lo <= off[eid]["n_decision_calls"] <= hi, eid
+        assert on[eid]["n_decision_calls_upstream"] == (lo if lo == hi else None)
     assert sum(r["n_decision_calls"] for r in on.values()) < sum(r["n_decision_calls"] for r in off.values())
     assert any(r["end_reason"] == "decided" for r in on.values())
     for mode in ("corrected",):

@@ -29,7 +29,7 @@ def test_conversation_is_exact(prompts):
     conv = SubtaskListBuilder(prompts).conversation("garden_2", "Go forward.")
     assert conv.user == "<instruction> Go forward. </instruction>"
     assert conv.system == prompts.stl_system
-    assert conv.meta == {"role": "stl", "episode_id": "garden_2"}
+    assert conv.meta == {"stage": "stl", "episode_id": "garden_2"}
 
 
 # Answers both modes read identically.

@@ -17,7 +17,7 @@ def test_conversation_is_exact(prompts):
     conv = Translator(prompts, PRINCIPLES).conversation("farm_1", "hi, go  forward")
     assert conv.user == "<before_instruction> hi, go  forward </before_instruction>"
     assert conv.system == prompts.translator_system(PRINCIPLES)
-    assert conv.meta == {"role": "translator", "episode_id": "farm_1"}
+    assert conv.meta == {"stage": "translate", "episode_id": "farm_1"}
     assert conv.to_openai_messages()[1] == {"role": "user", "content": conv.user}  # plain string, as upstream
 
 

@@ -4,12 +4,12 @@ Every way of producing model text -- transformers in-process, an OpenAI-compatib
 recorded responses file, the paper's Random/Fixed policies -- implements :class:`Backend`.
 The runner and the roles only ever see this protocol, so none of them imports torch.
 
-    backend = registry.create_backend("random", {"seed": "0"})
+    backend = registry.create_backend("random", {"seed": "0"}, frozenset({"decide"}))
     [gen] = backend.chat([conversation], GenerationConfig(max_new_tokens=256))
     gen.text, gen.prompt_tokens, gen.latency_s
 
-A backend is told which roles it serves through ``Conversation.meta["role"]``
-(``translator``, ``stl`` or ``decide``); one call never mixes roles.
+A backend is told which stage a conversation belongs to through ``Conversation.meta["stage"]``
+(``translate``, ``stl`` or ``decide``, see :mod:`taravln_local.stages`); one call never mixes stages.
 """
 
 from __future__ import annotations
@@ -18,9 +18,6 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
 from taravln_local.messages import Conversation
-
-ROLES = ("translator", "stl", "decide")
-
 
 @dataclass(frozen=True)
 class GenerationConfig:

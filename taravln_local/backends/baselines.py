@@ -14,8 +14,9 @@ import random
 from typing import Any
 
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
-from taravln_local.data.episode import ACTIONS
+from taravln_local.actions import ACTIONS
 from taravln_local.messages import Conversation
+from taravln_local.stages import DECIDE
 
 
 def _answer(action: str) -> str:
@@ -31,8 +32,8 @@ class _Policy:
 
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
         for conv in conversations:
-            if conv.meta.get("role") != "decide":
-                raise BackendError(f"{self.name}: is an action policy and cannot answer {conv.meta.get('role')!r}")
+            if conv.meta.get("stage") != DECIDE:
+                raise BackendError(f"{self.name}: is an action policy and cannot answer {conv.meta.get('stage')!r}")
         return [Generation(text=_answer(self.action(c))) for c in conversations]
 
     def describe(self) -> dict[str, Any]:
@@ -72,7 +73,7 @@ class FixedPolicy(_Policy):
         return {"backend": self.name, "action": self.fixed}
 
 
-def create_random(args: dict[str, str], roles: frozenset[str]) -> RandomPolicy:
+def create_random(args: dict[str, str], stages: frozenset[str]) -> RandomPolicy:
     unknown = set(args) - {"seed"}
     if unknown:
         raise BackendError(f"random: unknown model_args {sorted(unknown)}; expected seed=N")
@@ -82,7 +83,7 @@ def create_random(args: dict[str, str], roles: frozenset[str]) -> RandomPolicy:
         raise BackendError(f"random: seed must be an integer, got {args['seed']!r}") from None
 
 
-def create_fixed(args: dict[str, str], roles: frozenset[str]) -> FixedPolicy:
+def create_fixed(args: dict[str, str], stages: frozenset[str]) -> FixedPolicy:
     unknown = set(args) - {"action"}
     if unknown:
         raise BackendError(f"fixed: unknown model_args {sorted(unknown)}; expected action=[FORWARD]")

@@ -1,13 +1,13 @@
-"""The ``hf`` backend: transformers models in-process, routed by role.
+"""The ``hf`` backend: transformers models in-process, routed by stage.
 
 The translator and the STL builder share one LLM (``llm=``); the navigator uses the VLM (``vlm=``).
-Only the models for the roles asked for are loaded, and a name given for both (``llm == vlm``, one
-multimodal model) is loaded once and serves every role. Names: a model card, a local folder, a
+Only the models for the stages asked for are loaded, and a name given for both (``llm == vlm``, one
+multimodal model) is loaded once and serves every stage. Names: a model card, a local folder, a
 ``.gguf`` file, a hub id (read from the local HF cache when offline), or ``tiny:qwen2.5-vl`` /
 ``tiny:qwen3-vl`` / ``tiny:qwen2`` (a random-weight model from the testing factory; said so on load).
 
     backend = create({"llm": "tiny:qwen2", "vlm": "tiny:qwen2.5-vl", "max_pixels": "57600"},
-                     frozenset({"translator", "stl", "decide"}))
+                     frozenset({"translate", "stl", "decide"}))
     gens = backend.chat(decide_conversations, GenerationConfig(max_new_tokens=32))   # one generate()
     backend.describe()["models"]["vlm"]["visual_tokens_640x360"]                     # 66
 
@@ -26,10 +26,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from taravln_local.backends.base import ROLES, BackendError, Generation, GenerationConfig
+from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.messages import Conversation
+from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STAGES
 
-TEXT_ROLES = frozenset({"translator", "stl"})
+LOCATION_ARGS = ("device_map", "batch_size")  # where the model sits, how many answers per generate()
 
 
 class HFBackend:
@@ -38,26 +39,26 @@ class HFBackend:
     name = "hf"
     needs_language = True
 
-    def __init__(self, models: dict[str, Any], role_to_model: dict[str, str], opts: Any):
+    def __init__(self, models: dict[str, Any], stage_to_model: dict[str, str], opts: Any):
         self.models = models
-        self.role_to_model = role_to_model
+        self.stage_to_model = stage_to_model
         self.opts = opts
         self._closed_description: dict[str, Any] | None = None
 
-    def model_for(self, role: str):
-        slot = self.role_to_model.get(role)
+    def model_for(self, stage: str):
+        slot = self.stage_to_model.get(stage)
         if slot is None:
-            raise BackendError(f"hf: role {role!r} was not requested when the backend was created "
-                               f"(serving {', '.join(sorted(self.role_to_model)) or 'nothing'})")
+            raise BackendError(f"hf: stage {stage!r} was not requested when the backend was created "
+                               f"(serving {', '.join(sorted(self.stage_to_model)) or 'nothing'})")
         return self.models[slot]
 
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
         if not conversations:
             return []
-        roles = {c.meta.get("role") for c in conversations}
-        if len(roles) != 1:
-            raise BackendError(f"hf: one chat() call must not mix roles, got {sorted(map(str, roles))}")
-        return self.model_for(roles.pop()).chat(conversations, generation)
+        stages = {c.meta.get("stage") for c in conversations}
+        if len(stages) != 1:
+            raise BackendError(f"hf: one chat() call must not mix stages, got {sorted(map(str, stages))}")
+        return self.model_for(stages.pop()).chat(conversations, generation)
 
     def describe(self) -> dict[str, Any]:
         if self._closed_description is not None:  # results are often written after close()
@@ -68,7 +69,7 @@ class HFBackend:
         return {
             "backend": "hf",
             "models": models,
-            "roles": dict(self.role_to_model),
+            "stages": dict(self.stage_to_model),
             "shared_llm_vlm": len(self.models) == 2 and self.models["llm"] is self.models["vlm"],
             "dtype": opts.resolved_dtype,
             "dtype_arg": opts.dtype,
@@ -125,17 +126,17 @@ def _load(src: Any, opts: Any, want: str):
         raise BackendError(f"hf: cannot load {want}={src.name!r} ({src.path}): {exc}") from exc
 
 
-def create(args: dict[str, str], roles: frozenset[str]) -> HFBackend:
-    """Build the backend for ``roles`` (a subset of translator / stl / decide) from ``--model_args``."""
+def create(args: dict[str, str], stages: frozenset[str]) -> HFBackend:
+    """Build the backend for ``stages`` (a subset of translate / stl / decide) from ``--model_args``."""
     from taravln_local.backends.hf_loading import LoadOptions, resolve_source
 
-    unknown = set(roles) - set(ROLES)
+    unknown = set(stages) - set(STAGES)
     if unknown:
-        raise BackendError(f"hf: unknown roles {sorted(unknown)}; roles are {', '.join(ROLES)}")
+        raise BackendError(f"hf: unknown stages {sorted(unknown)}; stages are {', '.join(STAGES)}")
     opts = LoadOptions.from_args(dict(args))
-    need_llm, need_vlm = bool(roles & TEXT_ROLES), "decide" in roles
+    need_llm, need_vlm = bool(stages & LANGUAGE_STAGES), DECIDE in stages
     if need_llm and not args.get("llm"):
-        raise BackendError("hf: the translator / STL roles need llm=<model> (it may equal vlm=)")
+        raise BackendError("hf: the translate / stl stages need llm=<model> (it may equal vlm=)")
     if need_vlm and not args.get("vlm"):
         raise BackendError("hf: the navigator (decide) needs vlm=<model>")
     if args.get("gguf_file") and not args.get("llm"):
@@ -151,5 +152,5 @@ def create(args: dict[str, str], roles: frozenset[str]) -> HFBackend:
     else:
         for slot, src in sources.items():
             models[slot] = _load(src, opts, slot)
-    role_to_model = {role: ("vlm" if role == "decide" else "llm") for role in roles}
-    return HFBackend(models, role_to_model, opts)
+    stage_to_model = {stage: ("vlm" if stage == DECIDE else "llm") for stage in stages}
+    return HFBackend(models, stage_to_model, opts)

@@ -10,7 +10,7 @@ runner aborts only that episode. Only unusable ``model_args`` raise :class:`Back
     python -m taravln_local.eval run --dataset demo --output_path out/vllm --model openai \\
         --model_args base_url=http://127.0.0.1:8000/v1,llm=Qwen/Qwen2.5-7B-Instruct,vlm=Qwen/Qwen2.5-VL-7B-Instruct,concurrency=16
 
-    backend = create({"base_url": "http://127.0.0.1:8000/v1", "model": "smollm2"}, frozenset({"translator"}))
+    backend = create({"base_url": "http://127.0.0.1:8000/v1", "model": "smollm2"}, frozenset({"translate"}))
     [gen] = backend.chat([conversation], GenerationConfig(max_new_tokens=64))
 
 ``model_args``: ``base_url`` (default ``http://127.0.0.1:8000/v1``), ``llm`` (translator + STL), ``vlm``
@@ -37,10 +37,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from taravln_local.backends.base import ROLES, BackendError, Generation, GenerationConfig
+from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.backends.http_retry import RetryPolicy, post_json
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
+from taravln_local.stages import LANGUAGE_STAGES, STAGES
 
 NAME = "openai"
 DEFAULT_BASE_URL = "http://127.0.0.1:8000/v1"
@@ -48,13 +49,14 @@ KNOWN_ARGS = ("base_url", "llm", "vlm", "model", "concurrency", "timeout", "max_
               "api_key_env", "extra_body")
 # extra_body may tune decoding (chat_template_kwargs, top_k, ...) but not what the backend itself owns.
 RESERVED_BODY_KEYS = ("model", "messages", "stream", "n")
-_LANGUAGE_ROLES = ("translator", "stl")
+# where the server is and how patiently we talk to it: a new port or timeout is the same run
+LOCATION_ARGS = ("base_url", "concurrency", "timeout", "max_retries", "backoff", "api_key_env")
 
 
 # ------------------------------------------------------------------------------------------ settings
 @dataclass(frozen=True)
 class OpenAISettings:
-    """Validated ``model_args``. ``models`` maps each served role to the model name sent for it."""
+    """Validated ``model_args``. ``models`` maps each served stage to the model name sent for it."""
 
     base_url: str
     models: dict[str, str]
@@ -65,13 +67,13 @@ class OpenAISettings:
     extra_body: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
-    def from_args(cls, args: dict[str, str], roles: frozenset[str]) -> "OpenAISettings":
+    def from_args(cls, args: dict[str, str], stages: frozenset[str]) -> "OpenAISettings":
         unknown = sorted(set(args) - set(KNOWN_ARGS))
         if unknown:
             raise BackendError(f"openai: unknown model_args {unknown}; known: {', '.join(KNOWN_ARGS)}")
-        bad_roles = sorted(set(roles) - set(ROLES))
-        if bad_roles:
-            raise BackendError(f"openai: unknown roles {bad_roles}; known: {', '.join(ROLES)}")
+        bad = sorted(set(stages) - set(STAGES))
+        if bad:
+            raise BackendError(f"openai: unknown stages {bad}; known: {', '.join(STAGES)}")
 
         base_url = args.get("base_url", DEFAULT_BASE_URL).rstrip("/")
         parsed = urllib.parse.urlsplit(base_url)
@@ -79,12 +81,12 @@ class OpenAISettings:
             raise BackendError(f"openai: base_url {redact_url(base_url)!r} is not an http(s) URL")
 
         models: dict[str, str] = {}
-        for role in sorted(roles):
-            own = "llm" if role in _LANGUAGE_ROLES else "vlm"
+        for stage in sorted(stages):
+            own = "llm" if stage in LANGUAGE_STAGES else "vlm"
             name = args.get(own) or args.get("model")
             if not name:
-                raise BackendError(f"openai: no model for role {role!r}: give {own}=NAME or model=NAME")
-            models[role] = name
+                raise BackendError(f"openai: no model for stage {stage!r}: give {own}=NAME or model=NAME")
+            models[stage] = name
 
         retry = RetryPolicy(max_retries=_int(args, "max_retries", 4, minimum=0),
                             backoff_s=_float(args, "backoff", 0.5, minimum=0.0))
@@ -209,10 +211,10 @@ class OpenAIChatBackend:
 
     # -- protocol
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
-        for conv in conversations:  # a role we do not serve is a wiring bug: fail loudly, before sending
-            role = conv.meta.get("role")
-            if role not in self.settings.models:
-                raise BackendError(f"openai: conversation role {role!r} is not served by this backend "
+        for conv in conversations:  # a stage we do not serve is a wiring bug: fail loudly, before sending
+            stage = conv.meta.get("stage")
+            if stage not in self.settings.models:
+                raise BackendError(f"openai: conversation stage {stage!r} is not served by this backend "
                                    f"(serves {sorted(self.settings.models)})")
         return list(self._pool.map(lambda conv: self._one(conv, generation), conversations))
 
@@ -235,7 +237,7 @@ class OpenAIChatBackend:
     # -- one request
     def _body(self, conv: Conversation, generation: GenerationConfig) -> dict[str, Any]:
         body: dict[str, Any] = {
-            "model": self.settings.models[conv.meta["role"]],
+            "model": self.settings.models[conv.meta["stage"]],
             "messages": conv.to_openai_messages(),
             "max_tokens": generation.max_new_tokens,
             "temperature": generation.temperature,
@@ -277,9 +279,9 @@ class OpenAIChatBackend:
         return text.replace(self._api_key, "***") if self._api_key else text
 
 
-def create(args: dict[str, str], roles: frozenset[str]) -> OpenAIChatBackend:
+def create(args: dict[str, str], stages: frozenset[str]) -> OpenAIChatBackend:
     """Registry entry point: validate ``model_args`` (BackendError if unusable) and build the backend."""
-    settings = OpenAISettings.from_args(dict(args), frozenset(roles))
+    settings = OpenAISettings.from_args(dict(args), frozenset(stages))
     try:
         import httpx  # noqa: F401
     except ImportError:

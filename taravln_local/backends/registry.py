@@ -1,12 +1,15 @@
 """Backend registry: a dict of lazy import strings (lm-eval's MODEL_MAPPING idea).
 
 Nothing heavy is imported until a backend is created, so ``import taravln_local`` never pulls in
-torch, transformers, bitsandbytes or an HTTP client.
+torch, transformers, bitsandbytes or an HTTP client (the backend modules import those inside
+``create``; the modules themselves are light, so their declarations can be read cheaply).
 
-    backend = create_backend("random", {"seed": "3"}, roles=frozenset({"decide"}))
+    backend = create_backend("random", {"seed": "3"}, stages=frozenset({"decide"}))
+    location_args("openai")      # ('base_url', 'concurrency', ...): never part of the config hash
 
 Every target is ``module:function`` with the signature
-``create(args: dict[str, str], roles: frozenset[str]) -> Backend``.
+``create(args: dict[str, str], stages: frozenset[str]) -> Backend``; the module may declare
+``LOCATION_ARGS``, the ``--model_args`` keys that only say where or how fast.
 """
 
 from __future__ import annotations
@@ -22,18 +25,30 @@ MODEL_MAPPING: dict[str, str] = {
     "random": "taravln_local.backends.baselines:create_random",
     "fixed": "taravln_local.backends.baselines:create_fixed",
 }
+POLICIES = ("random", "fixed")  # the paper's action baselines: no language model behind them
+LANGUAGE_BACKENDS = tuple(name for name in MODEL_MAPPING if name not in POLICIES)  # --llm_model choices
+_EXTRAS = {"hf": "hf", "openai": "openai"}  # pip extra that installs a backend's dependencies
 
 
-def create_backend(name: str, args: dict[str, str], roles: frozenset[str]) -> Backend:
+def _module(name: str):
     if name not in MODEL_MAPPING:
         raise BackendError(f"unknown --model {name!r}; choose one of {', '.join(MODEL_MAPPING)}")
-    module_name, func_name = MODEL_MAPPING[name].split(":")
+    module_name = MODEL_MAPPING[name].split(":")[0]
     try:
-        module = importlib.import_module(module_name)
+        return importlib.import_module(module_name)
     except ImportError as exc:
-        extra = {"hf": "hf", "openai": "openai"}.get(name, "all")
         raise BackendError(
             f"--model {name} needs optional dependencies ({exc.name or exc}); "
-            f'install them with: pip install -e ".[{extra}]"'
+            f'install them with: pip install -e ".[{_EXTRAS.get(name, "all")}]"'
         ) from exc
-    return getattr(module, func_name)(args, roles)
+
+
+def create_backend(name: str, args: dict[str, str], stages: frozenset[str]) -> Backend:
+    return getattr(_module(name), MODEL_MAPPING[name].split(":")[1])(args, stages)
+
+
+def location_args(name: str | None) -> tuple[str, ...]:
+    """The backend's ``LOCATION_ARGS`` (empty for no backend or one that declares none)."""
+    if not name:
+        return ()
+    return tuple(getattr(_module(name), "LOCATION_ARGS", ()))

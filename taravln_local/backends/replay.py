@@ -4,7 +4,9 @@
 
 The raw texts go through the same parsers as live model output, so a replay run reproduces step
 by step what the authors' loop would have done with those responses. A missing entry is an error
-for that one episode (``Generation.error`` names the episode, role and time), never for the run.
+for that one episode (``Generation.error`` names the episode, stage and time), never for the run.
+
+The file's keys are its own: ``translator`` holds the answers of the ``translate`` stage.
 
     python -m taravln_local.eval run --dataset demo --output_path out/r --model replay \
         --model_args responses=responses.json
@@ -18,6 +20,9 @@ from typing import Any
 
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.messages import Conversation
+from taravln_local.stages import DECIDE, STL, TRANSLATE
+
+FILE_KEYS = {TRANSLATE: "translator", STL: "stl", DECIDE: "decide"}  # stage -> key in the responses file
 
 
 def load_responses(path: Path) -> dict[str, Any]:
@@ -42,14 +47,15 @@ class ReplayBackend:
         self.responses = load_responses(self.path)
 
     def _lookup(self, conv: Conversation) -> str:
-        role = conv.meta.get("role")
+        stage = conv.meta.get("stage")
+        key = FILE_KEYS.get(stage, str(stage))
         episode_id = conv.meta.get("episode_id")
         entry = self.responses.get(episode_id)
         where = f"{self.path.name}[{episode_id!r}]"
         if not isinstance(entry, dict):
             raise KeyError(f"replay: {where}: no recorded responses for this episode")
-        if role == "decide":
-            steps = entry.get("decide")
+        if stage == DECIDE:
+            steps = entry.get(key)
             time = conv.meta.get("time")
             if not isinstance(steps, dict):
                 raise KeyError(f"replay: {where}['decide']: missing or not an object")
@@ -57,11 +63,11 @@ class ReplayBackend:
                 raise KeyError(f"replay: {where}['decide']: no response recorded for time {time}")
             text = steps[time]
         else:
-            if role not in entry:
-                raise KeyError(f"replay: {where}: no {role!r} response recorded")
-            text = entry[role]
+            if key not in entry:
+                raise KeyError(f"replay: {where}: no {key!r} response recorded")
+            text = entry[key]
         if not isinstance(text, str):
-            raise KeyError(f"replay: {where}: {role} response is {type(text).__name__}, not a string")
+            raise KeyError(f"replay: {where}: {key} response is {type(text).__name__}, not a string")
         return text
 
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
@@ -80,7 +86,7 @@ class ReplayBackend:
         pass
 
 
-def create(args: dict[str, str], roles: frozenset[str]) -> ReplayBackend:
+def create(args: dict[str, str], stages: frozenset[str]) -> ReplayBackend:
     unknown = set(args) - {"responses"}
     if unknown:
         raise BackendError(f"replay: unknown model_args {sorted(unknown)}; expected responses=FILE")

@@ -31,7 +31,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from taravln_local.data.episode import Segment
+from taravln_local.actions import FORWARD, LEFT_ROTATE, RIGHT_ROTATE, STOP, WAIT
+from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.instructions import DEMO_EPISODES, DemoEpisode, Landmark
 from taravln_local.data.load import discover_episodes, load_episode
 from taravln_local.data import render
@@ -91,7 +92,7 @@ def demo_world(ep: DemoEpisode) -> render.World:
     final_target = ep.subtasks[-1].target
     placed: dict[str, tuple[Landmark, tuple[float, float]]] = {}
     for (start, end), st in zip(spans, ep.subtasks):
-        forwards = [s for s in segs if s.action == "[FORWARD]" and start <= s.start < end]
+        forwards = [s for s in segs if s.action == FORWARD and start <= s.start < end]
         if forwards:
             gap = FINAL_APPROACH * st.target.width if st.target == final_target else INTERMEDIATE_APPROACH
             placed[st.target.name] = (st.target, render.ahead(render.integrate(segs, forwards[-1].end), gap))
@@ -133,7 +134,7 @@ def build_demo_dataset(dest: Path) -> None:
         lines = ",\n".join("    " + json.dumps(e) for e in labels)
         (folder / "label.json").write_text(f"[\n{lines}\n]\n", encoding="utf-8")
         world = demo_world(ep)
-        sst = next(e["time_range"][0] for e in labels if e["action"] == "[STOP]")
+        sst = first_stop_start([Segment(e["time_range"][0], e["time_range"][1], e["action"]) for e in labels])
         for t in frame_times(sst):
             im = render.draw_frame(world, world.pose_at(t.value), t.value)
             im.save(folder / "frames" / f"frame_{t}.jpg", quality=JPEG_QUALITY, optimize=True)
@@ -195,16 +196,16 @@ def _action_at(labels: list[Segment], t: float) -> str:
     """The labelled action at ``t``; inside ``[WAIT]`` the next action (else the previous one)."""
     for i, seg in enumerate(labels):
         if seg.start <= t < seg.end:
-            if seg.action != "[WAIT]":
+            if seg.action != WAIT:
                 return seg.action
             for other in labels[i + 1:] + labels[:i][::-1]:
-                if other.action != "[WAIT]":
+                if other.action != WAIT:
                     return other.action
-    return "[STOP]"
+    return STOP
 
 
-_WHERE = {"[FORWARD]": "ahead of me, still some way off", "[LEFT ROTATE]": "to my left, not yet centred",
-          "[RIGHT ROTATE]": "to my right, not yet centred", "[STOP]": "right in front of me, filling the view"}
+_WHERE = {FORWARD: "ahead of me, still some way off", LEFT_ROTATE: "to my left, not yet centred",
+          RIGHT_ROTATE: "to my right, not yet centred", STOP: "right in front of me, filling the view"}
 
 
 def _decide_text(action: str, state_line: str, subtask: str, target: str) -> str:
@@ -219,7 +220,7 @@ def oracle_decide_texts(ep: DemoEpisode, labels: list[Segment]) -> dict[str, str
     doing" (all done from the stop time on), so the log never skips ``doing``.
     """
     spans = subtask_spans(ep)
-    sst = next(s.start for s in labels if s.action == "[STOP]")
+    sst = first_stop_start(labels)
     n = len(spans)
     states = ["pending"] * n
     out = {}
@@ -242,7 +243,7 @@ def oracle_decide_texts(ep: DemoEpisode, labels: list[Segment]) -> dict[str, str
 
 
 def demo_replay_responses(root: Path) -> dict[str, dict]:
-    """Replay responses (design.md format) for the demo episodes found under ``root``."""
+    """Replay responses (the ``replay`` backend's file format) for the demo episodes found under ``root``."""
     out: dict[str, dict] = {}
     for episode_id in discover_episodes(root):
         ep = _BY_ID.get(episode_id)

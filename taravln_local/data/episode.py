@@ -1,19 +1,30 @@
-"""An A2A episode as the evaluator and the runner see it.
+"""An A2A episode as the evaluator and the runner see it, and the facts every module reads from its id.
 
 The authors' layout is ``{place}_{id}/info.json``, ``label.json`` and ``frames/frame_{S}'{T}.jpg``.
 ``Episode`` keeps the raw values that matter to the protocol (``length`` may be ``None`` when the
 key is missing -- the faithful evaluator must reproduce what the authors' code does with it).
+
+    >>> scene_of("greenhouse_12")
+    'greenhouse'
+    >>> first_stop_start([Segment(0.0, 3.3, "[FORWARD]"), Segment(3.3, 999, "[STOP]")])
+    3.3
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
+from taravln_local.actions import STOP
+
+# the authors' scene order (statistic.py): tables list scenes in this order
 SCENES = ("farm", "greenhouse", "forest", "mountain", "garden", "village")
-ACTIONS = ("[FORWARD]", "[LEFT ROTATE]", "[RIGHT ROTATE]", "[STOP]")
-LABEL_ACTIONS = ACTIONS + ("[WAIT]",)
+
+
+def scene_of(episode_id: str) -> str:
+    """The scene part of ``{place}_{id}`` (everything before the last underscore)."""
+    return episode_id.rsplit("_", 1)[0]
 
 
 @dataclass(frozen=True)
@@ -23,6 +34,14 @@ class Segment:
     start: float
     end: float
     action: str
+
+
+def first_stop_start(labels: Sequence[Segment]) -> float | None:
+    """Start of the **first** ``[STOP]`` segment (the authors' ``get_stop_start_time``, Q12); None if none."""
+    for seg in labels:
+        if seg.action == STOP:
+            return seg.start
+    return None
 
 
 @dataclass
@@ -39,12 +58,7 @@ class Episode:
 
     @property
     def stop_start_time(self) -> float | None:
-        """Start of the **first** ``[STOP]`` segment (the authors' ``get_stop_start_time``)."""
-        for seg in self.labels:
-            if seg.action == "[STOP]":
-                return seg.start
-        return None
+        return first_stop_start(self.labels)
 
     def frame_path(self, time_str: str) -> Path:
         return self.root / "frames" / f"frame_{time_str}.jpg"
-

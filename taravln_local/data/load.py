@@ -19,12 +19,12 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from taravln_local.data.episode import SCENES, Episode, Segment
+from taravln_local.data.episode import SCENES, Episode, Segment, scene_of
 from taravln_local.data.validate import validate_episode_dir
 from taravln_local.errors import EpisodeAborted, UsageError
+from taravln_local.timecode import horizon_tara
 
 EPISODE_DIR = re.compile(r"^([A-Za-z]+)_([0-9]+)$")
-DEMO = "demo"
 
 
 def episode_sort_key(episode_id: str) -> tuple[int, str, int]:
@@ -65,19 +65,10 @@ def discover_episodes(root: Path) -> list[str]:
     return sorted(ids, key=episode_sort_key)
 
 
-def resolve_dataset_root(dataset: str | Path, cache_dir: Path | None = None) -> Path:
-    """``--dataset`` value -> absolute folder; ``"demo"`` builds (once) and returns the demo set."""
-    if str(dataset) == DEMO:
-        from taravln_local.data.demo import ensure_demo_dataset  # Pillow drawing, only when asked
-
-        return ensure_demo_dataset(cache_dir).resolve()
-    root = Path(dataset).expanduser()
-    discover_episodes(root)  # raises UsageError with the one-line reason
-    return root.resolve()
-
-
-def load_episode(root: Path, episode_id: str, strict: bool = False) -> Episode:
+def load_episode(root: Path, episode_id: str, strict: bool = False, frames: bool = True) -> Episode:
     """Read and validate one episode; raises :class:`EpisodeAborted` on the first fatal problem.
+
+    ``frames=False`` skips the frame checks: ``score`` needs labels and info only.
 
     ``Episode.length`` keeps the raw ``info.json`` value (``None`` when the key is missing: the
     faithful evaluator reproduces what the authors' code does with that, Q13). Non-fatal findings
@@ -86,7 +77,7 @@ def load_episode(root: Path, episode_id: str, strict: bool = False) -> Episode:
     episode_dir = Path(root) / episode_id
     if not episode_dir.is_dir():
         raise EpisodeAborted(f"{episode_id}: episode folder: not found under {root}", "FileNotFoundError")
-    v = validate_episode_dir(episode_dir, strict=strict)
+    v = validate_episode_dir(episode_dir, strict=strict, horizon=horizon_tara if frames else None)
     fatal = v.first_fatal
     if fatal is not None:
         raise fatal.to_abort()
@@ -99,7 +90,7 @@ def load_episode(root: Path, episode_id: str, strict: bool = False) -> Episode:
     valid_count = isinstance(count, int) and not isinstance(count, bool) and count >= 1
     return Episode(
         episode_id=episode_id,
-        scene=episode_id.rsplit("_", 1)[0],
+        scene=scene_of(episode_id),
         root=episode_dir,
         instruction=info["instruction"],
         labels=labels,
@@ -108,20 +99,3 @@ def load_episode(root: Path, episode_id: str, strict: bool = False) -> Episode:
         info=info,
         warnings=v.warnings,
     )
-
-
-def load_episodes(
-    root: Path, episode_ids: list[str] | None = None, strict: bool = False
-) -> list[tuple[str, Episode | EpisodeAborted]]:
-    """``(id, Episode or EpisodeAborted)`` for many episodes (all discovered ones by default).
-
-    Aborted episodes stay in the list so they are reported, never silently dropped (Q28).
-    """
-    ids = discover_episodes(root) if episode_ids is None else episode_ids
-    out: list[tuple[str, Episode | EpisodeAborted]] = []
-    for episode_id in ids:
-        try:
-            out.append((episode_id, load_episode(root, episode_id, strict=strict)))
-        except EpisodeAborted as e:
-            out.append((episode_id, e))
-    return out

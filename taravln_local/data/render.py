@@ -24,6 +24,7 @@ from typing import Sequence
 
 from PIL import Image, ImageDraw
 
+from taravln_local.actions import FORWARD, FORWARD_SPEED, LEFT_ROTATE, RIGHT_ROTATE
 from taravln_local.data.episode import Segment
 from taravln_local.data.instructions import Landmark
 
@@ -32,7 +33,6 @@ FOV = math.radians(120)
 PX_PER_RAD = (WIDTH / 2) / (FOV / 2)
 HORIZON_Y = 0.42 * HEIGHT  # the lens points slightly down, as on the robot
 CAMERA_HEIGHT = 0.38  # metres
-FORWARD_SPEED = 1.3  # m/s
 ROTATE_SPEED = math.radians(30)  # rad/s
 PATH_HALF_WIDTH = 0.55  # metres
 
@@ -67,12 +67,12 @@ def integrate(labels: Sequence[Segment], t: float) -> Pose:
         if seg.start >= t:
             break
         dt = min(t, seg.end) - seg.start
-        if seg.action == "[FORWARD]":
+        if seg.action == FORWARD:
             x += FORWARD_SPEED * dt * math.cos(heading)
             y += FORWARD_SPEED * dt * math.sin(heading)
-        elif seg.action == "[LEFT ROTATE]":
+        elif seg.action == LEFT_ROTATE:
             heading += ROTATE_SPEED * dt
-        elif seg.action == "[RIGHT ROTATE]":
+        elif seg.action == RIGHT_ROTATE:
             heading -= ROTATE_SPEED * dt
     return Pose(x, y, heading)
 
@@ -95,7 +95,7 @@ class World:
 
     def __post_init__(self) -> None:
         # the path is the polyline through the positions where each [FORWARD] segment ends
-        self._forward_ends = [s.end for s in self.labels if s.action == "[FORWARD]"]
+        self._forward_ends = [s.end for s in self.labels if s.action == FORWARD]
         self.waypoints = [(0.0, 0.0)] + [self._xy(integrate(self.labels, e)) for e in self._forward_ends]
         if not self.decor:
             self.decor = self._scatter_decor()

@@ -28,7 +28,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-from taravln_local.data.episode import LABEL_ACTIONS, SCENES
+from taravln_local.actions import LABEL_ACTIONS, STOP
+from taravln_local.data.episode import SCENES, Segment, first_stop_start, scene_of
 from taravln_local.errors import EpisodeAborted
 from taravln_local.timecode import Timecode, horizon_tara
 
@@ -160,12 +161,13 @@ def _read_json(path: Path) -> tuple[Any, tuple[str, str] | None]:
 def validate_episode_dir(
     episode_dir: Path,
     strict: bool,
-    horizon: Callable[[float], list[Timecode]] = horizon_tara,
+    horizon: Callable[[float], list[Timecode]] | None = horizon_tara,
 ) -> Validation:
     """All problems of ``episode_dir`` (named ``{place}_{id}``), in pipeline order.
 
     ``strict=False`` is the faithful mode: only what stops the authors' pipeline is fatal.
-    ``horizon`` maps the stop start time to the frames the decision loop will read.
+    ``horizon`` maps the stop start time to the frames the decision loop will read; ``None`` checks
+    no frames (scoring reads labels, info and run files only, as the authors' evaluator does).
     """
     episode_id = episode_dir.name
     v = Validation(episode_id)
@@ -174,7 +176,7 @@ def validate_episode_dir(
         v.problems.append(Problem(episode_id, file, message, fatal, kind, upstream))
 
     # 1. scene -- home.get_api_key raises ValueError for an unknown place
-    place = episode_id.rsplit("_", 1)[0]
+    place = scene_of(episode_id)
     if place not in SCENES:
         add("folder name", f"unknown scene {place!r} (expected one of {', '.join(SCENES)})",
             True, "scene", "ValueError")
@@ -197,14 +199,14 @@ def validate_episode_dir(
                 add("label.json", f"{UPSTREAM_LABEL_ERROR}: {first}", True, "upstream_label_check")
             for kind, msg, _ in semantics:
                 add("label.json", msg, strict, kind)
-            stops = [e for e in labels if e["action"] == "[STOP]"]
-            if not stops:
+            segments = [Segment(e["time_range"][0], e["time_range"][1], e["action"]) for e in labels]
+            sst = first_stop_start(segments)
+            n_stops = sum(1 for seg in segments if seg.action == STOP)
+            if sst is None:
                 add("label.json", "no [STOP] segment", True, "no_stop", "TypeError")  # Q23
-            else:
-                sst = stops[0]["time_range"][0]
-                if len(stops) > 1:
-                    add("label.json", f"{len(stops)} [STOP] segments; the first (start {sst}) "
-                        "defines the stop time", False, "several_stops")
+            elif n_stops > 1:
+                add("label.json", f"{n_stops} [STOP] segments; the first (start {sst}) "
+                    "defines the stop time", False, "several_stops")
             if labels and labels[0]["time_range"][0] != 0:
                 add("label.json", f"first segment starts at {labels[0]['time_range'][0]}, not 0; "
                     "earlier predictions match no label", False, "late_start")
@@ -220,7 +222,7 @@ def validate_episode_dir(
         _check_info(info, episode_id, strict, add)
 
     # 4. frames the decision loop will read
-    if sst is not None and v.first_fatal is None:
+    if horizon is not None and sst is not None and v.first_fatal is None:
         _check_frames(episode_dir, horizon(sst), add)
     return v
 

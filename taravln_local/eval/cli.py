@@ -11,11 +11,35 @@ cannot be built.
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 
 from taravln_local.backends.base import BackendError
 from taravln_local.config import RunConfig, add_arguments, config_from_args
 from taravln_local.errors import UsageError
+
+
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is now (a test's capture, a redirected stream), not the one at setup."""
+
+    @property
+    def stream(self):  # type: ignore[override]
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:
+        pass
+
+
+def configure_logging(level: int = logging.INFO) -> None:
+    """The package's messages as ``[taravln] ...`` lines on stderr; configured once, by the CLI."""
+    logger = logging.getLogger("taravln_local")
+    if not any(isinstance(h, _StderrHandler) for h in logger.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter("[taravln] %(message)s"))
+        logger.addHandler(handler)
+    logger.setLevel(level)
+    logger.propagate = False
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     ns = parser.parse_args(argv)
+    configure_logging()
     try:
         if ns.command == "run":
             from taravln_local.pipeline import run_evaluation

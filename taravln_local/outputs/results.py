@@ -1,4 +1,4 @@
-"""``OUT/results.json`` (lm-eval-like) and ``OUT/profile.json`` (design.md contracts).
+"""``OUT/results.json`` (lm-eval-like) and ``OUT/profile.json``: the run's summary, from its records.
 
 Built from the per-episode records only, so ``score`` (recomputing from a JSONL or the authors'
 layout) and ``run`` produce the same file shape.
@@ -17,6 +17,8 @@ from typing import Any
 
 import taravln_local
 from taravln_local.protocol.aggregate import aggregate
+from taravln_local.record import EpisodeRecord
+from taravln_local.stages import DECIDE, STL, TRANSLATE
 
 
 def versions() -> dict[str, Any]:
@@ -38,28 +40,53 @@ def versions() -> dict[str, Any]:
     return out
 
 
-def call_totals(records: list[dict]) -> dict[str, int]:
-    ok = [r for r in records if r.get("status") == "ok"]
+def call_totals(records: list[EpisodeRecord]) -> dict[str, Any]:
+    """Decision calls made, and what the authors' loop would have made for the same scored episodes.
+
+    ``n_decision_calls_upstream`` is exact (None when early termination hid how many the authors' loop
+    would have made); ``n_decision_calls_upstream_range`` always bounds it: ``[at least, at most]``.
+    """
+    ok = [r for r in records if r.ok]
+    ranges = []
+    for r in ok:
+        if r.n_decision_calls_upstream_range is not None:
+            ranges.append(r.n_decision_calls_upstream_range)
+        else:  # a record of the authors' layout, or an older file: the calls made are the loop's
+            n = r.n_decision_calls_upstream if r.n_decision_calls_upstream is not None else r.n_decision_calls
+            ranges.append([n, n])
+    lo, hi = sum(x[0] for x in ranges), sum(x[1] for x in ranges)
     return {
-        "n_decision_calls": sum(r.get("n_decision_calls") or 0 for r in records),
-        "n_decision_calls_upstream": sum(r.get("n_decision_calls_upstream") or 0 for r in ok),
-        "n_decision_calls_ok": sum(r.get("n_decision_calls") or 0 for r in ok),
-        "n_translator_parse_failures": sum(1 for r in records if r.get("translator_parsed") is False),
-        "n_stl_fallbacks": sum(1 for r in records if r.get("stl_fallback_used")),
+        "n_decision_calls": sum(r.n_decision_calls for r in records),
+        "n_decision_calls_ok": sum(r.n_decision_calls for r in ok),
+        "n_decision_calls_upstream": lo if lo == hi else None,
+        "n_decision_calls_upstream_range": [lo, hi],
+        "n_answers_cut_at_token_limit": answers_cut(records),
+        "n_translator_parse_failures": sum(1 for r in records if r.translator_parsed is False),
+        "n_stl_fallbacks": sum(1 for r in records if r.stl_fallback_used),
     }
 
 
-def build_results(records: list[dict], *, cfg: Any, config_hash: str, dataset_path: Path,
-                  prompt_hashes: dict[str, str], profile: dict[str, Any] | None, started: float,
+def answers_cut(records: list[EpisodeRecord]) -> dict[str, int]:
+    """Answers that ran into ``max_new_tokens`` (finish_reason "length"), per stage."""
+    def cut(facts: dict[str, Any] | None) -> bool:
+        return bool(facts) and facts.get("finish_reason") == "length"
+
+    return {TRANSLATE: sum(cut(r.translator_generation) for r in records),
+            STL: sum(cut(r.stl_generation) for r in records),
+            DECIDE: sum(cut(s.generation) for r in records for s in r.steps)}
+
+
+def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], prompt_hashes: dict[str, str],
+                  profile: dict[str, Any] | None, started: float, complexity: str, limit: int | None = None,
                   backends: dict[str, Any] | None = None, bertscore: dict[str, Any] | None = None,
-                  n_selected: int | None = None, n_in_dataset: int | None = None,
-                  command: str = "run") -> dict[str, Any]:
-    agg = aggregate(records, getattr(cfg, "complexity", "auto"))
-    aborted = [r for r in records if r.get("status") != "ok"]
+                  n_selected: int | None = None, n_in_dataset: int | None = None) -> dict[str, Any]:
+    """``config`` is the whole config block (with ``hash``, ``command`` and ``dataset_path``)."""
+    agg = aggregate(records, complexity)
+    aborted = [r for r in records if not r.ok]
     totals = call_totals(records)
     if profile is not None:
         profile["decide"]["n_decision_calls_upstream"] = totals["n_decision_calls_upstream"]
-    config = {**cfg.to_dict(), "dataset_path": str(dataset_path), "hash": config_hash, "command": command}
+        profile["decide"]["n_decision_calls_upstream_range"] = totals["n_decision_calls_upstream_range"]
     return {
         "results": agg["results"],
         "complexity_source": agg["complexity_source"],
@@ -69,10 +96,10 @@ def build_results(records: list[dict], *, cfg: Any, config_hash: str, dataset_pa
             "selected": n_selected if n_selected is not None else len(records),
             "effective": len(records) - len(aborted),
             "aborted": len(aborted),
-            "limit": getattr(cfg, "limit", None),
+            "limit": limit,
         },
-        "aborted": [{"episode_id": r["episode_id"], "reason": r.get("abort_reason"),
-                     "upstream_exception": r.get("upstream_exception")} for r in aborted],
+        "aborted": [{"episode_id": r.episode_id, "reason": r.abort_reason, "stage": r.abort_stage,
+                     "upstream_exception": r.upstream_exception} for r in aborted],
         "calls": totals,
         "config": config,
         "backends": backends,

@@ -1,23 +1,31 @@
-"""``OUT/samples_a2a.jsonl``: one JSON line per finished episode, flushed and fsync'd.
+"""``OUT/samples_a2a.jsonl``: one :class:`~taravln_local.record.EpisodeRecord` per line, flushed and fsync'd.
 
 The file is the run's write-ahead log: resuming reads it back and skips every episode already in it
 under the same config hash (not "the folder exists", which is how the authors' runner silently
 loses crashed episodes). A line cut short by a crash is dropped on open, so appending stays valid.
 
-    writer = SamplesFile(out / "samples_a2a.jsonl")
-    done = writer.finished_ids(config_hash)
-    writer.append(record)
+    samples = SamplesFile(out / SAMPLES_NAME)
+    done = samples.latest_by_episode(config_hash)       # {episode_id: EpisodeRecord}
+    samples.append(record)
+    SamplesFile.write_all(other / SAMPLES_NAME, records)  # a whole file at once (score)
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
-import sys
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Iterable, Iterator
+
+from taravln_local.record import EpisodeRecord
 
 SAMPLES_NAME = "samples_a2a.jsonl"
+log = logging.getLogger(__name__)
+
+
+def _line(record: EpisodeRecord) -> str:
+    return json.dumps(record.to_json(), ensure_ascii=False) + "\n"
 
 
 class SamplesFile:
@@ -33,14 +41,14 @@ class SamplesFile:
         if not data or data.endswith(b"\n"):
             return
         keep = data.rfind(b"\n") + 1
-        print(f"[taravln] {self.path}: dropping a partial last line ({len(data) - keep} bytes) "
-              "left by an interrupted run", file=sys.stderr)
+        log.warning("%s: dropping a partial last line (%d bytes) left by an interrupted run",
+                    self.path, len(data) - keep)
         with open(self.path, "r+b") as f:
             f.truncate(keep)
             f.flush()
             os.fsync(f.fileno())
 
-    def records(self) -> Iterator[dict[str, Any]]:
+    def records(self) -> Iterator[EpisodeRecord]:
         if not self.path.exists():
             return
         with open(self.path, encoding="utf-8") as f:
@@ -48,18 +56,30 @@ class SamplesFile:
                 if not line.strip():
                     continue
                 try:
-                    yield json.loads(line)
-                except json.JSONDecodeError:
-                    print(f"[taravln] {self.path}:{lineno}: unreadable line skipped", file=sys.stderr)
+                    yield EpisodeRecord.from_json(json.loads(line))
+                except (json.JSONDecodeError, ValueError, TypeError) as exc:
+                    log.warning("%s:%d: unreadable line skipped (%s)", self.path, lineno, exc)
 
-    def latest_by_episode(self, config_hash: str) -> dict[str, dict[str, Any]]:
-        """The last record of each episode written under ``config_hash``."""
-        return {r["episode_id"]: r for r in self.records() if r.get("config_hash") == config_hash}
+    def latest_by_episode(self, config_hash: str | None = None) -> dict[str, EpisodeRecord]:
+        """The last record of each episode (written under ``config_hash``, when given)."""
+        return {r.episode_id: r for r in self.records() if config_hash is None or r.config_hash == config_hash}
 
-    def append(self, record: dict[str, Any]) -> None:
-        line = json.dumps(record, ensure_ascii=False) + "\n"
+    def append(self, record: EpisodeRecord) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with open(self.path, "a", encoding="utf-8") as f:
-            f.write(line)
+            f.write(_line(record))
             f.flush()
             os.fsync(f.fileno())
+
+    @staticmethod
+    def write_all(path: Path, records: Iterable[EpisodeRecord]) -> None:
+        """Replace ``path`` with exactly ``records`` (written beside it, then renamed into place)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        with open(tmp, "w", encoding="utf-8") as f:
+            for record in records:
+                f.write(_line(record))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)

@@ -37,10 +37,13 @@ def format_table(results: dict[str, Any]) -> str:
         lines.append(f"{name:<11} {g['n']:>4} {g.get('aborted', 0):>4}  {_fmt(g['SR']):>6}  {_fmt(g['NE']):>6}  "
                      f"{_fmt(g['ISR']):>6}  {_fmt(g.get('bertscore_f1'), 4):>9}")
     calls = results.get("calls") or {}
-    if calls.get("n_decision_calls_upstream"):
-        made, upstream = calls["n_decision_calls_ok"], calls["n_decision_calls_upstream"]
-        lines.append(f"decision calls: {made} made vs {upstream} on the upstream horizon "
-                     f"({100.0 * (1 - made / upstream):.1f}% saved by early termination)")
+    line = savings_line(calls)
+    if line:
+        lines.append(line)
+    cut = {stage: n for stage, n in (calls.get("n_answers_cut_at_token_limit") or {}).items() if n}
+    if cut:
+        lines.append("answers cut at the token limit (raise the max_new_tokens budget): "
+                     + ", ".join(f"{stage} {n}" for stage, n in cut.items()))
     if calls.get("n_translator_parse_failures"):
         lines.append(f"translator answers without <after_instruction>: {calls['n_translator_parse_failures']}")
     bert = results.get("bertscore") or {}
@@ -49,7 +52,26 @@ def format_table(results: dict[str, Any]) -> str:
     if calls.get("n_stl_fallbacks"):
         lines.append(f"unusable subtask lists replaced by one subtask (--stl_fallback single): {calls['n_stl_fallbacks']}")
     for item in (results.get("aborted") or [])[:10]:
-        lines.append(f"aborted {item['reason']}")
+        lines.append(f"aborted ({item.get('stage') or '?'}) {item['reason']}")
     if len(results.get("aborted") or []) > 10:
         lines.append(f"... and {len(results['aborted']) - 10} more aborted (see results.json)")
     return "\n".join(lines)
+
+
+def savings_line(calls: dict[str, Any]) -> str | None:
+    """What early termination saved against the authors' loop (horizon, cut after the third STOP).
+
+    Exact when every scored episode ran to where that loop ends; otherwise a range, since the loop's
+    length after an early stop depends on answers nobody asked for.
+    """
+    made = calls.get("n_decision_calls_ok")
+    lo, hi = calls.get("n_decision_calls_upstream_range") or (None, None)
+    if not made or lo is None:
+        return None
+    if lo == hi:
+        saved = lo - made
+        if saved == 0:
+            return f"decision calls: {made} made, as many as the authors' loop makes (nothing saved)"
+        return f"decision calls: {made} made vs {lo} in the authors' loop ({100.0 * saved / lo:.1f}% saved)"
+    return (f"decision calls: {made} made vs {lo}-{hi} in the authors' loop (early termination saved "
+            f"{lo - made}-{hi - made}, {100.0 * (lo - made) / lo:.1f}-{100.0 * (hi - made) / hi:.1f}%)")

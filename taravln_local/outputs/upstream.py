@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.errors import EpisodeAborted
+from taravln_local.record import EpisodeRecord, StepRecord
 
 
 def _dump(path: Path, data: Any, indent: int) -> None:
@@ -32,31 +33,30 @@ def format_log(log: list[dict]) -> str:
     return "[\n" + ",\n".join(parts) + "\n]"
 
 
-def export_episode(record: dict[str, Any], dest: Path, exp: str) -> None:
-    d = dest / record["episode_id"]
+def export_episode(record: EpisodeRecord, dest: Path, exp: str) -> None:
+    d = dest / record.episode_id
     d.mkdir(parents=True, exist_ok=True)
-    if record.get("after_instruction") is not None:
+    if record.after_instruction is not None:
         _dump(d / "after_instruction.json", [{
-            "episode_id": record["episode_id"], "before_instruction": record.get("before_instruction"),
-            "after_instruction": record["after_instruction"],
-            "translator_thought": record.get("translator_thought"),
+            "episode_id": record.episode_id, "before_instruction": record.before_instruction,
+            "after_instruction": record.after_instruction, "translator_thought": record.translator_thought,
         }], indent=2)
-    if record.get("subtask_list") is not None:
-        _dump(d / "STL.json", record["subtask_list"], indent=3)
-    if record.get("state_log") is not None:
-        (d / "log.json").write_text(format_log(record["state_log"]), encoding="utf-8")
-    predict = [{"time": s["time"], "action": s["action"], "thought": s.get("thought"), "state": s.get("state"),
-                "judge": s.get("judge") if s.get("judge") is not None else "null"} for s in record.get("steps", [])]
+    if record.subtask_list is not None:
+        _dump(d / "STL.json", record.subtask_list, indent=3)
+    if record.state_log is not None:
+        (d / "log.json").write_text(format_log(record.state_log), encoding="utf-8")
+    predict = [{"time": s.time, "action": s.action, "thought": s.thought, "state": s.state,
+                "judge": s.judge if s.judge is not None else "null"} for s in record.steps]
     _dump(d / "predict.json", predict, indent=3)
-    if record.get("status") == "ok":
+    if record.ok:
         _dump(d / "evaluate.json", {
-            "exp": exp, "episode_id": record["episode_id"], "SR": record["SR"], "NE": record["NE"],
-            "ISR": record["ISR"], "stop_t": record["stop_t"], "type": record["type"],
-            "path_length": record.get("path_length"), "label_stop_time": record.get("label_stop_time"),
+            "exp": exp, "episode_id": record.episode_id, "SR": record.SR, "NE": record.NE, "ISR": record.ISR,
+            "stop_t": record.stop_t, "type": record.type, "path_length": record.path_length,
+            "label_stop_time": record.label_stop_time,
         }, indent=3)
 
 
-def export_run(records: list[dict[str, Any]], dest: Path, dataset_root: Path | None = None) -> Path:
+def export_run(records: list[EpisodeRecord], dest: Path) -> Path:
     """Write every record under ``dest`` (= ``runs/<exp>``); the exp name is the folder name."""
     dest.mkdir(parents=True, exist_ok=True)
     for record in records:
@@ -76,8 +76,12 @@ def _read_json(path: Path, episode_id: str, kind: type) -> Any:
     return data
 
 
-def read_upstream_episode(run_dir: Path) -> dict[str, Any]:
-    """predict/log/STL (+ after_instruction when present) of one episode, shape-checked."""
+def read_upstream_episode(run_dir: Path, record: EpisodeRecord) -> None:
+    """Fill ``record`` from one episode's predict/log/STL (+ after_instruction when present), shape-checked.
+
+    Raises :class:`EpisodeAborted` naming the file for a missing or malformed one (an empty folder, as
+    the authors' ``home.py`` leaves after a label error, has no predict.json).
+    """
     eid = run_dir.name
     predict = _read_json(run_dir / "predict.json", eid, list)
     log = _read_json(run_dir / "log.json", eid, list)
@@ -86,13 +90,18 @@ def read_upstream_episode(run_dir: Path) -> dict[str, Any]:
     for i, p in enumerate(predict):
         if not isinstance(p, dict) or not isinstance(p.get("time"), str):
             raise EpisodeAborted(f"{eid}: predict.json: entry {i} has no time string")
-        steps.append({"time": p["time"], "action": p.get("action"), "state": p.get("state"),
-                      "thought": p.get("thought"), "judge": None, "latency_s": None})
+        steps.append(StepRecord(p["time"], p.get("action"), p.get("state"), p.get("thought")))
     for i, entry in enumerate(log):
         if not isinstance(entry, dict) or "time" not in entry or not isinstance(entry.get("subtask_list"), list):
             raise EpisodeAborted(f"{eid}: log.json: entry {i} lacks time/subtask_list")
-    after = None
+    record.steps, record.state_log, record.subtask_list = steps, log, stl
+    record.subtask_count_stl = len(stl)
+    # the authors' loop made exactly these calls
+    record.n_decision_calls = record.n_decision_calls_upstream = len(steps)
+    record.n_decision_calls_upstream_range = [len(steps), len(steps)]
+    record.end_reason = "upstream"
     if (run_dir / "after_instruction.json").exists():
         items = _read_json(run_dir / "after_instruction.json", eid, list)
-        after = items[-1] if items and isinstance(items[-1], dict) else None
-    return {"steps": steps, "state_log": log, "subtask_list": stl, "after": after}
+        after = items[-1] if items and isinstance(items[-1], dict) else {}  # appended per call: the last wins
+        record.after_instruction = after.get("after_instruction")
+        record.translator_thought = after.get("translator_thought")

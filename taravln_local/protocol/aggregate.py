@@ -16,10 +16,9 @@ every group also says how many episodes were aborted, so nothing drops out unsee
 
 Nothing is rounded: the tables format the numbers.
 
-    >>> recs = [{"episode_id": "farm_1", "scene": "farm", "status": "ok", "SR": 1, "NE": 0.5, "ISR": [2, 2],
-    ...          "bertscore_f1": None, "subtask_count": 2, "subtask_count_source": "label"},
-    ...         {"episode_id": "farm_2", "scene": "farm", "status": "aborted", "SR": None, "NE": None,
-    ...          "ISR": None, "bertscore_f1": None, "subtask_count": 3, "subtask_count_source": "label"}]
+    >>> from taravln_local.record import EpisodeRecord
+    >>> recs = [EpisodeRecord("farm_1", "farm", SR=1, NE=0.5, ISR=[2, 2], subtask_count=2, subtask_count_source="label"),
+    ...         EpisodeRecord("farm_2", "farm", status="aborted", subtask_count=3, subtask_count_source="label")]
     >>> out = aggregate(recs)
     >>> out["results"]["all"]["SR"], out["results"]["all"]["n"], out["results"]["all"]["aborted"]
     (1.0, 1, 1)
@@ -32,6 +31,7 @@ from __future__ import annotations
 from typing import Any, Iterable, Sequence
 
 from taravln_local.data.episode import SCENES
+from taravln_local.record import EpisodeRecord
 
 COMPLEXITY_CHOICES = ("auto", "label", "stl")
 LOW_SUBTASKS = 2  # low complexity: exactly two subtasks
@@ -43,17 +43,17 @@ def _mean(values: Sequence[float]) -> float | None:
     return sum(values) / len(values) if values else None
 
 
-def group_stats(records: Iterable[dict]) -> dict:
+def group_stats(records: Iterable[EpisodeRecord]) -> dict:
     """SR/NE means, ISR micro ratio and counts for one group of records."""
     records = list(records)
-    ok = [r for r in records if r.get("status") == "ok"]
+    ok = [r for r in records if r.ok]
     # faithful no_stop with an empty STL writes done = -1 (Q14); statistic.py sums it as is, so do we
-    done = sum(r["ISR"][0] for r in ok)
-    total = sum(r["ISR"][1] for r in ok)
-    bert = [r["bertscore_f1"] for r in ok if r.get("bertscore_f1") is not None]
+    done = sum(r.ISR[0] for r in ok)
+    total = sum(r.ISR[1] for r in ok)
+    bert = [r.bertscore_f1 for r in ok if r.bertscore_f1 is not None]
     return {
-        "SR": _mean([r["SR"] for r in ok]),
-        "NE": _mean([r["NE"] for r in ok]),
+        "SR": _mean([r.SR for r in ok]),
+        "NE": _mean([r.NE for r in ok]),
         "ISR": done / total if total > 0 else None,
         "ISR_counts": [done, total],
         "bertscore_f1": _mean(bert),
@@ -62,32 +62,31 @@ def group_stats(records: Iterable[dict]) -> dict:
     }
 
 
-def ne_by_branch(records: Iterable[dict]) -> dict:
+def ne_by_branch(records: Iterable[EpisodeRecord]) -> dict:
     """NE mean per ``ne_branch`` over ok records ('length' and 'speed' are on different scales, Q11)."""
     groups: dict[str, list] = {}
     for r in records:
-        if r.get("status") == "ok" and r.get("ne_branch") is not None:
-            groups.setdefault(r["ne_branch"], []).append(r["NE"])
+        if r.ok and r.ne_branch is not None:
+            groups.setdefault(r.ne_branch, []).append(r.NE)
     return {b: {"NE": _mean(v), "n": len(v)} for b, v in sorted(groups.items())}
 
 
-def complexity_count(record: dict, complexity: str) -> tuple[int | None, str | None]:
+def complexity_count(record: EpisodeRecord, complexity: str) -> tuple[int | None, str | None]:
     """``(subtask count, source)`` used for the split, or ``(None, None)`` when unavailable.
 
     ``auto``: the record's ``subtask_count`` with its own source. ``label``: only labelled counts.
     ``stl``: the STL count -- ``subtask_count`` when it came from the STL, else the ISR total,
     which is ``len(STL.json)`` by construction.
     """
-    count, source = record.get("subtask_count"), record.get("subtask_count_source")
+    count, source = record.subtask_count, record.subtask_count_source
     if complexity == "auto":
         return (count, source) if count is not None else (None, None)
     if complexity == "label":
         return (count, "label") if count is not None and source == "label" else (None, None)
     if count is not None and source == "stl":
         return count, "stl"
-    isr = record.get("ISR")
-    if isr is not None:
-        return isr[1], "stl"
+    if record.ISR is not None:
+        return record.ISR[1], "stl"
     return None, None
 
 
@@ -99,7 +98,7 @@ def _complexity_source(sources: set) -> str:
     return "mixed"
 
 
-def aggregate(records: list[dict], complexity: str = "auto") -> dict:
+def aggregate(records: list[EpisodeRecord], complexity: str = "auto") -> dict:
     """Aggregate samples_a2a.jsonl-like records into the ``results`` block of results.json.
 
     ``complexity`` is ``auto`` (per record: the labelled count when the dataset has one, else the
@@ -114,9 +113,9 @@ def aggregate(records: list[dict], complexity: str = "auto") -> dict:
         results["all"]["NE_by_branch"] = branches
 
     # scenes in the authors' order, then any other scene name (e.g. a demo set) alphabetically
-    present = {r.get("scene") for r in records}
+    present = {r.scene for r in records}
     for scene in [s for s in SCENES if s in present] + sorted(s for s in present - set(SCENES) if s is not None):
-        results[scene] = group_stats(r for r in records if r.get("scene") == scene)
+        results[scene] = group_stats(r for r in records if r.scene == scene)
 
     # the split keeps aborted episodes too, so each group reports its own aborted count
     low, high, unsplit, sources = [], [], 0, set()

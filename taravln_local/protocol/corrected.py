@@ -47,23 +47,15 @@ from taravln_local.protocol.judge import (
     grid_times,
     judge_predictions,
     length_branch,
-    loop_decided,
-    stop_start_time,
+    outcome_fixed,
+    required_stop_start,
     variant_start,
 )
-from taravln_local.protocol.scoring import EpisodeScore
+from taravln_local.protocol.episode_score import EpisodeScore
 
 PROTOCOL = "corrected"
 GRID_START = 0.0  # Q1/Q2: STOPs are looked for from the first frame on
 MISSING_LENGTH = -1.0  # Q13: a missing length means "unknown", as the -1.0 template value does
-
-
-def _sst(labels: Sequence[Segment]) -> float:
-    sst = stop_start_time(labels)
-    if sst is None:
-        raise EpisodeAborted("label.json: no [STOP] segment; the episode has no goal to score",
-                             upstream_exception="TypeError")
-    return sst
 
 
 def _use_length(length: Any) -> bool:
@@ -78,7 +70,7 @@ def score(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None
     """Judge, loop from 0.0, NE with the full path for no_stop, ISR from the real log."""
     t0 = variant_start(variant)
     results = judge_predictions(labels, predictions)
-    sst = _sst(labels)
+    sst = required_stop_start(labels)
     outcome = evaluation_loop(results, grid_times(GRID_START, sst), deviation_from=t0)
 
     length = MISSING_LENGTH if path_length is None else path_length
@@ -122,6 +114,4 @@ def decided(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | No
             variant: str, upto: float) -> bool:
     """Early-termination test, consistent with :func:`score` (see ``judge.loop_decided``)."""
     t0 = variant_start(variant)
-    results = judge_predictions(labels, predictions)
-    sst = _sst(labels)
-    return loop_decided(results, grid_times(GRID_START, sst), t0, upto)
+    return outcome_fixed(labels, predictions, GRID_START, t0, upto)

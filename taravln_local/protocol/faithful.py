@@ -40,21 +40,13 @@ from taravln_local.protocol.judge import (
     grid_times,
     judge_predictions,
     length_branch,
-    loop_decided,
-    stop_start_time,
+    outcome_fixed,
+    required_stop_start,
     variant_start,
 )
-from taravln_local.protocol.scoring import EpisodeScore
+from taravln_local.protocol.episode_score import EpisodeScore
 
 PROTOCOL = "faithful"
-
-
-def _sst(labels: Sequence[Segment]) -> float:
-    sst = stop_start_time(labels)
-    if sst is None:
-        # upstream: `t <= None` in the main loop (and `int(None)` in decide) -- Q23
-        raise EpisodeAborted("label.json: no [STOP] segment", upstream_exception="TypeError")
-    return sst
 
 
 def score(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None]],
@@ -62,7 +54,7 @@ def score(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None
     """§4 end to end: judge, loop, NE/SR, ISR with the overrides."""
     t0 = variant_start(variant)
     results = judge_predictions(labels, predictions)
-    sst = _sst(labels)
+    sst = required_stop_start(labels)
     outcome = evaluation_loop(results, grid_times(t0, sst), deviation_from=t0)
 
     if outcome.type == "no_stop":
@@ -114,9 +106,7 @@ def decided(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | No
             variant: str, upto: float) -> bool:
     """Early-termination test, consistent with :func:`score` (see ``judge.loop_decided``)."""
     t0 = variant_start(variant)
-    results = judge_predictions(labels, predictions)
-    sst = _sst(labels)
-    return loop_decided(results, grid_times(t0, sst), t0, upto)
+    return outcome_fixed(labels, predictions, t0, t0, upto)
 
 
 def isr_ratio(isr: tuple[int, int]) -> float:

@@ -21,24 +21,20 @@ from __future__ import annotations
 from bisect import bisect_left, bisect_right
 from typing import Any, NamedTuple, Sequence
 
-from taravln_local.data.episode import Segment
+from taravln_local.actions import FORWARD, FORWARD_SPEED, STOP, WAIT
+from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.errors import EpisodeAborted
 from taravln_local.timecode import to_seconds
 
 # --- hyper-parameters (upstream hyperparameter.py values) --------------------------------------------
 INTERVAL = 0.2  # grid step of the evaluation loop, seconds
 THRESHOLD = 4.0  # window length ("time range"), and the T-araVLN loop start
-SPEED = 1.3  # m/s, NE fallback when the path length is unknown
+SPEED = FORWARD_SPEED  # 1.3 m/s, NE fallback when the path length is unknown
 SR_THRESHOLD = 2.0  # metres, success when the unrounded NE is strictly below
 ACCURACY_THRESHOLD = 0.5  # deviation when the window accuracy is strictly below
 
 # Loop start per variant: T-araVLN starts at THRESHOLD, AgriVLN HEAD/IMAC/MDE at THRESHOLD / 2.
 VARIANT_START = {"tara": THRESHOLD, "agrivln": THRESHOLD / 2}
-
-STOP = "[STOP]"
-WAIT = "[WAIT]"
-FORWARD = "[FORWARD]"
-
 
 class Judged(NamedTuple):
     """One prediction after judging: float time, raw action (may be None), and "True"/"False"."""
@@ -54,12 +50,16 @@ def variant_start(variant: str) -> float:
     return VARIANT_START[variant]
 
 
-def stop_start_time(labels: Sequence[Segment]) -> float | None:
-    """Start of the **first** ``[STOP]`` label (Q12); None when there is none (Q23)."""
-    for seg in labels:
-        if seg.action == STOP:
-            return seg.start
-    return None
+def required_stop_start(labels: Sequence[Segment]) -> float:
+    """Start of the first ``[STOP]`` label (Q12); no STOP label aborts the episode.
+
+    The authors' code crashes there with a ``TypeError`` (``t <= None`` in evaluate, ``int(None)`` in
+    decide, Q23); the corrected protocol refuses it too, by design: the episode has no goal to score.
+    """
+    sst = first_stop_start(labels)
+    if sst is None:
+        raise EpisodeAborted("label.json: no [STOP] segment", upstream_exception="TypeError")
+    return sst
 
 
 def judge_one(labels: Sequence[Segment], time: float, action: str | None) -> str:
@@ -232,3 +232,10 @@ def loop_decided(results: Sequence[Judged], grid: Sequence[float], deviation_fro
     grid_seen = [t for t in grid if t <= limit]
     outcome = evaluation_loop(seen, grid_seen, deviation_from)
     return outcome.type != "no_stop" or len(grid_seen) == len(grid)
+
+
+def outcome_fixed(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None]],
+                  grid_start: float, deviation_from: float, upto: float) -> bool:
+    """Early-termination test of either protocol: judge, then :func:`loop_decided` on its grid."""
+    results = judge_predictions(labels, predictions)
+    return loop_decided(results, grid_times(grid_start, required_stop_start(labels)), deviation_from, upto)

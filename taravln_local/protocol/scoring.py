@@ -3,7 +3,7 @@
 The runner and the ``score`` command call only these two functions; the protocols themselves live
 in :mod:`.faithful` (the authors' T-araVLN ``evaluate.py``, bit-exact) and :mod:`.corrected` (the
 same measurements with the known quirks fixed, clearly labelled). Both return an
-:class:`EpisodeScore`, so a record never mixes the two.
+:class:`~.episode_score.EpisodeScore`, so a record never mixes the two.
 
     >>> from taravln_local.data.episode import Segment
     >>> labels = [Segment(0.0, 6.0, "[FORWARD]"), Segment(6.0, 999, "[STOP]")]
@@ -15,45 +15,25 @@ same measurements with the known quirks fixed, clearly labelled). Both return an
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-from typing import Any
+from types import ModuleType
 
-PROTOCOLS = ("faithful", "corrected")
+from taravln_local.data.episode import Episode
+from taravln_local.errors import EpisodeAborted
+from taravln_local.protocol import corrected, faithful
+from taravln_local.protocol.episode_score import EpisodeScore
+from taravln_local.protocol.judge import VARIANT_START
+from taravln_local.record import EpisodeRecord
+from taravln_local.stages import SCORE
 
-
-@dataclass
-class EpisodeScore:
-    type: str  # 'valid_stop' | 'deviation' | 'no_stop'
-    stop_t: float  # faithful: no_stop -> sst
-    SR: int
-    NE: float | int  # faithful: round(NE, 3); no_stop -> int 0
-    RNE: float  # unrounded (upstream only prints it)
-    ISR: tuple[int, int]  # (done, total); faithful: after the 2025.6.15 overrides
-    judges: list[str]  # "True"/"False" per prediction, in input order
-    decided_at: float | None  # grid t where the loop broke; None for no_stop
-    path_length: Any  # raw info.json "length" (may be None)
-    label_stop_time: float | None
-    ne_branch: str  # 'length' | 'speed' | 'none' (faithful no_stop)
-    protocol: str  # 'faithful' | 'corrected'
-    variant: str  # 'tara' | 'agrivln'
-
-    def to_dict(self) -> dict:
-        """JSON-ready: ISR as ``[done, total]``, everything else as is."""
-        d = asdict(self)
-        d["ISR"] = [self.ISR[0], self.ISR[1]]
-        d["judges"] = list(self.judges)
-        return d
+_MODULES: dict[str, ModuleType] = {faithful.PROTOCOL: faithful, corrected.PROTOCOL: corrected}
+PROTOCOLS = tuple(_MODULES)  # ('faithful', 'corrected'): the --protocol choices
+VARIANTS = tuple(VARIANT_START)  # ('tara', 'agrivln'): the --protocol_variant choices
 
 
-def _module(protocol: str):
-    # Imported here, not at the top: faithful/corrected import EpisodeScore from this module.
-    if protocol == "faithful":
-        from taravln_local.protocol import faithful as mod
-    elif protocol == "corrected":
-        from taravln_local.protocol import corrected as mod
-    else:
+def _module(protocol: str) -> ModuleType:
+    if protocol not in _MODULES:
         raise ValueError(f"unknown protocol {protocol!r}; expected one of {PROTOCOLS}")
-    return mod
+    return _MODULES[protocol]
 
 
 def score_episode(labels, predictions, state_log, stl_total, path_length,
@@ -77,3 +57,17 @@ def outcome_decided(labels, predictions, state_log, stl_total, path_length,
     ``upto + 0.2``, which the step at ``upto`` writes anyway).
     """
     return _module(protocol).decided(labels, predictions, variant, upto)
+
+
+def score_record(record: EpisodeRecord, episode: Episode, protocol: str, variant: str, complexity: str) -> None:
+    """Score a record that finished its stages, in place: the metrics and judges, or an abort at
+    ``score`` where the protocol cannot score it. The runner and the ``score`` command both call this,
+    so a re-scored record is the run's record field for field."""
+    record.set_subtask_counts(episode.subtask_count, complexity)
+    try:
+        result = score_episode(episode.labels, record.predictions(), record.state_log or [],
+                               len(record.subtask_list or []), episode.length, protocol=protocol, variant=variant)
+    except EpisodeAborted as exc:
+        record.abort(exc, SCORE)
+        return
+    record.set_score(result)

@@ -25,11 +25,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from taravln_local.actions import FORWARD, LEFT_ROTATE, RIGHT_ROTATE, STOP
 from taravln_local.messages import Conversation, ImagePart, TextPart
 from taravln_local.roles.prompt_set import PromptSet
 from taravln_local.roles.tags import check_mode, first_tag, strip_think
+from taravln_local.stages import DECIDE
 
-ACTIONS = ("[FORWARD]", "[LEFT ROTATE]", "[RIGHT ROTATE]", "[STOP]")
 
 
 @dataclass
@@ -51,16 +52,16 @@ def user_text(merged_stl: list[dict[str, Any]]) -> str:
 
 # Spellings (upper case, brackets/punctuation removed, '_' and '-' as spaces) -> canonical action.
 _ALIASES = {
-    **{k: "[FORWARD]" for k in ("FORWARD", "MOVE FORWARD", "GO FORWARD", "FORWARDS", "MOVE FORWARDS")},
+    **{k: FORWARD for k in ("FORWARD", "MOVE FORWARD", "GO FORWARD", "FORWARDS", "MOVE FORWARDS")},
     **{
-        k: "[LEFT ROTATE]"
+        k: LEFT_ROTATE
         for k in ("LEFT ROTATE", "ROTATE LEFT", "LEFT ROTATION", "TURN LEFT", "LEFT TURN", "LEFT", "LEFTROTATE")
     },
     **{
-        k: "[RIGHT ROTATE]"
+        k: RIGHT_ROTATE
         for k in ("RIGHT ROTATE", "ROTATE RIGHT", "RIGHT ROTATION", "TURN RIGHT", "RIGHT TURN", "RIGHT", "RIGHTROTATE")
     },
-    **{k: "[STOP]" for k in ("STOP", "STOPPED", "HALT")},
+    **{k: STOP for k in ("STOP", "STOPPED", "HALT")},
 }
 _BRACKETED = re.compile(r"\[\s*(FORWARD|LEFT[\s_-]*ROTATE|RIGHT[\s_-]*ROTATE|STOP)\s*\]", re.IGNORECASE)
 
@@ -90,7 +91,7 @@ class Navigator:
         return Conversation(
             system=self.system,
             user=[TextPart(user_text(merged_stl)), ImagePart(Path(frame_path))],
-            meta={"role": "decide", "episode_id": episode_id, "time": time_str},
+            meta={"stage": DECIDE, "episode_id": episode_id, "time": time_str},
         )
 
     def parse(self, text: str) -> Decision:

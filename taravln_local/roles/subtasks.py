@@ -30,6 +30,7 @@ from taravln_local.errors import EpisodeAborted
 from taravln_local.messages import Conversation
 from taravln_local.roles.prompt_set import PromptSet
 from taravln_local.roles.tags import check_mode, strip_think
+from taravln_local.stages import STL
 
 _FAITHFUL = re.compile(r"<subtask_list>\s*(\[.*?\])\s*</subtask_list>", re.DOTALL)
 _TAGGED = re.compile(r"<subtask_list>(.*?)</subtask_list>", re.DOTALL | re.IGNORECASE)
@@ -48,7 +49,7 @@ class SubtaskListBuilder:
         return Conversation(
             system=self.system,
             user=f"<instruction> {instruction} </instruction>",
-            meta={"role": "stl", "episode_id": episode_id},
+            meta={"stage": STL, "episode_id": episode_id},
         )
 
     def parse(self, text: str, episode_id: str | None = None) -> list[Any]:

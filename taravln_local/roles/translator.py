@@ -30,6 +30,7 @@ from typing import Sequence
 from taravln_local.messages import Conversation
 from taravln_local.roles.prompt_set import PromptSet, normalize_principles
 from taravln_local.roles.tags import check_mode, first_tag, strip_think
+from taravln_local.stages import TRANSLATE
 
 
 @dataclass
@@ -76,7 +77,7 @@ class Translator:
         return Conversation(
             system=self.system,
             user=f"<before_instruction> {instruction} </before_instruction>",
-            meta={"role": "translator", "episode_id": episode_id},
+            meta={"stage": TRANSLATE, "episode_id": episode_id},
         )
 
     def parse(self, text: str) -> Translation:

@@ -5,7 +5,9 @@ episode to the navigator backend as one batch (one ``generate`` for ``hf``, conc
 ``openai``), applies the answers, and retires finished episodes; freed slots are refilled before the
 next batch. Translation and subtask lists are made ahead, also one batch per ``batch_size`` episodes.
 
-Nothing here imports torch: models sit behind the backend protocol.
+Every episode given to :meth:`Runner.run` comes out as exactly one :class:`~taravln_local.record.EpisodeRecord`
+through ``on_record``: scored, or aborted with the stage and the reason (and whatever was measured
+before). Nothing here imports torch: models sit behind the backend protocol.
 
     runner = Runner(stages, batch_size=8, on_record=samples.append)
     runner.run(episode_ids, load=lambda eid: load_episode(root, eid, strict=True))
@@ -13,21 +15,32 @@ Nothing here imports torch: models sit behind the backend protocol.
 
 from __future__ import annotations
 
-import sys
-import traceback
+import logging
 from collections import deque
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Iterable
 
-from taravln_local.backends.base import Backend, GenerationConfig
-from taravln_local.data.episode import Episode
+from taravln_local.backends.base import Backend, Generation, GenerationConfig
+from taravln_local.data.episode import Episode, scene_of
 from taravln_local.errors import EpisodeAborted
+from taravln_local.messages import Conversation
 from taravln_local.profiling import Profiler
-from taravln_local.protocol.scoring import outcome_decided, score_episode
+from taravln_local.protocol.scoring import outcome_decided, score_record
+from taravln_local.record import EpisodeRecord, StepRecord, generation_facts
+from taravln_local.roles.navigator import Navigator
+from taravln_local.roles.subtask_state import SubtaskTracker
+from taravln_local.roles.subtasks import SubtaskListBuilder
+from taravln_local.roles.translator import Translator
 from taravln_local.runner.active import ActiveEpisode
-from taravln_local.runner.prepare import Preparation, build_subtask_lists, translate
-from taravln_local.runner.records import aborted_record, finished_record
+from taravln_local.runner.prepare import Failure, Preparation, build_subtask_lists, translate
+from taravln_local.stages import DECIDE, LOAD
 from taravln_local.timecode import horizon_tara
+
+if TYPE_CHECKING:
+    from taravln_local.bertscore import BertScorer
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -35,26 +48,25 @@ class Stages:
     """Everything the loop needs to turn an episode into a record."""
 
     navigator_backend: Backend
-    llm_backend: Backend | None          # None for action policies (Random / Fixed)
-    translator: Any | None                # roles.translator.Translator, None with --translator off
-    stl_builder: Any | None
-    navigator: Any
-    tracker_factory: Callable[[list[dict], str], Any]  # (subtask list, episode id) -> tracker
-    check_frame: Callable[[Any], None]
+    llm_backend: Backend | None  # None for action policies (Random / Fixed)
+    translator: Translator | None  # None with --translator off, or for a policy
+    stl_builder: SubtaskListBuilder
+    navigator: Navigator
+    tracker_factory: Callable[[list[dict], str], SubtaskTracker]  # (subtask list, episode id) -> tracker
+    check_frame: Callable[[Path], None]  # raises EpisodeAborted for a frame that cannot be sent
     decide_generation: GenerationConfig
     llm_generation: GenerationConfig
     protocol: str = "faithful"
     variant: str = "tara"
     early_stop: bool = True
-    bertscorer: Any | None = None
+    bertscorer: BertScorer | None = None
     complexity: str = "auto"
-    stl_fallback: str = "abort"           # "single": an unparsable subtask list becomes one subtask
-
+    stl_fallback: str = "abort"  # "single": an unparsable subtask list becomes one subtask
 
 
 class Runner:
-    def __init__(self, stages: Stages, batch_size: int, on_record: Callable[[dict], None],
-                 profiler: Profiler | None = None, progress: Callable[[dict], None] | None = None):
+    def __init__(self, stages: Stages, batch_size: int, on_record: Callable[[EpisodeRecord], None],
+                 profiler: Profiler | None = None, progress: Callable[[EpisodeRecord], None] | None = None):
         self.s = stages
         self.batch_size = batch_size
         self.on_record = on_record
@@ -62,24 +74,20 @@ class Runner:
         self.progress = progress or (lambda record: None)
 
     # ----------------------------------------------------------------- records
-    def _emit(self, record: dict) -> None:
+    def _emit(self, record: EpisodeRecord) -> None:
         self.on_record(record)
         self.progress(record)
 
-    def _abort(self, episode_id: str, scene: str, exc: BaseException, **partial: Any) -> None:
-        if isinstance(exc, EpisodeAborted):
-            exc = exc.for_episode(episode_id)
-            reason, upstream = exc.reason, exc.upstream_exception
-            partial["abort_transient"] = exc.transient or None
-        else:  # a bug or an unexpected library error: keep the run going, say exactly what happened
-            reason = f"{episode_id}: unexpected {type(exc).__name__}: {exc}"
-            upstream = None
-            traceback.print_exc(file=sys.stderr)
-        print(f"[taravln] aborted {reason}", file=sys.stderr)
-        self._emit(aborted_record(episode_id, scene, reason, upstream, **partial))
+    def _abort(self, record: EpisodeRecord, exc: BaseException, stage: str) -> None:
+        if not isinstance(exc, EpisodeAborted):  # a bug or an unexpected library error: say exactly what
+            log.error("%s: unexpected error at %s", record.episode_id, stage, exc_info=exc)
+            exc = EpisodeAborted(f"unexpected {type(exc).__name__}: {exc}")
+        record.abort(exc, stage)
+        log.warning("aborted %s", record.abort_reason)
+        self._emit(record)
 
     # ------------------------------------------------------------- preparation
-    def _batch(self, stage: str, conversations: list) -> list:
+    def _run_batch(self, stage: str, conversations: list[Conversation]) -> list[Generation]:
         """One profiled backend call for the translator or the subtask-list builder."""
         if not conversations:
             return []
@@ -91,27 +99,26 @@ class Runner:
     def _prepare(self, episodes: list[Episode]) -> list[ActiveEpisode]:
         """Translate (one batch), score BERTScore, build subtask lists (one batch), set up trackers."""
         s = self.s
-        preps = [Preparation(ep) for ep in episodes]
-
-        def fail(p: Preparation, exc: BaseException) -> None:
-            ep = p.episode
-            self._abort(ep.episode_id, ep.scene, exc, before_instruction=ep.instruction, after_instruction=p.after)
-
+        live = [Preparation.start(ep) for ep in episodes]
+        failures: list[Failure] = []
         if s.llm_backend is not None:  # action policies need neither stage
             if s.translator is not None:
-                preps = translate(s, preps, self._batch, fail)
-            preps = build_subtask_lists(s, preps, self._batch, fail)
+                live, failed = translate(s, live, self._run_batch)
+                failures += failed
+            live, failed = build_subtask_lists(s, live, self._run_batch)
+            failures += failed
+        for f in failures:
+            self._abort(f.prep.record, f.error, f.stage)
         active = []
-        for p in preps:
-            ep = p.episode
+        for p in live:
+            stl = p.record.subtask_list if p.record.subtask_list is not None else []
+            p.record.subtask_list, p.record.subtask_count_stl = stl, len(stl)
             try:
-                active.append(ActiveEpisode(
-                    episode=ep, horizon=horizon_tara(ep.stop_start_time), tracker=s.tracker_factory(p.stl, ep.episode_id),
-                    stl=p.stl, after_instruction=p.after, translator_thought=p.thought, translator_parsed=p.parsed,
-                    bertscore_f1=p.f1, stl_fallback_used=p.stl_fallback, raw=p.raw,
-                ))
+                tracker = s.tracker_factory(stl, p.episode.episode_id)
             except Exception as exc:  # e.g. a subtask list the tracker cannot hold
-                fail(p, exc)
+                self._abort(p.record, exc, DECIDE)
+                continue
+            active.append(ActiveEpisode(p, horizon_tara(p.episode.stop_start_time), tracker))
         return active
 
     # ---------------------------------------------------------------- decisions
@@ -122,15 +129,15 @@ class Runner:
         for a in active:
             t = str(a.current)
             try:
-                frame = a.episode.frame_path(t)
+                frame = a.prep.episode.frame_path(t)
                 s.check_frame(frame)
-                convs.append(s.navigator.conversation(a.episode.episode_id, t, a.tracker.merged(t), frame))
+                convs.append(s.navigator.conversation(a.record.episode_id, t, a.tracker.merged(t), frame))
                 ready.append(a)
             except Exception as exc:
                 self._fail_active(a, exc)
         if not ready:
             return
-        with self.profiler.batch("decide") as rec:
+        with self.profiler.batch(DECIDE) as rec:
             gens = s.navigator_backend.chat(convs, s.decide_generation)
             rec.add(gens)
         for a, gen in zip(ready, gens):
@@ -139,36 +146,33 @@ class Runner:
                 if gen.error:
                     raise EpisodeAborted(f"navigator at {t}: {gen.error}", transient=True)
                 d = s.navigator.parse(gen.text)
-                a.record_step(str(t), d.action, d.state, d.thought, gen.latency_s, gen.text)
+                step = StepRecord(str(t), d.action, d.state, d.thought, latency_s=gen.latency_s, raw=gen.text,
+                                  generation=generation_facts(gen))
+                a.add_step(step)
                 a.tracker.apply(d.state, str(t), str(t.next()))
                 a.advance(d.action)
                 if s.early_stop and not a.finished and self._decided(a, t.value):
-                    a.end_reason = "decided"
+                    a.record.end_reason = "decided"
             except Exception as exc:
                 self._fail_active(a, exc)
 
     def _decided(self, a: ActiveEpisode, upto: float) -> bool:
-        ep = a.episode
+        ep = a.prep.episode
         try:
-            return outcome_decided(ep.labels, a.predictions(), a.tracker.log, len(a.stl), ep.length,
-                                   self.s.protocol, self.s.variant, upto=upto)
+            return outcome_decided(ep.labels, a.record.predictions(), a.tracker.log, len(a.record.subtask_list),
+                                   ep.length, self.s.protocol, self.s.variant, upto=upto)
         except EpisodeAborted:
             return True  # scoring would crash the same way now and later: nothing left to learn
 
     def _fail_active(self, a: ActiveEpisode, exc: BaseException) -> None:
-        a.end_reason = "aborted"
-        self._abort(a.episode.episode_id, a.episode.scene, exc, before_instruction=a.episode.instruction,
-                    after_instruction=a.after_instruction, n_decision_calls=len(a.steps), steps=a.steps)
+        self._abort(a.close("aborted"), exc, DECIDE)
 
     def _finish(self, a: ActiveEpisode) -> None:
-        ep = a.episode
-        try:
-            score = score_episode(ep.labels, a.predictions(), a.tracker.log, len(a.stl), ep.length,
-                                  protocol=self.s.protocol, variant=self.s.variant)
-        except Exception as exc:
-            self._fail_active(a, exc)
-            return
-        self._emit(finished_record(a, score, self.s.complexity))
+        record = a.close()
+        score_record(record, a.prep.episode, self.s.protocol, self.s.variant, self.s.complexity)
+        if not record.ok:
+            log.warning("aborted %s", record.abort_reason)
+        self._emit(record)
 
     # --------------------------------------------------------------------- loop
     def run(self, episode_ids: Iterable[str], load: Callable[[str], Episode]) -> None:
@@ -185,7 +189,7 @@ class Runner:
                 continue
             self._decide(active)
             for a in [a for a in active if a.finished]:
-                if a.end_reason != "aborted":
+                if a.record.end_reason != "aborted":
                     self._finish(a)
                 active.remove(a)
 
@@ -197,5 +201,5 @@ class Runner:
             try:
                 batch.append(load(eid))
             except Exception as exc:
-                self._abort(eid, eid.rsplit("_", 1)[0], exc)
+                self._abort(EpisodeRecord(eid, scene_of(eid)), exc, LOAD)
         return batch

@@ -1,33 +1,59 @@
 """Before an episode's first frame: translate its instruction and build its subtask list, one backend
 batch per stage for a whole group of episodes (the runner prepares ``batch_size`` at a time).
 
-An episode that fails a stage (backend error, unparsable subtask list) is aborted right there and
-leaves the group; the rest go on to the next stage.
+Each stage returns ``(live, failures)``: the episodes that go on to the next stage, and the ones that
+failed this stage with the abort to record. What a stage measured stays in the episode's record
+either way (a translation keeps its BERTScore when the subtask list then fails).
+
+    live, failures = translate(stages, preps, run_batch)
+    live, more = build_subtask_lists(stages, live, run_batch)
 """
 
 from __future__ import annotations
 
+import logging
 import re
-import sys
-from dataclasses import dataclass, field
-from typing import Any, Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable
 
+from taravln_local.backends.base import Generation
 from taravln_local.data.episode import Episode
 from taravln_local.errors import EpisodeAborted
+from taravln_local.messages import Conversation
+from taravln_local.record import EpisodeRecord, generation_facts
+from taravln_local.stages import STL, TRANSLATE
+
+if TYPE_CHECKING:  # the runner's wiring; imported for the annotations only
+    from taravln_local.runner.loop import Stages
+
+log = logging.getLogger(__name__)
+
+STL_FALLBACKS = ("abort", "single")  # --stl_fallback: drop the episode (as upstream), or one subtask
+
+#: one profiled backend call: (stage, conversations) -> one generation per conversation
+RunBatch = Callable[[str, list[Conversation]], list[Generation]]
 
 
 @dataclass
 class Preparation:
-    """What one episode has gathered before navigation starts."""
+    """An episode and the record it fills as it goes (created by the runner, one per episode)."""
 
     episode: Episode
-    after: str | None = None           # the translation (None: translator off or a policy backend)
-    thought: str | None = None
-    parsed: bool | None = None         # False: the translator answer had no <after_instruction>
-    f1: float | None = None            # BERTScore of translation vs original
-    stl: list[dict] = field(default_factory=list)
-    stl_fallback: bool = False
-    raw: dict[str, str | None] = field(default_factory=dict)
+    record: EpisodeRecord
+
+    @classmethod
+    def start(cls, episode: Episode) -> Preparation:
+        return cls(episode, EpisodeRecord(episode.episode_id, episode.scene, before_instruction=episode.instruction,
+                                          warnings=list(episode.warnings)))
+
+
+@dataclass
+class Failure:
+    """An episode that a stage could not finish."""
+
+    prep: Preparation
+    error: EpisodeAborted
+    stage: str
 
 
 def single_subtask(instruction: str) -> list[dict]:
@@ -36,54 +62,63 @@ def single_subtask(instruction: str) -> list[dict]:
              "end_condition": "the instruction is completed"}]
 
 
-def stl_input(p: Preparation, protocol: str) -> str:
+def stl_input(record: EpisodeRecord, protocol: str) -> str:
     """What the subtask-list builder is given.
 
     Faithful: the cleaned translation ("." when it was empty, as upstream) or, with the translator off,
     the original instruction (AgriVLN). Corrected: an empty translation falls back to the original.
     """
-    if p.after is None or (not p.after and protocol != "faithful"):
-        return p.episode.instruction
-    return p.after
+    after = record.after_instruction
+    if after is None or (not after and protocol != "faithful"):
+        return record.before_instruction
+    return after
 
 
-def translate(stages: Any, preps: list[Preparation], batch: Callable, fail: Callable) -> list[Preparation]:
+def translate(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> tuple[list[Preparation], list[Failure]]:
     convs = [stages.translator.conversation(p.episode.episode_id, p.episode.instruction) for p in preps]
-    gens = batch("translate", convs)
-    live = []
+    gens = run_batch(TRANSLATE, convs)
+    live, failures = [], []
     for p, gen in zip(preps, gens):
+        rec = p.record
+        rec.translator_generation = generation_facts(gen)
         if gen.error:
-            fail(p, EpisodeAborted(f"translator: {gen.error}", transient=True))
+            failures.append(Failure(p, EpisodeAborted(f"translator: {gen.error}", transient=True), TRANSLATE))
             continue
         tr = stages.translator.parse(gen.text)
-        p.after, p.thought, p.parsed, p.raw["translator"] = tr.after_instruction, tr.thought, tr.parsed, gen.text
+        rec.after_instruction, rec.translator_thought = tr.after_instruction, tr.thought
+        rec.translator_parsed, rec.translator_raw = tr.parsed, gen.text
         live.append(p)
     if stages.bertscorer is not None and live:
-        scores = stages.bertscorer.score([p.after for p in live], [p.episode.instruction for p in live])
+        scores = stages.bertscorer.score([p.record.after_instruction for p in live],
+                                         [p.episode.instruction for p in live])
         for p, f1 in zip(live, scores):
-            p.f1 = f1
-    return live
+            p.record.bertscore_f1 = f1
+    return live, failures
 
 
-def build_subtask_lists(stages: Any, preps: list[Preparation], batch: Callable, fail: Callable) -> list[Preparation]:
-    texts = [stl_input(p, stages.protocol) for p in preps]
-    gens = batch("stl", [stages.stl_builder.conversation(p.episode.episode_id, t) for p, t in zip(preps, texts)])
-    live = []
+def build_subtask_lists(stages: Stages, preps: list[Preparation],
+                        run_batch: RunBatch) -> tuple[list[Preparation], list[Failure]]:
+    texts = [stl_input(p.record, stages.protocol) for p in preps]
+    gens = run_batch(STL, [stages.stl_builder.conversation(p.episode.episode_id, t) for p, t in zip(preps, texts)])
+    live, failures = [], []
     for p, gen, text in zip(preps, gens, texts):
+        rec = p.record
+        rec.stl_generation = generation_facts(gen)
         if gen.error:
-            fail(p, EpisodeAborted(f"subtask list: {gen.error}", transient=True))
+            failures.append(Failure(p, EpisodeAborted(f"subtask list: {gen.error}", transient=True), STL))
             continue
-        p.raw["stl"] = gen.text
+        rec.stl_raw = gen.text
         try:
-            p.stl = stages.stl_builder.parse(gen.text)
+            stl = stages.stl_builder.parse(gen.text)
         except EpisodeAborted as exc:
             if stages.stl_fallback != "single":
-                fail(p, exc)
+                failures.append(Failure(p, exc, STL))
                 continue
-            print(f"[taravln] {p.episode.episode_id}: subtask list unusable ({exc.reason}); "
-                  "--stl_fallback single uses one subtask", file=sys.stderr)
+            log.warning("%s: subtask list unusable (%s); --stl_fallback single uses one subtask",
+                        p.episode.episode_id, exc.reason)
             # a translation with no words left ("." in faithful mode) falls back to the original
-            p.stl = single_subtask(text if re.search(r"[A-Za-z]", text) else p.episode.instruction)
-            p.stl_fallback = True
+            stl = single_subtask(text if re.search(r"[A-Za-z]", text) else p.episode.instruction)
+            rec.stl_fallback_used = True
+        rec.subtask_list, rec.subtask_count_stl = stl, len(stl)
         live.append(p)
-    return live
+    return live, failures

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import Any, TextIO
+from typing import TextIO
+
+from taravln_local.record import EpisodeRecord
 
 
 class ProgressBar:
@@ -17,11 +19,11 @@ class ProgressBar:
         else:
             self.enabled = mode == "on"
 
-    def update(self, record: dict[str, Any]) -> None:
+    def update(self, record: EpisodeRecord) -> None:
         self.done += 1
-        if record.get("status") == "ok":
+        if record.ok:
             self.scored += 1
-            self.sr_sum += record.get("SR") or 0
+            self.sr_sum += record.SR or 0
         else:
             self.aborted += 1
         if not self.enabled:

@@ -1,0 +1,25 @@
+"""The action vocabulary of A2A: what the navigator may answer and what a label may hold.
+
+The strings are the authors' exactly, brackets and upper case included -- the faithful judge compares
+them with ``==``, so ``"FORWARD"`` or ``"[Forward]"`` are wrong answers (see ``protocol/judge.py``).
+``[WAIT]`` only appears in labels: ambiguous or transition time, where either neighbour's action counts.
+
+    >>> STOP in ACTIONS, WAIT in ACTIONS, WAIT in LABEL_ACTIONS
+    (True, False, True)
+"""
+
+from __future__ import annotations
+
+FORWARD = "[FORWARD]"
+LEFT_ROTATE = "[LEFT ROTATE]"
+RIGHT_ROTATE = "[RIGHT ROTATE]"
+STOP = "[STOP]"
+WAIT = "[WAIT]"
+
+# The quadruped walks [FORWARD] at 1.3 m/s (the authors' hyperparameter.py ``speed``): the evaluator
+# turns remaining FORWARD time into metres with it when a path length is unknown, and the demo set
+# draws its frames with it.
+FORWARD_SPEED = 1.3
+
+ACTIONS = (FORWARD, LEFT_ROTATE, RIGHT_ROTATE, STOP)  # what the navigator chooses from
+LABEL_ACTIONS = ACTIONS + (WAIT,)  # what label.json may hold

@@ -1,0 +1,67 @@
+"""Run identity: which settings make two runs the same run, its hash, and what differs when not.
+
+A run's config hash covers everything that determines an episode's outputs -- models, prompts,
+protocol, generation budgets, the dataset folder -- and deliberately not what only decides *which*
+episodes run or *where and how fast* (batch size, scenes, ``--limit``, a server's port, a request
+timeout). So a run can be resumed with another batch size, extended to more episodes, or pointed at a
+vLLM server on a new port; a change that would change outputs is refused with the differing keys.
+
+Which ``--model_args`` keys are location/speed-only is each backend's own declaration
+(``LOCATION_ARGS`` in its module, read through the registry).
+
+    h = config_hash(cfg, {"dataset_path": "/data/A2A", "prompt_hashes": prompts.hashes(cfg.principle_list)})
+    config_diff(old_config, new_config)      # ['protocol']
+    score_hash(source_hash, "corrected", "tara", "auto")
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from typing import Any
+
+from taravln_local.backends.base import parse_model_args
+from taravln_local.backends.registry import location_args
+
+# RunConfig fields that never change what an episode's outputs are
+NON_OUTPUT_FIELDS = ("output_path", "batch_size", "scenes", "episodes", "limit", "resume",
+                     "export_upstream", "progress", "offline", "config")
+_MODEL_ARGS = (("model", "model_args"), ("llm_model", "llm_model_args"))
+
+
+def _digest(blob: Any) -> str:
+    return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def output_config(config: dict[str, Any]) -> dict[str, Any]:
+    """The output-determining part of a ``RunConfig.to_dict()``: model_args parsed, location keys out."""
+    keyed = {k: v for k, v in config.items() if k not in NON_OUTPUT_FIELDS}
+    for backend_key, args_key in _MODEL_ARGS:
+        if args_key in keyed:
+            args = parse_model_args(keyed[args_key])
+            drop = location_args(config.get(backend_key))
+            keyed[args_key] = {k: v for k, v in sorted(args.items()) if k not in drop}
+    return keyed
+
+
+def config_hash(config: dict[str, Any], extra: dict[str, Any]) -> str:
+    """16 hex digits over :func:`output_config` plus ``extra`` (prompt hashes, dataset path)."""
+    return _digest({"config": output_config(config), "extra": extra})
+
+
+def config_diff(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """Output-determining keys whose values differ between two configs (model_args by key)."""
+    a, b = output_config(old), output_config(new)
+    out = []
+    for key in sorted(set(a) | set(b)):
+        if isinstance(a.get(key), dict) and isinstance(b.get(key), dict):
+            out += [f"{key}.{k}" for k in sorted(set(a[key]) | set(b[key])) if a[key].get(k) != b[key].get(k)]
+        elif a.get(key) != b.get(key):
+            out.append(key)
+    return out
+
+
+def score_hash(source: str, protocol: str, variant: str, complexity: str) -> str:
+    """The identity of a ``score`` output: what was scored (a run's config hash, or the authors'
+    runs folder) and how. Scoring a run of ours with the run's own settings keeps the run's hash."""
+    return _digest({"source": source, "protocol": protocol, "variant": variant, "complexity": complexity})

@@ -1,0 +1,27 @@
+"""The three stages of an episode, by the one name every part of the package uses for them.
+
+``translate`` (the LLM rewrites the instruction), ``stl`` (the LLM builds the subtask list) and
+``decide`` (the VLM picks one action per frame). The same names key the latency profile
+(``results.json`` ``profile``), tag every :class:`~taravln_local.messages.Conversation`
+(``meta["stage"]``), tell a backend which models to load, and say where an episode was aborted
+(``EpisodeRecord.abort_stage``, which adds ``load`` and ``score`` before and after them).
+
+The *roles* are the objects that play the stages (``Translator``, ``SubtaskListBuilder``,
+``Navigator`` in :mod:`taravln_local.roles`); model cards say which role a model is made for.
+
+    >>> STAGES, sorted(LANGUAGE_STAGES)
+    (('translate', 'stl', 'decide'), ['stl', 'translate'])
+"""
+
+from __future__ import annotations
+
+TRANSLATE = "translate"
+STL = "stl"
+DECIDE = "decide"
+STAGES = (TRANSLATE, STL, DECIDE)
+LANGUAGE_STAGES = frozenset({TRANSLATE, STL})  # served by the LLM (``llm=``, or ``--llm_model``)
+
+# where an episode can be aborted: before its stages, in one of them, or when it is scored
+LOAD = "load"
+SCORE = "score"
+ABORT_STAGES = (LOAD,) + STAGES + (SCORE,)
