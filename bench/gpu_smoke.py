@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         model_args["max_pixels"] = str(args.max_pixels)
 
     t0 = time.perf_counter()
-    backend = create(model_args, frozenset({"translator", "stl", "decide"}))
+    backend = create(model_args, frozenset({"translate", "stl", "decide"}))
     load_s = time.perf_counter() - t0
     info = backend.describe()
     vlm, llm = info["models"]["vlm"], info["models"]["llm"]
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     gen = GenerationConfig(max_new_tokens=args.max_new_tokens)
 
     def decide(i: int) -> Conversation:
-        return Conversation(system="You are a navigator.", meta={"role": "decide", "time": "0'0"},
+        return Conversation(system="You are a navigator.", meta={"stage": "decide", "time": "0'0"},
                             user=[TextPart(f"Subtask {i}: go forward along the row. Frame:"), ImagePart(frame)])
 
     results = {"device": torch.cuda.get_device_name(0), "dtype": info["dtype"], "load_s": round(load_s, 3),
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
                                  "peak_memory_bytes": peak}
 
     translators = [Conversation(system="Rewrite the instruction.", user=f"go go forward {i}",
-                                meta={"role": "translator"}) for i in range(4)]
+                                meta={"stage": "translate"}) for i in range(4)]
     backend.chat(translators, gen)
     t = time.perf_counter()
     gens = backend.chat(translators, gen)

@@ -3,7 +3,7 @@
 ``EpisodeAborted.reason`` is one line that names the episode, the file and the problem, e.g.
 ``farm_3: label.json: no [STOP] segment``. ``upstream_exception`` names the exception the authors'
 code would have raised at the same point (``TypeError``, ``FileNotFoundError``, ...), so a faithful
-run can say exactly why the authors' pipeline would have dropped the episode (protocol doc Q28).
+run can say exactly why the authors' pipeline would have dropped the episode (docs/evaluator.md Q28).
 ``transient`` marks aborts caused by a backend giving up on a request; resuming retries those.
 """
 

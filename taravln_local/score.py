@@ -10,6 +10,7 @@ scoring our folder with the run's settings gives back the run's records field fo
 - the authors' layout needs ``info.json`` and ``label.json`` only -- no frames, since the authors'
   evaluator never reads them; a missing or corrupt file aborts that episode with a reason, and an
   empty run folder (``home.py`` leaves one after a label error) is aborted with the label problem;
+  an episode our ``--export_upstream`` marked aborted stays aborted (``upstream.SIDECAR``);
 - the output folder is never the folder being read, nor a folder ``run`` owns;
 - ``results.json`` says what was scored: the run's config hash and prompt hashes, or the authors' folder.
 
@@ -103,9 +104,10 @@ def read_our_folder(runs: Path) -> Source:
     if run_hash is None and records:  # a folder without its run_config.json: trust the records
         hashes = {r.config_hash for r in records.values()}
         run_hash = hashes.pop() if len(hashes) == 1 else None
-    run_config = lock.get("config") or (_json_or_none(runs / "results.json") or {}).get("config") or {}
+    results = _json_or_none(runs / "results.json") or {}  # a folder that score wrote has no run_config.json
+    run_config = lock.get("config") or results.get("config") or {}
     settings = {k: run_config.get(k) for k in ("protocol", "protocol_variant", "complexity")} if run_config else None
-    prompt_hashes = run_config.get("prompt_hashes") or (_json_or_none(runs / "results.json") or {}).get("prompt_hashes")
+    prompt_hashes = run_config.get("prompt_hashes") or results.get("prompt_hashes")
     return Source(records, {"layout": "samples", "runs_path": str(runs.resolve()), "config_hash": run_hash,
                            "run_config": run_config or None},
                   run_hash, settings, prompt_hashes)
@@ -171,19 +173,21 @@ def score_runs(cfg: ScoreConfig) -> dict[str, Any]:
     records = []
     for eid in ids:
         record = source.records[eid]
-        if record.rescorable:
-            try:  # the label problem first: that is why the authors left an empty folder
+        ep = None
+        if record.rescorable or source.authors:
+            try:  # the label problem first: that is why the authors leave an empty folder
                 ep = load_episode(root, eid, strict=cfg.protocol == "corrected", frames=False)
-                if source.authors:
-                    record.before_instruction, record.warnings = ep.instruction, list(ep.warnings)
-                    if eid in source.file_errors:
-                        raise source.file_errors[eid]
             except EpisodeAborted as exc:
-                record.abort(exc, LOAD)
-            else:
-                score_record(record, ep, cfg.protocol, cfg.protocol_variant, cfg.complexity)
-                if bertscorer is not None and record.after_instruction is not None:
-                    record.bertscore_f1 = bertscorer.score([record.after_instruction], [ep.instruction])[0]
+                if record.rescorable:
+                    record.abort(exc, LOAD)
+        if ep is not None and source.authors:  # what the authors' run files do not repeat
+            record.before_instruction, record.warnings = ep.instruction, list(ep.warnings)
+            if eid in source.file_errors:
+                record.abort(source.file_errors[eid], LOAD)
+        if ep is not None and record.rescorable:
+            score_record(record, ep, cfg.protocol, cfg.protocol_variant, cfg.complexity)
+            if bertscorer is not None and record.after_instruction is not None:
+                record.bertscore_f1 = bertscorer.score([record.after_instruction], [ep.instruction])[0]
         if not record.ok:
             log.warning("aborted %s", record.abort_reason)
         record.config_hash = out_hash

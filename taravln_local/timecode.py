@@ -6,9 +6,7 @@ always even because the decision loop advances by 0.2 s. The conversion is the a
 
     >>> to_seconds("4'2")
     4.2
-    >>> to_timecode(4.2)
-    "4'2"
-    >>> [str(t) for t in step_grid(0.8)]
+    >>> [str(t) for t in horizon_tara(0.8)]
     ["0'0", "0'2", "0'4", "0'6", "0'8"]
 """
 
@@ -50,22 +48,6 @@ def to_seconds(text: str) -> float:
     return int(s) + int(t) / 10
 
 
-def parse_timecode(text: str) -> Timecode:
-    """Parse a grid time string; unlike :func:`to_seconds` it insists on T in {0,2,4,6,8}."""
-    if not isinstance(text, str) or text.count("'") != 1:
-        raise ValueError(f"not an S'T time string: {text!r}")
-    s, t = text.split("'")
-    if not (s.isdigit() and t.isdigit()) or int(t) not in (0, 2, 4, 6, 8):
-        raise ValueError(f"not a 0.2 s grid time: {text!r}")
-    return Timecode(int(s), int(t))
-
-
-def to_timecode(seconds: float) -> str:
-    """Grid seconds -> ``"S'T"`` (rounds to the nearest tenth first; 4.2 -> ``"4'2"``)."""
-    tenths_total = int(round(seconds * 10))
-    return f"{tenths_total // 10}'{tenths_total % 10}"
-
-
 def horizon_tara(stop_start_time: float) -> list[Timecode]:
     """Frames the T-araVLN decision loop visits: ``0'0 .. int(sst)'8`` (``t_a < int(sst) + 1``)."""
     max_seconds = int(stop_start_time) + 1
@@ -74,9 +56,3 @@ def horizon_tara(stop_start_time: float) -> list[Timecode]:
         out.append(t)
         t = t.next()
     return out
-
-
-def step_grid(last: float) -> list[Timecode]:
-    """Grid points ``0'0, 0'2, ...`` up to and including ``last`` seconds (rounded to tenths)."""
-    last_tenths = int(round(last * 10))
-    return [Timecode(k * 2 // 10, k * 2 % 10) for k in range(last_tenths // 2 + 1)]

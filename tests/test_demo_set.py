@@ -13,7 +13,7 @@ from taravln_local.data.instructions import DEMO_EPISODES
 from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.load import discover_episodes, load_episode
 from taravln_local.data.validate import validate_episode_dir
-from taravln_local.timecode import horizon_tara, to_timecode
+from taravln_local.timecode import horizon_tara
 
 SPEC = {ep.episode_id: ep for ep in DEMO_EPISODES}
 
@@ -24,7 +24,7 @@ def demo_root(tmp_path_factory):
 
 
 def frame(root, episode_id, seconds):
-    return np.asarray(Image.open(root / episode_id / "frames" / f"frame_{to_timecode(seconds)}.jpg").convert("RGB"))
+    return np.asarray(Image.open(root / episode_id / "frames" / f"frame_{round(seconds * 10) // 10}'{round(seconds * 10) % 10}.jpg").convert("RGB"))
 
 
 def mask(img, colour, tol=50):

@@ -10,7 +10,7 @@ from taravln_local.messages import ImagePart, TextPart
 from taravln_local.roles import ACTIONS, Navigator, PromptSet
 from taravln_local.roles.navigator import normalize_action, user_text
 
-# The 1-subtask example of the protocol doc ("User messages (exact)"), byte for byte.
+# A 1-subtask decision user turn in the authors' exact form (docs/evaluator.md §3), byte for byte.
 DOC_EXAMPLE = "\n      <subtask_list>\n      [\n   {\n      \"step\": 1,\n      \"subtask\": \"a\",\n      \"start_condition\": \"always\",\n      \"end_condition\": \"b\",\n      \"state\": \"pending\"\n   }\n]\n      </subtask_list>\n      "  # noqa: E501
 ONE = [{"step": 1, "subtask": "a", "start_condition": "always", "end_condition": "b", "state": "pending"}]
 

@@ -44,6 +44,14 @@ def test_hf_tiny_models_run_the_demo_pipeline(tmp_path, vlm, batch_size):
         assert prof["decide"]["batches"] < prof["decide"]["calls"] / 2
         assert prof["translate"]["batches"] == 3  # 12 episodes prepared four at a time
     assert prof["decide"]["prompt_tokens"] > 0 and prof["decide"]["completion_tokens"] > 0
+    # what the backend measured per answer reaches the record: an answer cut at the token limit shows
+    steps = [s for r in recs for s in r["steps"]]
+    assert all(s["generation"]["finish_reason"] in ("stop", "length") and s["generation"]["visual_tokens"]
+               for s in steps)
+    assert sum(s["generation"]["prompt_tokens"] for s in steps) == prof["decide"]["prompt_tokens"]
+    cut = sum(s["generation"]["finish_reason"] == "length" for s in steps)
+    assert res["calls"]["n_answers_cut_at_token_limit"]["decide"] == cut > 0  # 12 new tokens, random weights
+    assert all(r["translator_generation"]["finish_reason"] in ("stop", "length") for r in recs)
     nav = res["backends"]["navigator"]
     assert nav["random_weights"] is True
     # a random translator ignores the tags: recorded per episode and counted in results

@@ -1,4 +1,4 @@
-"""The faithful protocol (docs/a2a-protocol.md §4, §6), case by case, with hand-derived values.
+"""The faithful protocol (docs/evaluator.md §4, §6), case by case, with hand-derived values.
 
 Each expected number is derived in the comment next to it from the spec pseudo-code; the float
 results are the exact IEEE values the authors' expressions produce (e.g. 5.4 - 4.0 = 1.4000000000000004).
@@ -17,7 +17,6 @@ import pytest
 from taravln_local.actions import ACTIONS
 from taravln_local.data.episode import Segment, first_stop_start as sst_of
 from taravln_local.errors import EpisodeAborted
-from taravln_local.protocol.faithful import isr_ratio
 from taravln_local.protocol.judge import (
     SPEED,
     VARIANT_START,
@@ -281,11 +280,11 @@ def test_isr_log_lookup(log, done):
     assert (s.type, s.stop_t, s.SR, s.ISR) == ("deviation", 2.0, 0, (done, 4))
 
 
-@pytest.mark.parametrize("total, isr, ratio", [(3, (2, 3), 2 / 3), (1, (0, 1), 0.0), (0, (-1, 0), 0.0)])
-def test_no_stop_override_q14(total, isr, ratio):
+@pytest.mark.parametrize("total, isr", [(3, (2, 3)), (1, (0, 1)), (0, (-1, 0))])
+def test_no_stop_override_q14(total, isr):
     log = [log_entry(0, 0, total), log_entry(50, total, total)]  # progress is ignored
     s = faithful(fwd_stop(20.0), run((0, 19.8, F)), log=log, total=total)
-    assert (s.type, s.ISR, isr_ratio(s.ISR)) == ("no_stop", isr, ratio)
+    assert (s.type, s.ISR) == ("no_stop", isr)
 
 
 def test_success_override_q14():

@@ -1,6 +1,6 @@
 """`run --model replay` against an independent restatement of the authors' decide loop.
 
-The reference below is written from the protocol doc's pseudo-code (§3.3), not from our roles, so the
+The reference below is written from the pseudo-code of docs/evaluator.md (§3.3), not from our roles, so the
 runner, the navigator parser and the subtask tracker are checked together against the spec.
 """
 
@@ -24,7 +24,7 @@ STL_TEXT = ('<thought>two parts</thought><subtask_list>[{"step": 1, "subtask": "
 
 
 def authors_decide(stl: list[dict], responses: dict[str, str], sst: float):
-    """The T-araVLN decide loop as the protocol doc states it (case-sensitive regexes, substring branches)."""
+    """The T-araVLN decide loop as docs/evaluator.md states it (case-sensitive regexes, substring branches)."""
     log = [{"time": "0'0", "subtask_list": [{"step": s["step"], "state": "pending"} for s in stl]}]
     preds, t_a, t_b, stops, new_stl = [], 0, 0, 0, None
     while t_a < int(sst) + 1:

@@ -1,4 +1,4 @@
-"""Subtask-list builder: the exact user turn; faithful vs corrected parsing (protocol doc §3.2, Q24)."""
+"""Subtask-list builder: the exact user turn; faithful vs corrected parsing (docs/evaluator.md §3.2, Q24)."""
 
 from __future__ import annotations
 

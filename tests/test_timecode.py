@@ -1,6 +1,6 @@
 import pytest
 
-from taravln_local.timecode import Timecode, horizon_tara, parse_timecode, step_grid, to_seconds, to_timecode
+from taravln_local.timecode import Timecode, horizon_tara, to_seconds
 
 
 def test_authors_conversion_quirks():
@@ -12,12 +12,9 @@ def test_authors_conversion_quirks():
 
 
 def test_grid_and_horizon():
-    assert to_timecode(4.2) == "4'2"
-    assert to_timecode(0.0) == "0'0"
+    assert str(Timecode(4, 2)) == "4'2" and Timecode(4, 2).value == 4.2
     assert str(Timecode(0, 8).next()) == "1'0"
-    assert [str(t) for t in step_grid(0.8)] == ["0'0", "0'2", "0'4", "0'6", "0'8"]
+    assert [str(t) for t in horizon_tara(0.8)] == ["0'0", "0'2", "0'4", "0'6", "0'8"]
     # sst 2.9 -> frames 0'0 .. 2'8, i.e. 5 * (int(sst) + 1) steps
     h = horizon_tara(2.9)
     assert len(h) == 15 and str(h[0]) == "0'0" and str(h[-1]) == "2'8"
-    with pytest.raises(ValueError):
-        parse_timecode("1'3")

@@ -1,4 +1,4 @@
-"""Translator: the exact user turn and the authors' parsing quirks (protocol doc §3.1, Q24)."""
+"""Translator: the exact user turn and the authors' parsing quirks (docs/evaluator.md §3.1, Q24)."""
 
 from __future__ import annotations
 

@@ -19,6 +19,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from taravln_local.messages import Conversation
 
+
 @dataclass(frozen=True)
 class GenerationConfig:
     """Decoding settings; ``temperature == 0`` means greedy (the default, so runs repeat)."""

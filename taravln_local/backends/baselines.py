@@ -13,8 +13,8 @@ import hashlib
 import random
 from typing import Any
 
+from taravln_local.actions import ACTIONS, FORWARD
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
-from taravln_local.actions import ACTIONS
 from taravln_local.messages import Conversation
 from taravln_local.stages import DECIDE
 
@@ -61,7 +61,7 @@ class RandomPolicy(_Policy):
 class FixedPolicy(_Policy):
     name = "fixed"
 
-    def __init__(self, action: str = "[FORWARD]"):
+    def __init__(self, action: str = FORWARD):
         if action not in ACTIONS:
             raise BackendError(f"fixed: action must be one of {ACTIONS}, got {action!r}")
         self.fixed = action
@@ -87,4 +87,4 @@ def create_fixed(args: dict[str, str], stages: frozenset[str]) -> FixedPolicy:
     unknown = set(args) - {"action"}
     if unknown:
         raise BackendError(f"fixed: unknown model_args {sorted(unknown)}; expected action=[FORWARD]")
-    return FixedPolicy(args.get("action", "[FORWARD]"))
+    return FixedPolicy(args.get("action", FORWARD))

@@ -15,12 +15,14 @@ Imports of torch / transformers happen inside functions: importing this module s
 from __future__ import annotations
 
 import json
-import sys
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from taravln_local.backends.base import BackendError
+
+log = logging.getLogger(__name__)
 
 DTYPES = ("auto", "bfloat16", "float16", "float32")
 QUANTS = ("4bit", "8bit")
@@ -118,7 +120,7 @@ class ModelSource:
     path: str
     gguf_file: str | None = None
     random_weights: bool = False
-    card: Any = None  # model_cards.ModelCard (or a dict) when a card describes the model
+    card: Any = None  # cards.ModelCard (or a dict) when a card describes the model
 
     @property
     def key(self) -> tuple[str, str | None]:
@@ -143,22 +145,17 @@ def resolve_source(name: str, gguf_file: str | None = None) -> ModelSource:
         raise BackendError("hf: empty model name")
     if name.startswith("tiny:"):
         return _tiny(name)
+    from taravln_local import cards
+
     try:
-        from taravln_local import model_cards
-    except ImportError:
-        model_cards = None
-    if model_cards is not None and hasattr(model_cards, "resolve"):
-        try:
-            resolved = model_cards.resolve(name)
-        except ValueError as exc:  # ModelResolutionError: an unknown name, or a card whose weights are missing
-            raise BackendError(f"hf: {exc}") from None
-        except FileNotFoundError:  # an install without the cards folder: names are folders or hub ids
-            return _local_or_hub(name, name, gguf_file, None)
-        if getattr(resolved, "kind", None) == "tiny":
-            return _tiny(resolved.source)
-        return _local_or_hub(name, resolved.source, gguf_file or getattr(resolved, "gguf_file", None),
-                             getattr(resolved, "card", None))
-    return _local_or_hub(name, name, gguf_file, None)
+        resolved = cards.resolve(name)
+    except ValueError as exc:  # ModelResolutionError: an unknown name, or a card whose weights are missing
+        raise BackendError(f"hf: {exc}") from None
+    except FileNotFoundError:  # an install without the cards folder: names are folders or hub ids
+        return _local_or_hub(name, name, gguf_file, None)
+    if resolved.kind == "tiny":
+        return _tiny(resolved.source)
+    return _local_or_hub(name, resolved.source, gguf_file or resolved.gguf_file, resolved.card)
 
 
 def _tiny(name: str) -> ModelSource:
@@ -169,8 +166,8 @@ def _tiny(name: str) -> ModelSource:
         raise BackendError(f"hf: unknown tiny model {name!r}; choose tiny:{', tiny:'.join(KINDS)}")
     if name not in _announced_random:
         _announced_random.add(name)
-        print(f"[hf] {name} is a tiny RANDOM-WEIGHT model built locally: for smoke runs and tests only, "
-              "its answers are noise", file=sys.stderr, flush=True)
+        log.warning("hf: %s is a tiny RANDOM-WEIGHT model built locally: for smoke runs and tests only, "
+                    "its answers are noise", name)
     return ModelSource(name, str(tiny_model_path(kind)), random_weights=True)
 
 

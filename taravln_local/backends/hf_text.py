@@ -24,6 +24,7 @@ from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_tok
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
 
+
 def _as_list(value: Any) -> list[int]:
     if value is None:
         return []

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import urllib.parse
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field

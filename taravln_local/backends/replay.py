@@ -1,4 +1,4 @@
-"""``replay`` backend: answers from a recorded responses file (design.md "Replay responses file").
+"""``replay`` backend: answers from a recorded responses file (README, "Replay responses").
 
     {"farm_1": {"translator": "<raw>", "stl": "<raw>", "decide": {"0'0": "<raw>", "0'2": "..."}}}
 

@@ -32,10 +32,10 @@ import tempfile
 from pathlib import Path
 
 from taravln_local.actions import FORWARD, LEFT_ROTATE, RIGHT_ROTATE, STOP, WAIT
+from taravln_local.data import render
 from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.instructions import DEMO_EPISODES, DemoEpisode, Landmark
 from taravln_local.data.load import discover_episodes, load_episode
-from taravln_local.data import render
 from taravln_local.timecode import Timecode, horizon_tara
 
 DEMO_VERSION = 1

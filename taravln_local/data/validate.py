@@ -3,7 +3,7 @@
 Two audiences. The *faithful* run must drop exactly the episodes the authors' pipeline would lose --
 the ones ``home.py`` skips as ``label error`` and the ones it crashes on (no ``[STOP]`` label,
 broken JSON, a missing frame ...) -- and say which exception the authors' code would have raised
-(protocol doc Q23, Q28). The *strict* (corrected) run additionally refuses labels the authors'
+(docs/evaluator.md Q23, Q28). The *strict* (corrected) run additionally refuses labels the authors'
 code would silently mis-score, such as zero-length or backwards segments.
 
 Every finding is a :class:`Problem` whose ``reason`` is one line naming the episode and the file::
@@ -78,7 +78,7 @@ class Validation:
 
 
 def check_label_format_upstream(labels_raw: list) -> bool:
-    """The authors' ``check_label_format`` on already-parsed labels (protocol doc §2.4, Q30).
+    """The authors' ``check_label_format`` on already-parsed labels (docs/evaluator.md §2, Q30).
 
     False if an action is not exactly one of the five label actions (case-sensitive) or if
     ``round(end_i, 3) != round(start_{i+1}, 3)`` anywhere. Nothing else is checked: ``[]``, a

@@ -5,8 +5,15 @@
     runs/<exp>/<episode>/log.json                 state snapshots, one compact line per subtask list
     runs/<exp>/<episode>/predict.json             per-step predictions with judges (indent 3)
     runs/<exp>/<episode>/evaluate.json            metrics (indent 3), only for scored episodes
+    runs/<exp>/<episode>/taravln_episode.json     ours: what the authors' files cannot say
 
-``run --export_upstream`` then ``score`` on the exported folder gives the same metrics (a test).
+The authors' layout has no way to say that an episode was lost (their pipeline just leaves a partial
+folder) or that a run stopped calling the model early. An export therefore adds
+``taravln_episode.json`` (status, abort reason and stage, why the decisions ended, the authors'
+call count); the authors' own folders have none, and are read as complete runs of their loop.
+
+``run --export_upstream`` then ``score`` on the exported folder gives back the run's records on every
+field these files hold (a test).
 """
 
 from __future__ import annotations
@@ -17,6 +24,10 @@ from typing import Any
 
 from taravln_local.errors import EpisodeAborted
 from taravln_local.record import EpisodeRecord, StepRecord
+
+SIDECAR = "taravln_episode.json"
+_SIDECAR_FIELDS = ("status", "abort_reason", "abort_stage", "upstream_exception", "end_reason",
+                   "n_decision_calls_upstream", "n_decision_calls_upstream_range")
 
 
 def _dump(path: Path, data: Any, indent: int) -> None:
@@ -33,6 +44,7 @@ def format_log(log: list[dict]) -> str:
     return "[\n" + ",\n".join(parts) + "\n]"
 
 
+# ------------------------------------------------------------------------------------------- export
 def export_episode(record: EpisodeRecord, dest: Path, exp: str) -> None:
     d = dest / record.episode_id
     d.mkdir(parents=True, exist_ok=True)
@@ -54,6 +66,7 @@ def export_episode(record: EpisodeRecord, dest: Path, exp: str) -> None:
             "stop_t": record.stop_t, "type": record.type, "path_length": record.path_length,
             "label_stop_time": record.label_stop_time,
         }, indent=3)
+    _dump(d / SIDECAR, {k: getattr(record, k) for k in _SIDECAR_FIELDS}, indent=2)
 
 
 def export_run(records: list[EpisodeRecord], dest: Path) -> Path:
@@ -64,10 +77,13 @@ def export_run(records: list[EpisodeRecord], dest: Path) -> Path:
     return dest
 
 
-def _read_json(path: Path, episode_id: str, kind: type) -> Any:
+# --------------------------------------------------------------------------------------------- read
+def _read_json(path: Path, episode_id: str, kind: type, required: bool = True) -> Any:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
+        if not required:
+            return None
         raise EpisodeAborted(f"{episode_id}: {path.name}: missing ({path})", "FileNotFoundError") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise EpisodeAborted(f"{episode_id}: {path.name}: unreadable JSON ({exc})") from None
@@ -76,32 +92,50 @@ def _read_json(path: Path, episode_id: str, kind: type) -> Any:
     return data
 
 
-def read_upstream_episode(run_dir: Path, record: EpisodeRecord) -> None:
-    """Fill ``record`` from one episode's predict/log/STL (+ after_instruction when present), shape-checked.
-
-    Raises :class:`EpisodeAborted` naming the file for a missing or malformed one (an empty folder, as
-    the authors' ``home.py`` leaves after a label error, has no predict.json).
-    """
-    eid = run_dir.name
-    predict = _read_json(run_dir / "predict.json", eid, list)
-    log = _read_json(run_dir / "log.json", eid, list)
-    stl = _read_json(run_dir / "STL.json", eid, list)
+def _steps(predict: list, eid: str) -> list[StepRecord]:
     steps = []
     for i, p in enumerate(predict):
         if not isinstance(p, dict) or not isinstance(p.get("time"), str):
             raise EpisodeAborted(f"{eid}: predict.json: entry {i} has no time string")
         steps.append(StepRecord(p["time"], p.get("action"), p.get("state"), p.get("thought")))
+    return steps
+
+
+def _check_log(log: list, eid: str) -> None:
     for i, entry in enumerate(log):
         if not isinstance(entry, dict) or "time" not in entry or not isinstance(entry.get("subtask_list"), list):
             raise EpisodeAborted(f"{eid}: log.json: entry {i} lacks time/subtask_list")
-    record.steps, record.state_log, record.subtask_list = steps, log, stl
-    record.subtask_count_stl = len(stl)
-    # the authors' loop made exactly these calls
-    record.n_decision_calls = record.n_decision_calls_upstream = len(steps)
-    record.n_decision_calls_upstream_range = [len(steps), len(steps)]
-    record.end_reason = "upstream"
-    if (run_dir / "after_instruction.json").exists():
-        items = _read_json(run_dir / "after_instruction.json", eid, list)
-        after = items[-1] if items and isinstance(items[-1], dict) else {}  # appended per call: the last wins
+
+
+def read_upstream_episode(run_dir: Path, record: EpisodeRecord) -> None:
+    """Fill ``record`` from one episode's files; raises :class:`EpisodeAborted` naming a missing or
+    malformed one (an empty folder, as the authors' ``home.py`` leaves after a label error, has no
+    predict.json). An episode our export marked aborted is read as far as its files go, then aborted."""
+    eid = run_dir.name
+    sidecar = _read_json(run_dir / SIDECAR, eid, dict, required=False) or {}
+    lost = sidecar.get("status") == "aborted"
+    predict = _read_json(run_dir / "predict.json", eid, list, required=not lost)
+    log = _read_json(run_dir / "log.json", eid, list, required=not lost)
+    stl = _read_json(run_dir / "STL.json", eid, list, required=not lost)
+    record.steps = _steps(predict or [], eid)
+    if log is not None:
+        _check_log(log, eid)
+    record.state_log, record.subtask_list = log, stl
+    record.subtask_count_stl = len(stl) if stl is not None else None
+    items = _read_json(run_dir / "after_instruction.json", eid, list, required=False)
+    if items:
+        after = items[-1] if isinstance(items[-1], dict) else {}  # appended per call: the last wins
         record.after_instruction = after.get("after_instruction")
         record.translator_thought = after.get("translator_thought")
+    record.n_decision_calls = len(record.steps)
+    if not sidecar:  # the authors' own run: their loop made exactly these calls
+        record.end_reason = "upstream"
+        record.n_decision_calls_upstream = len(record.steps)
+        record.n_decision_calls_upstream_range = [len(record.steps), len(record.steps)]
+        return
+    record.end_reason = sidecar.get("end_reason")
+    record.n_decision_calls_upstream = sidecar.get("n_decision_calls_upstream")
+    record.n_decision_calls_upstream_range = sidecar.get("n_decision_calls_upstream_range")
+    if lost:
+        record.abort(EpisodeAborted(sidecar.get("abort_reason") or "aborted in the run",
+                                    sidecar.get("upstream_exception")), sidecar.get("abort_stage") or "decide")

@@ -2,7 +2,7 @@
 
 Labelled ``protocol="corrected"`` in every record and never mixed into faithful numbers. The judge
 rules, the grid, the window test, the FORWARD-only overlap NE and both NE branches are the
-faithful ones (shared code in :mod:`.judge`); what changes, quirk by quirk (``docs/a2a-protocol.md`` §6):
+faithful ones (shared code in :mod:`.judge`); what changes, quirk by quirk (``docs/evaluator.md`` §6):
 
 - Q1/Q2 -- the STOP test runs at every grid time from 0.0 to sst, so an early STOP counts and an
   episode with sst < 4 can succeed. The deviation test still starts at the variant's t0 (4.0 tara,
@@ -37,6 +37,7 @@ from typing import Any, Sequence
 
 from taravln_local.data.episode import Segment
 from taravln_local.errors import EpisodeAborted
+from taravln_local.protocol.episode_score import EpisodeScore
 from taravln_local.protocol.judge import (
     INTERVAL,
     SPEED,
@@ -51,7 +52,6 @@ from taravln_local.protocol.judge import (
     required_stop_start,
     variant_start,
 )
-from taravln_local.protocol.episode_score import EpisodeScore
 
 PROTOCOL = "corrected"
 GRID_START = 0.0  # Q1/Q2: STOPs are looked for from the first frame on

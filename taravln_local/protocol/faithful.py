@@ -1,6 +1,6 @@
 """The faithful protocol: the authors' T-araVLN ``evaluate.py``, reproduced bit for bit.
 
-Use it to reproduce the paper tables. Every quirk of ``docs/a2a-protocol.md`` §4/§6 is kept on
+Use it to reproduce the paper tables. Every quirk of ``docs/evaluator.md`` §4/§6 is kept on
 purpose -- fixing any of them is the job of :mod:`.corrected`, never of this module:
 
 - the loop starts at t0 = 4.0 (``variant="tara"``) or 2.0 (``variant="agrivln"``, AgriVLN HEAD)
@@ -31,6 +31,7 @@ from typing import Any, Sequence
 
 from taravln_local.data.episode import Segment
 from taravln_local.errors import EpisodeAborted
+from taravln_local.protocol.episode_score import EpisodeScore
 from taravln_local.protocol.judge import (
     SPEED,
     SR_THRESHOLD,
@@ -44,7 +45,6 @@ from taravln_local.protocol.judge import (
     required_stop_start,
     variant_start,
 )
-from taravln_local.protocol.episode_score import EpisodeScore
 
 PROTOCOL = "faithful"
 
@@ -107,9 +107,3 @@ def decided(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | No
     """Early-termination test, consistent with :func:`score` (see ``judge.loop_decided``)."""
     t0 = variant_start(variant)
     return outcome_fixed(labels, predictions, t0, t0, upto)
-
-
-def isr_ratio(isr: tuple[int, int]) -> float:
-    """The printed per-episode ISR: ``done / total``, 0.0 when total is 0 (total 0 gives done -1)."""
-    done, total = isr
-    return done / total if total > 0 else 0.0

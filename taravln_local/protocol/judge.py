@@ -4,8 +4,8 @@ Everything here is a pure function over plain values (labels, ``(time, action)``
 ``log.json`` snapshots) so that the faithful and the corrected protocol use literally the same code
 for the parts they agree on, and a difference between them can only come from their own modules.
 
-The float expressions are written in the same form and order as the protocol doc's pseudo-code
-(``docs/a2a-protocol.md`` §4): the faithful numbers must be bit-identical to the authors', and
+The float expressions are written in the same form and order as the pseudo-code of docs/evaluator.md
+(``docs/evaluator.md`` §4): the faithful numbers must be bit-identical to the authors', and
 ``1.4 * 1.3 == 1.8200000000000005`` is the kind of detail that otherwise drifts.
 
     >>> from taravln_local.data.episode import Segment

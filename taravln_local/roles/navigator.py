@@ -1,6 +1,6 @@
 """The navigator (decision VLM): subtask list with states + one camera frame in, one action out.
 
-The user turn is the authors' exactly (protocol doc, "User messages"): the merged subtask list as
+The user turn is the authors' exactly (docs/evaluator.md §3, "User turns"): the merged subtask list as
 ``json.dumps(indent=3, ensure_ascii=False)`` wrapped in ``<subtask_list>`` with their odd 6-space
 indentation, followed by the frame. Static text comes first and the image last, so serving engines
 can reuse the cached prefix (system prompt) across steps and episodes.
@@ -30,7 +30,6 @@ from taravln_local.messages import Conversation, ImagePart, TextPart
 from taravln_local.roles.prompt_set import PromptSet
 from taravln_local.roles.tags import check_mode, first_tag, strip_think
 from taravln_local.stages import DECIDE
-
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 The navigator sees the subtask list with a ``state`` per subtask (pending / doing / done) and answers
 with a ``<state>`` line that keeps or changes one of them. :class:`SubtaskTracker` holds the list
-(STL.json), the snapshot log (log.json) and the authors' update rules (protocol doc §3.3, Q18-Q20):
+(STL.json), the snapshot log (log.json) and the authors' update rules (docs/evaluator.md §3.3, Q18-Q20):
 
 ``faithful`` (default, reproduces the paper's numbers):
 

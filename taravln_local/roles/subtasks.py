@@ -4,7 +4,7 @@ System = ``stl/system.md``; user = ``<instruction> {instruction} </instruction>`
 T-araVLN the instruction is the cleaned translation). The answer must carry
 ``<subtask_list>[{"step", "subtask", "start_condition", "end_condition"}, ...]</subtask_list>``.
 
-``faithful`` parsing is the authors' (protocol doc §3.2): the regex
+``faithful`` parsing is the authors' (docs/evaluator.md §3.2): the regex
 ``<subtask_list>\\s*(\\[.*?\\])\\s*</subtask_list>`` (DOTALL, case-sensitive) then ``json.loads``,
 nothing validated. When either fails the authors write no STL.json and the next step dies with
 ``FileNotFoundError`` (Q24), so we raise :class:`EpisodeAborted` naming that exception: code fences,

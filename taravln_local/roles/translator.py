@@ -2,7 +2,7 @@
 
 The conversation is the authors' shape exactly -- system = τ_sys for the enabled principles, user =
 ``<before_instruction> {instruction} </before_instruction>`` -- and the answer is read the authors'
-way in ``faithful`` mode (protocol doc §3.1), quirks included, because the cleaned text is what the
+way in ``faithful`` mode (docs/evaluator.md §3.1), quirks included, because the cleaned text is what the
 subtask-list builder receives and so changes every later number:
 
 * the first ``<thought>`` / ``<after_instruction>`` wins (DOTALL, case-insensitive); a missing tag is ``''``;
@@ -42,7 +42,7 @@ class Translation:
 
 
 def clean_faithful(s: str) -> str:
-    """The authors' ``clean()``, step for step (protocol doc §3.1)."""
+    """The authors' ``clean()``, step for step (docs/evaluator.md §3.1)."""
     s = s.strip()
     s = re.sub(r"\s*\n\s*", " ", s)
     s = re.sub(r"^[^a-zA-Z]+", "", s)
