@@ -13,23 +13,22 @@ if [ "${DEMO_MODEL:-hf}" = "random" ]; then
   python -m taravln_local.eval run --dataset demo --output_path "$OUT-random" --model random --resume off "$@"
   exit 0
 fi
-export HF_HUB_DISABLE_PROGRESS_BARS=1 TRANSFORMERS_VERBOSITY=error
+export HF_HUB_DISABLE_PROGRESS_BARS=1 TRANSFORMERS_VERBOSITY=error TQDM_DISABLE=1
 MINILM="$(python -c 'from taravln_local.bertscore import minilm_path; print(minilm_path() or "")')"
 cat <<'MSG'
 ================================================================================
  DEMO: the navigator is a tiny RANDOM-WEIGHT Qwen2.5-VL, so its scores mean nothing.
  The translator / subtask-list model is real (SmolLM2-135M-Instruct: weak, but real).
- Protocol: corrected -- a random navigator omits the <state> tag, which the faithful
- protocol turns into an aborted episode (the authors' code would crash there), and
- --stl_fallback single keeps episodes whose subtask list SmolLM2 could not format.
- SmolLM2 mostly ignores the <after_instruction> tag: such episodes have no translation
- to score, so BERTScore is then "-" (the count is printed under the table).
+ Protocol: faithful (the authors' evaluator, bit for bit). --guided on constrains
+ every answer to its format (xgrammar in-process), so even these small models give
+ a translation, a subtask list and a valid action + state every time: no episode
+ is aborted, no fallback is used, and each translation gets a BERTScore.
  On a GPU workstation, the real thing is:
    python -m taravln_local.eval run --dataset /path/to/A2A --output_path out/tara \
-     --model hf --model_args vlm=qwen2.5-vl-7b-instruct,llm=qwen2.5-7b-instruct,dtype=bfloat16
+     --model hf --model_args vlm=qwen2.5-vl-7b-instruct,llm=qwen2.5-7b-instruct,dtype=bfloat16 --guided on
 ================================================================================
 MSG
 python -m taravln_local.eval run --dataset demo --output_path "$OUT" --model hf \
-  --model_args "llm=smollm2-135m-instruct-gguf,vlm=tiny:qwen2.5-vl,max_pixels=57600" \
-  --llm_max_new_tokens 128 --max_new_tokens 32 --batch_size 12 --stl_fallback single --protocol corrected \
+  --model_args "llm=smollm2-135m-instruct-gguf,vlm=tiny:qwen2.5-vl,max_pixels=57600" --guided on \
+  --llm_max_new_tokens 512 --max_new_tokens 192 --batch_size 12 \
   ${MINILM:+--bertscore_model "$MINILM" --bertscore_layers 6} --offline --resume off "$@"

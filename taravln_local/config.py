@@ -75,6 +75,8 @@ class RunConfig:
                            "STL length, or auto (labelled where the episode has it)", COMPLEXITY_CHOICES)
     stl_fallback: str = _opt("abort", "an unparsable subtask list aborts the episode (as upstream), or becomes "
                              "one subtask holding the whole instruction (recorded per episode)", STL_FALLBACKS)
+    guided: str = _opt("off", "grammar-constrained answers for the translator, the subtask list and the navigator, "
+                       "in each backend's native form (hf: xgrammar; openai: per server=)", ("off", "on"))
     max_new_tokens: int = _opt(256, "generation budget of one navigator decision")
     llm_max_new_tokens: int = _opt(1024, "generation budget of the translator and the subtask list")
     export_upstream: bool = _opt(False, "also write runs/<exp>/<episode>/*.json in the authors' layout under OUT")

@@ -71,6 +71,16 @@ def build_backends(cfg: RunConfig) -> tuple[Backend, Backend | None]:
     return navigator, (navigator if navigator.needs_language else None)
 
 
+def generation_configs(cfg: RunConfig) -> dict[str, GenerationConfig]:
+    """Per stage: the token budget, the seed, and with ``--guided on`` the stage's answer grammar."""
+    from taravln_local.answer_grammar import ANSWER_FORMATS
+
+    budget = {TRANSLATE: cfg.llm_max_new_tokens, STL: cfg.llm_max_new_tokens, DECIDE: cfg.max_new_tokens}
+    return {stage: GenerationConfig(max_new_tokens=n, seed=cfg.seed,
+                                    answer_format=ANSWER_FORMATS[stage] if cfg.guided == "on" else None)
+            for stage, n in budget.items()}
+
+
 def _bertscorer(cfg: RunConfig, uses_translator: bool) -> tuple[Any, dict[str, Any]]:
     if not uses_translator or cfg.bertscore == "off":
         return None, {"enabled": False, "reason": "translator off" if not uses_translator else "--bertscore off"}
@@ -127,8 +137,7 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
         translator=translator if llm_backend is not None else None,
         stl_builder=SubtaskListBuilder(prompts, mode), navigator=Navigator(prompts, mode),
         tracker_factory=lambda stl, eid: SubtaskTracker(stl, mode, episode_id=eid), check_frame=check_frame_readable,
-        decide_generation=GenerationConfig(max_new_tokens=cfg.max_new_tokens, seed=cfg.seed),
-        llm_generation=GenerationConfig(max_new_tokens=cfg.llm_max_new_tokens, seed=cfg.seed),
+        generation=generation_configs(cfg),
         protocol=cfg.protocol, variant=cfg.protocol_variant, early_stop=cfg.early_stop == "on",
         bertscorer=bertscorer, complexity=cfg.complexity, stl_fallback=cfg.stl_fallback,
     )

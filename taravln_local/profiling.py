@@ -38,6 +38,7 @@ class StageStats:
     batches: int = 0
     prompt_tokens: int = 0
     completion_tokens: int = 0
+    prefix_cached_tokens: int = 0  # prompt tokens not prefilled again (hf prefix reuse)
     call_latencies: list[float] = field(default_factory=list)
     batch_seconds: float = 0.0
 
@@ -48,6 +49,7 @@ class StageStats:
             "batches": self.batches,
             "prompt_tokens": self.prompt_tokens,
             "completion_tokens": self.completion_tokens,
+            "prefix_cached_tokens": self.prefix_cached_tokens,
             "latency_s": {
                 "p50": _percentile(lat, 0.5),
                 "p95": _percentile(lat, 0.95),
@@ -73,6 +75,7 @@ class _BatchRecord:
             self.stats.calls += 1
             self.stats.prompt_tokens += g.prompt_tokens
             self.stats.completion_tokens += g.completion_tokens
+            self.stats.prefix_cached_tokens += g.extra.get("prefix_cached_tokens", 0)
             if not g.latency_s:
                 g.latency_s = share
             self.stats.call_latencies.append(g.latency_s)

@@ -32,7 +32,8 @@ ABORTED = "aborted"
 
 # Facts a backend reports per answer (``Generation.extra``) that belong in the record: a navigator
 # answer cut at the token limit (finish_reason "length") must be visible; raw texts are kept elsewhere.
-GENERATION_FACTS = ("finish_reason", "visual_tokens", "tries", "retry_reasons", "served_model")
+GENERATION_FACTS = ("finish_reason", "visual_tokens", "tries", "retry_reasons", "served_model", "guided",
+                    "prefix_cached_tokens")
 
 
 def generation_facts(gen: Any) -> dict[str, Any]:
@@ -101,6 +102,7 @@ class EpisodeRecord:
     bertscore_f1: float | None = None
     # --- subtask list and states
     stl_raw: str | None = None
+    stl_parsed: bool | None = None  # False: the answer held no usable list (aborted, or --stl_fallback single)
     stl_generation: dict[str, Any] | None = None
     subtask_list: list[Any] | None = None
     stl_fallback_used: bool = False

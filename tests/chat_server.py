@@ -93,9 +93,10 @@ class ChatServer:
     """See the module docstring. ``api_key`` set -> requests without ``Bearer <api_key>`` get HTTP 401."""
 
     def __init__(self, responder: Callable[[dict[str, Any]], Reply] = echo_user, model: str = "test-model",
-                 api_key: str | None = None, lifetime_s: float = 60.0):
+                 api_key: str | None = None, lifetime_s: float = 60.0, owned_by: str | None = None):
         self.responder = responder
         self.model = model
+        self.owned_by = owned_by  # what /v1/models says owns the model (vLLM: "vllm", SGLang: "sglang", ...)
         self.api_key = api_key
         self.lifetime_s = lifetime_s
         self.requests: list[RecordedRequest] = []
@@ -209,7 +210,10 @@ class _ChatHandler(BaseHTTPRequestHandler):
     def do_GET(self) -> None:
         self._record(None)
         if self.path.rstrip("/").endswith("/v1/models"):
-            self._send(200, json.dumps({"object": "list", "data": [{"id": self.owner.model, "object": "model"}]}))
+            entry = {"id": self.owner.model, "object": "model"}
+            if self.owner.owned_by is not None:
+                entry["owned_by"] = self.owner.owned_by
+            self._send(200, json.dumps({"object": "list", "data": [entry]}))
         else:
             self._send(404, json.dumps({"error": {"message": f"no route {self.path}"}}))
 

@@ -79,6 +79,15 @@ def assert_left_padded(mask) -> None:
         assert row == sorted(row), f"padding is not on the left: {row}"
 
 
+def assert_prefix_then_padding(mask) -> None:
+    """The prefix-reuse layout: the shared prefix in every row, then padding, then each row's own suffix."""
+    rows = mask.tolist()
+    shared = min(row.index(0) if 0 in row else len(row) for row in rows)
+    assert shared >= 16 and all(row[:shared] == [1] * shared for row in rows)
+    for row in rows:
+        assert row[shared:] == sorted(row[shared:]), f"padding is not between prefix and suffix: {row}"
+
+
 @pytest.fixture(scope="module")
 def vlm_backends():
     return {kind: create({"vlm": f"tiny:{kind}"}, frozenset({"decide"})) for kind in VISUAL_TOKENS}
@@ -144,7 +153,8 @@ def test_text_roles_share_one_llm_and_batch(llm_backend):
     with counting_generate(model) as calls:
         batch = llm_backend.chat(convs, GREEDY)
     assert len(calls) == 1
-    assert_left_padded(calls[0])
+    assert_prefix_then_padding(calls[0])  # the shared system turn is prefilled once (hf_prefix.py)
+    assert all(g.extra["prefix_cached_tokens"] >= 16 for g in batch)
     alone = [llm_backend.chat([c], GREEDY)[0] for c in convs]
     assert [g.text for g in batch] == [g.text for g in alone]
     assert [g.prompt_tokens for g in batch] == [g.prompt_tokens for g in alone]

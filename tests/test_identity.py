@@ -18,8 +18,8 @@ def cfg(**kw) -> dict:
 
 def test_each_backend_declares_its_location_args():
     assert set(location_args("openai")) == {"base_url", "concurrency", "timeout", "max_retries", "backoff",
-                                            "api_key_env"}
-    assert set(location_args("hf")) == {"device_map", "batch_size"}
+                                            "api_key_env", "server"}
+    assert set(location_args("hf")) == {"device_map", "batch_size", "prefix_cache"}
     assert location_args("replay") == () and location_args(None) == ()
 
 

@@ -158,3 +158,27 @@ def test_llamacpp_translates_for_an_in_process_navigator(llama_server, tmp_path)
     assert res["backends"]["llm"]["backend"] == "openai" and res["backends"]["navigator"]["backend"] == "hf"
     assert res["profile"]["translate"]["calls"] == 2 and res["profile"]["translate"]["prompt_tokens"] > 0
     assert res["calls"]["n_translator_parse_failures"] == sum(1 for r in recs if r["translator_parsed"] is False)
+
+
+def test_llamacpp_guided_answers_all_parse_under_the_faithful_protocol(llama_server, tmp_path):
+    """--guided on through llama.cpp's own field (its /models says owned_by "me": detected as llamacpp):
+    SmolLM2's translations and subtask lists all parse, so the faithful run needs no fallback."""
+    import json
+
+    pytest.importorskip("transformers")
+    pytest.importorskip("xgrammar")
+    from taravln_local.config import RunConfig
+    from taravln_local.pipeline import run_evaluation
+
+    out = tmp_path / "o"
+    res = run_evaluation(RunConfig(
+        dataset="demo", output_path=str(out), model="hf", model_args="vlm=tiny:qwen2.5-vl,max_pixels=57600",
+        llm_model="openai", llm_model_args=f"base_url={llama_server},llm={ALIAS},concurrency=2,max_retries=2",
+        episodes="farm_1,forest_2,village_1", batch_size=3, guided="on", max_new_tokens=192,
+        llm_max_new_tokens=512, bertscore="off", offline=True))
+    recs = [json.loads(l) for l in (out / "samples_a2a.jsonl").read_text().splitlines()]
+    assert [r["status"] for r in recs] == ["ok"] * 3, [r["abort_reason"] for r in recs]
+    assert all(r["translator_parsed"] and r["stl_parsed"] and not r["stl_fallback_used"] for r in recs)
+    assert res["calls"]["parse_failures"] == {"translate": 0, "stl": 0, "decide": 0}
+    assert res["backends"]["llm"]["server"] == "llamacpp"
+    assert all(len(r["subtask_list"]) >= 1 and r["subtask_list"][0]["start_condition"] == "always" for r in recs)

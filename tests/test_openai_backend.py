@@ -224,7 +224,7 @@ def test_describe_and_bad_args():
         assert backend.name == "openai" and backend.needs_language is True
     assert desc == {"backend": "openai", "base_url": "http://***@127.0.0.1:9/v1",
                     "models": {"decide": "b", "stl": "a", "translate": "a"}, "concurrency": 3,
-                    "timeout_s": 120.0, "max_retries": 4, "backoff_s": 0.5, "extra_body": {}}
+                    "timeout_s": 120.0, "max_retries": 4, "backoff_s": 0.5, "extra_body": {}, "server": None}
     bad = [({"model": "m", "concurency": "2"}, "unknown model_args"), ({"llm": "a"}, "no model for stage 'decide'"),
            ({"model": "m", "concurrency": "0"}, "concurrency must be >= 1"),
            ({"model": "m", "timeout": "soon"}, "not a number"), ({"model": "m", "base_url": "127.0.0.1:8000"}, "http(s)"),

@@ -86,8 +86,9 @@ def results(out):
 
 
 # fields the authors' files (plus our sidecar) do not carry: timings, raw answers, backend facts, ...
-NOT_IN_AUTHORS_LAYOUT = {"translator_raw", "translator_generation", "translator_parsed", "stl_raw", "stl_generation",
-                         "bertscore_f1", "state_rejections", "config_hash", "stl_fallback_used", "abort_transient"}
+NOT_IN_AUTHORS_LAYOUT = {"translator_raw", "translator_generation", "translator_parsed", "stl_raw", "stl_parsed",
+                         "stl_generation", "bertscore_f1", "state_rejections", "config_hash", "stl_fallback_used",
+                         "abort_transient"}
 STEP_FIELDS_IN_AUTHORS_LAYOUT = ("time", "action", "state", "thought", "judge")
 
 

@@ -14,7 +14,7 @@ A backend is told which stage a conversation belongs to through ``Conversation.m
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
 from taravln_local.messages import Conversation
@@ -22,15 +22,22 @@ from taravln_local.messages import Conversation
 
 @dataclass(frozen=True)
 class GenerationConfig:
-    """Decoding settings; ``temperature == 0`` means greedy (the default, so runs repeat)."""
+    """Decoding settings; ``temperature == 0`` means greedy (the default, so runs repeat).
+
+    ``answer_format`` (an :class:`~taravln_local.answer_grammar.AnswerFormat`, with ``--guided on``)
+    constrains the answer to its stage's grammar, in each backend's native form; None: free text.
+    """
 
     max_new_tokens: int = 256
     temperature: float = 0.0
     top_p: float = 1.0
     seed: int | None = None
+    answer_format: Any = None
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["answer_format"] = self.answer_format.stage if self.answer_format is not None else None
+        return out
 
 
 @dataclass

@@ -17,7 +17,8 @@ multimodal model) is loaded once and serves every stage. Names: a model card, a 
 Other keys (see ``hf_loading.KNOWN_ARGS``): dtype (auto|bfloat16|float16|float32; auto = bf16 on CUDA,
 fp32 on CPU), device_map (auto on CUDA, else cpu), quant (4bit|8bit, bitsandbytes), attn_implementation,
 max_pixels, min_pixels, gguf_file (for llm), trust_remote_code (default false), batch_size (a cap:
-bigger batches are split into chunks, one generate each).
+bigger batches are split into chunks, one generate each), prefix_cache (on|off, default on: the text
+LLM prefills its shared system turn once per run, see ``hf_prefix.py``).
 
 Importing this module imports neither torch nor transformers: that happens in ``create``.
 """
@@ -30,7 +31,8 @@ from taravln_local.backends.base import BackendError, Generation, GenerationConf
 from taravln_local.messages import Conversation
 from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STAGES
 
-LOCATION_ARGS = ("device_map", "batch_size")  # where the model sits, how many answers per generate()
+# where the model sits, how many answers per generate(), whether the shared prefix is prefilled once
+LOCATION_ARGS = ("device_map", "batch_size", "prefix_cache")
 
 
 class HFBackend:
@@ -79,6 +81,7 @@ class HFBackend:
             "max_pixels": vision.get("max_pixels"),
             "min_pixels": vision.get("min_pixels"),
             "batch_size": opts.batch_size,
+            "prefix_cache": opts.prefix_cache,
             "trust_remote_code": opts.trust_remote_code,
             "random_weights": any(d["random_weights"] for d in models.values()),
         }

@@ -29,7 +29,7 @@ QUANTS = ("4bit", "8bit")
 #: Every key the hf backend understands; anything else in --model_args is a typo and an error.
 KNOWN_ARGS = frozenset({
     "llm", "vlm", "dtype", "device_map", "quant", "attn_implementation", "max_pixels", "min_pixels",
-    "gguf_file", "trust_remote_code", "batch_size",
+    "gguf_file", "trust_remote_code", "batch_size", "prefix_cache",
 })
 _TRUE, _FALSE = {"1", "true", "yes", "on"}, {"0", "false", "no", "off", ""}
 _announced_random: set[str] = set()
@@ -59,6 +59,7 @@ class LoadOptions:
     min_pixels: int | None = None
     trust_remote_code: bool = False
     batch_size: int | None = None
+    prefix_cache: bool = True  # prefill the shared system turn once (text models; greedy outputs unchanged)
     cuda: bool = False
     resolved_dtype: str = field(init=False, default="float32")
 
@@ -88,6 +89,9 @@ class LoadOptions:
         trust = args.get("trust_remote_code", "false").strip().lower()
         if trust not in _TRUE | _FALSE:
             raise BackendError(f"hf: trust_remote_code={args['trust_remote_code']!r} is not true/false")
+        prefix = args.get("prefix_cache", "on").strip().lower()
+        if prefix not in _TRUE | _FALSE:
+            raise BackendError(f"hf: prefix_cache={args['prefix_cache']!r} is not on/off")
         import torch
 
         return cls(
@@ -99,6 +103,7 @@ class LoadOptions:
             min_pixels=_int_arg(args, "min_pixels"),
             trust_remote_code=trust in _TRUE,
             batch_size=_int_arg(args, "batch_size"),
+            prefix_cache=prefix in _TRUE,
             cuda=torch.cuda.is_available(),
         )
 

@@ -20,7 +20,9 @@ import warnings
 from typing import Any
 
 from taravln_local.backends.base import Generation, GenerationConfig
+from taravln_local.backends.hf_guidance import GrammarGuide
 from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_tokenizer, model_kwargs
+from taravln_local.backends.hf_prefix import PrefixCache, ReusePlan, common_prefix
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
 
@@ -41,6 +43,16 @@ class HFModel:
         self.model: Any = None
         self.tokenizer: Any = None
         self.load_s = 0.0
+        self._guide: GrammarGuide | None = None
+        self.prefix_cache: PrefixCache | None = None  # text models build one (hf_prefix.py)
+
+    @property
+    def guide(self) -> GrammarGuide:
+        """Grammar-constrained decoding for this model (``--guided on``), built on first use."""
+        if self._guide is None:
+            width = self.model.get_output_embeddings().weight.shape[0]  # the logits' width, padding included
+            self._guide = GrammarGuide(self.tokenizer, width, self.stop_ids())
+        return self._guide
 
     # -- to be provided by subclasses ---------------------------------------------------------------
     def encode(self, conversations: list[Conversation]) -> tuple[Any, list[dict[str, Any]]]:
@@ -78,6 +90,10 @@ class HFModel:
         """Floating inputs (pixel values) are cast to this; None leaves them alone (token ids only)."""
         return None
 
+    def reuse_plan(self, conversations: list[Conversation]) -> ReusePlan | None:
+        """The batch laid out to reuse its shared prefix's KV cache; None: prefill everything."""
+        return None
+
     def chat(self, conversations: list[Conversation], gen: GenerationConfig) -> list[Generation]:
         cap = self.opts.batch_size or len(conversations) or 1
         out: list[Generation] = []
@@ -95,25 +111,40 @@ class HFModel:
         for i, e in enumerate(extras):
             if "error" in e:
                 results[i] = Generation(text="", error=e.pop("error"), extra=e)
+        plan = self.reuse_plan(conversations) if len(ok) == len(conversations) else None
+        if plan is not None:
+            inputs = {"input_ids": plan.input_ids, "attention_mask": plan.attention_mask}
         if ok:
             dtype = self.input_dtype()
-            inputs = inputs.to(device=self.input_device(), **({"dtype": dtype} if dtype is not None else {}))
+            device = self.input_device()
+            if plan is None:
+                inputs = inputs.to(device=device, **({"dtype": dtype} if dtype is not None else {}))
+                reuse: dict[str, Any] = {}
+            else:
+                inputs = {k: v.to(device) for k, v in inputs.items()}
+                reuse = {"past_key_values": plan.cache}
             if gen.seed is not None:
                 torch.manual_seed(gen.seed)
             with torch.inference_mode(), warnings.catch_warnings():
                 # bitsandbytes 8-bit on CPU warns at every matmul that it casts inputs to float16.
                 warnings.filterwarnings("ignore", message=r"MatMul8bitLt: inputs will be cast")
-                sequences = self.model.generate(**inputs, generation_config=self.generation_config(gen))
+                warnings.filterwarnings("ignore", message=r".*past_key_values.*deprecated", category=FutureWarning)
+                sequences = self.model.generate(**inputs, generation_config=self.generation_config(gen),
+                                                logits_processor=self.guide.processors(gen), **reuse)
             prompt_len = inputs["input_ids"].shape[1]
             new = sequences[:, prompt_len:].tolist()
             prompt_tokens = inputs["attention_mask"].sum(dim=1).tolist()
             stops = self.stop_ids()
             for row, i in enumerate(ok):
                 results[i] = self._finish(new[row], int(prompt_tokens[row]), stops, gen, extras[i])
+                if plan is not None:
+                    results[i].extra["prefix_cached_tokens"] = plan.prefix_tokens
         latency = (time.perf_counter() - t0) / len(conversations)
         for g in results:
             g.latency_s = latency
             g.extra["batch_size"] = len(conversations)
+            if gen.answer_format is not None:
+                g.extra["guided"] = True
         return results  # type: ignore[return-value]
 
     def _finish(self, ids: list[int], prompt_tokens: int, stops: set[int], gen: GenerationConfig,
@@ -144,6 +175,7 @@ class HFModel:
             "attn_implementation": getattr(m.config, "_attn_implementation", None),
             "parameters": sum(p.numel() for p in m.parameters()),
             "load_s": round(self.load_s, 3),
+            "grammar_compile_s": round(self._guide.compile_s, 3) if self._guide is not None else None,
             "chat_template_kwargs": self.template_kwargs(),
             "system_prompt": "in user turn" if self.src.quirk("system_prompt") == "avoid" else "system turn",
             "generation_defaults": {
@@ -169,6 +201,8 @@ class TextModel(HFModel):
         self.tokenizer = load_tokenizer(src, opts)
         self.model = AutoModelForCausalLM.from_pretrained(src.path, **model_kwargs(opts, src)).eval()
         self.load_s = time.perf_counter() - t0
+        self.prefix_cache = PrefixCache(self.model, enabled=opts.prefix_cache)
+        self._prefix_ids: dict[str, list[int]] = {}
 
     def messages(self, conv: Conversation) -> list[dict[str, str]]:
         """Plain-string messages; a card with ``system_prompt: avoid`` (DeepSeek-R1 distills, whose authors
@@ -179,12 +213,28 @@ class TextModel(HFModel):
             return [{"role": "user", "content": f"{system}\n\n{user}" if system else user}]
         return msgs
 
+    def _render(self, conv: Conversation) -> str:
+        return self.tokenizer.apply_chat_template(self.messages(conv), tokenize=False, add_generation_prompt=True,
+                                                  **self.template_kwargs())
+
     def encode(self, conversations: list[Conversation]) -> tuple[Any, list[dict[str, Any]]]:
-        texts = [
-            self.tokenizer.apply_chat_template(self.messages(c), tokenize=False, add_generation_prompt=True,
-                                               **self.template_kwargs())
-            for c in conversations
-        ]
+        texts = [self._render(c) for c in conversations]
         # The chat template already holds every special token the model expects (BOS included).
         inputs = self.tokenizer(texts, return_tensors="pt", padding=True, add_special_tokens=False)
         return inputs, [{"visual_tokens": []} for _ in conversations]
+
+    def shared_prefix(self, system: str) -> list[int]:
+        """The tokens every prompt with this system turn starts with: where two renderings that differ
+        only in the user turn part ways (template and system text, whatever the model's chat format)."""
+        if system not in self._prefix_ids:
+            a, b = (self.tokenizer(self._render(Conversation(system=system, user=u)), add_special_tokens=False)
+                    ["input_ids"] for u in ("\u2460", "\u2461"))
+            self._prefix_ids[system] = a[:common_prefix(a, b)]
+        return self._prefix_ids[system]
+
+    def reuse_plan(self, conversations: list[Conversation]) -> ReusePlan | None:
+        systems = {c.system for c in conversations}
+        if self.prefix_cache is None or not self.prefix_cache.enabled or len(systems) != 1:
+            return None
+        rows = [self.tokenizer(self._render(c), add_special_tokens=False)["input_ids"] for c in conversations]
+        return self.prefix_cache.plan(rows, self.shared_prefix(systems.pop()), self.tokenizer.pad_token_id)

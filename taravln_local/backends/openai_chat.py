@@ -17,8 +17,10 @@ runner aborts only that episode. Only unusable ``model_args`` raise :class:`Back
 (navigator), ``model`` (fallback for both), ``concurrency`` (8), ``timeout`` (seconds per try, 120),
 ``max_retries`` (4, i.e. up to 5 tries), ``backoff`` (0.5 s base), ``api_key_env`` (``OPENAI_API_KEY``;
 unset variable -> no ``Authorization`` header), ``extra_body`` (a JSON object merged into every request, or
-``@file.json`` -- model_args values cannot hold commas). The key is read once and appears in no log,
-``describe()`` or error text. ``<think>...</think>`` is stripped from answers (raw text kept in ``extra``).
+``@file.json`` -- model_args values cannot hold commas), ``server`` (``vllm|sglang|llamacpp|openai``: which
+request field carries the answer grammar with ``--guided on``, see :mod:`.openai_guidance`; asked of the
+server when absent). The key is read once and appears in no log, ``describe()`` or error text.
+``<think>...</think>`` is stripped from answers (raw text kept in ``extra``).
 
 ``Generation.latency_s`` is the time of the try that answered (the model's speed, for tokens/s);
 ``extra["wall_s"]`` adds the failed tries and back-off waits, ``extra["tries"]`` counts the tries.
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 import urllib.parse
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -38,6 +41,13 @@ from typing import Any
 
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.backends.http_retry import RetryPolicy, post_json
+from taravln_local.backends.openai_guidance import (
+    FIELD_NAMES,
+    SERVERS,
+    guided_fields,
+    server_from_models,
+    tagged_answer,
+)
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
 from taravln_local.stages import LANGUAGE_STAGES, STAGES
@@ -45,11 +55,11 @@ from taravln_local.stages import LANGUAGE_STAGES, STAGES
 NAME = "openai"
 DEFAULT_BASE_URL = "http://127.0.0.1:8000/v1"
 KNOWN_ARGS = ("base_url", "llm", "vlm", "model", "concurrency", "timeout", "max_retries", "backoff",
-              "api_key_env", "extra_body")
+              "api_key_env", "extra_body", "server")
 # extra_body may tune decoding (chat_template_kwargs, top_k, ...) but not what the backend itself owns.
-RESERVED_BODY_KEYS = ("model", "messages", "stream", "n")
+RESERVED_BODY_KEYS = ("model", "messages", "stream", "n", "structured_outputs", "regex", "grammar", "response_format")
 # where the server is and how patiently we talk to it: a new port or timeout is the same run
-LOCATION_ARGS = ("base_url", "concurrency", "timeout", "max_retries", "backoff", "api_key_env")
+LOCATION_ARGS = ("base_url", "concurrency", "timeout", "max_retries", "backoff", "api_key_env", "server")
 
 
 # ------------------------------------------------------------------------------------------ settings
@@ -64,6 +74,7 @@ class OpenAISettings:
     retry: RetryPolicy = field(default_factory=RetryPolicy)
     api_key_env: str = "OPENAI_API_KEY"
     extra_body: dict[str, Any] = field(default_factory=dict)
+    server: str | None = None  # vllm | sglang | llamacpp | openai; None: ask the server when guided
 
     @classmethod
     def from_args(cls, args: dict[str, str], stages: frozenset[str]) -> "OpenAISettings":
@@ -87,12 +98,15 @@ class OpenAISettings:
                 raise BackendError(f"openai: no model for stage {stage!r}: give {own}=NAME or model=NAME")
             models[stage] = name
 
+        server = args.get("server") or None
+        if server is not None and server not in SERVERS:
+            raise BackendError(f"openai: server={server!r}; expected one of {', '.join(SERVERS)}")
         retry = RetryPolicy(max_retries=_int(args, "max_retries", 4, minimum=0),
                             backoff_s=_float(args, "backoff", 0.5, minimum=0.0))
         return cls(base_url=base_url, models=models, concurrency=_int(args, "concurrency", 8, minimum=1),
                    timeout_s=_float(args, "timeout", 120.0, minimum=1e-3), retry=retry,
                    api_key_env=args.get("api_key_env", "OPENAI_API_KEY"),
-                   extra_body=_extra_body(args.get("extra_body")))
+                   extra_body=_extra_body(args.get("extra_body")), server=server)
 
 
 def _int(args: dict[str, str], key: str, default: int, minimum: int) -> int:
@@ -207,6 +221,8 @@ class OpenAIChatBackend:
             trust_env=not is_loopback(settings.base_url),
         )
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="openai-chat")
+        self._server: str | None = None
+        self._server_lock = threading.Lock()
 
     # -- protocol
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
@@ -221,7 +237,8 @@ class OpenAIChatBackend:
         s = self.settings
         return {"backend": NAME, "base_url": redact_url(s.base_url), "models": dict(s.models),
                 "concurrency": s.concurrency, "timeout_s": s.timeout_s, "max_retries": s.retry.max_retries,
-                "backoff_s": s.retry.backoff_s, "extra_body": dict(s.extra_body)}
+                "backoff_s": s.retry.backoff_s, "extra_body": dict(s.extra_body),
+                "server": self._server or s.server}
 
     def close(self) -> None:
         self._pool.shutdown(wait=True)
@@ -245,18 +262,54 @@ class OpenAIChatBackend:
         if generation.seed is not None:
             body["seed"] = generation.seed
         body.update(self.settings.extra_body)
+        if generation.answer_format is not None:
+            body.update(guided_fields(self.server_kind(), generation.answer_format))
         return body
+
+    # -- guided decoding
+    def server_kind(self) -> str:
+        """``server=`` as given, else what ``GET /models`` says (asked once), else vLLM."""
+        with self._server_lock:
+            return self._server or self._detect_server()
+
+    def _detect_server(self) -> str:
+        kind = self.settings.server
+        if kind is None:
+            try:
+                response = self._client.get(self.settings.base_url + "/models")
+                kind = server_from_models(response.json()) if response.status_code == 200 else None
+            except Exception:  # no /models, not JSON, connection trouble: fall back to vLLM's field
+                kind = None
+        self._server = kind or "vllm"
+        return self._server
+
+    def _check_guided(self, gen: Generation) -> None:
+        """A server that refuses the guided field is a setup problem: one clear line, not an abort per episode."""
+        status = gen.extra.get("status")
+        if gen.error and status in (400, 422):
+            kind = self._server
+            raise BackendError(
+                f"openai: the server refused guided decoding ({FIELD_NAMES[kind]} for server={kind}): "
+                f"{gen.error}; set --model_args server=vllm|sglang|llamacpp|openai to the engine at "
+                f"{redact_url(self.settings.base_url)}, or run with --guided off")
 
     def _one(self, conv: Conversation, generation: GenerationConfig) -> Generation:
         try:
-            return self._request(self._body(conv, generation))
+            gen = self._request(self._body(conv, generation))
+            if generation.answer_format is not None:
+                self._check_guided(gen)
+                gen.extra["guided"] = True
+                gen.text = tagged_answer(self.server_kind(), generation.answer_format, gen.text)
+            return gen
+        except BackendError:
+            raise
         except Exception as exc:  # an unreadable frame, a bad gzip body, ...: that episode, not the batch
             return Generation(text="", error=self._redact(
                 f"openai: unexpected {type(exc).__name__}: {exc} at {redact_url(self._url)}"))
 
     def _request(self, body: dict[str, Any]) -> Generation:
         outcome = post_json(self._client, self._url, body, self.settings.retry)
-        extra: dict[str, Any] = {"tries": outcome.tries, "wall_s": outcome.total_s}
+        extra: dict[str, Any] = {"tries": outcome.tries, "wall_s": outcome.total_s, "status": outcome.status}
         if outcome.retry_reasons:
             extra["retry_reasons"] = [self._redact(r) for r in outcome.retry_reasons]
         where = redact_url(self._url)

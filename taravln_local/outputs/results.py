@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import taravln_local
+from taravln_local.actions import ACTIONS
 from taravln_local.protocol.aggregate import aggregate
 from taravln_local.record import EpisodeRecord
 from taravln_local.stages import DECIDE, STL, TRANSLATE
@@ -61,6 +62,7 @@ def call_totals(records: list[EpisodeRecord]) -> dict[str, Any]:
         "n_decision_calls_upstream": lo if lo == hi else None,
         "n_decision_calls_upstream_range": [lo, hi],
         "n_answers_cut_at_token_limit": answers_cut(records),
+        "parse_failures": parse_failures(records),
         "n_translator_parse_failures": sum(1 for r in records if r.translator_parsed is False),
         "n_stl_fallbacks": sum(1 for r in records if r.stl_fallback_used),
     }
@@ -74,6 +76,14 @@ def answers_cut(records: list[EpisodeRecord]) -> dict[str, int]:
     return {TRANSLATE: sum(cut(r.translator_generation) for r in records),
             STL: sum(cut(r.stl_generation) for r in records),
             DECIDE: sum(cut(s.generation) for r in records for s in r.steps)}
+
+
+def parse_failures(records: list[EpisodeRecord]) -> dict[str, int]:
+    """Answers the parsers could not use, per stage: a translation without <after_instruction>, a
+    subtask list without a usable list, a decision without one of the four actions or without a state."""
+    return {TRANSLATE: sum(1 for r in records if r.translator_parsed is False),
+            STL: sum(1 for r in records if r.stl_parsed is False),
+            DECIDE: sum(1 for r in records for s in r.steps if s.action not in ACTIONS or s.state is None)}
 
 
 def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], prompt_hashes: dict[str, str],

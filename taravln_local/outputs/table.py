@@ -44,8 +44,12 @@ def format_table(results: dict[str, Any]) -> str:
     if cut:
         lines.append("answers cut at the token limit (raise the max_new_tokens budget): "
                      + ", ".join(f"{stage} {n}" for stage, n in cut.items()))
-    if calls.get("n_translator_parse_failures"):
-        lines.append(f"translator answers without <after_instruction>: {calls['n_translator_parse_failures']}")
+    failed = {stage: n for stage, n in (calls.get("parse_failures") or {}).items() if n}
+    if failed:
+        guided = "on" if cfg.get("guided") == "on" else "off"
+        lines.append("answers the parsers could not use: " + ", ".join(f"{stage} {n}" for stage, n in failed.items())
+                     + f" (--guided {guided}" + ("" if guided == "on" else "; on constrains every answer to its format")
+                     + ")")
     bert = results.get("bertscore") or {}
     if bert.get("enabled") is False and bert.get("reason"):
         lines.append(f"BERTScore not computed: {bert['reason']}")

@@ -54,8 +54,7 @@ class Stages:
     navigator: Navigator
     tracker_factory: Callable[[list[dict], str], SubtaskTracker]  # (subtask list, episode id) -> tracker
     check_frame: Callable[[Path], None]  # raises EpisodeAborted for a frame that cannot be sent
-    decide_generation: GenerationConfig
-    llm_generation: GenerationConfig
+    generation: dict[str, GenerationConfig]  # per stage: budget, seed, and the answer grammar when guided
     protocol: str = "faithful"
     variant: str = "tara"
     early_stop: bool = True
@@ -92,7 +91,7 @@ class Runner:
         if not conversations:
             return []
         with self.profiler.batch(stage) as rec:
-            gens = self.s.llm_backend.chat(conversations, self.s.llm_generation)
+            gens = self.s.llm_backend.chat(conversations, self.s.generation[stage])
             rec.add(gens)
         return gens
 
@@ -138,7 +137,7 @@ class Runner:
         if not ready:
             return
         with self.profiler.batch(DECIDE) as rec:
-            gens = s.navigator_backend.chat(convs, s.decide_generation)
+            gens = s.navigator_backend.chat(convs, s.generation[DECIDE])
             rec.add(gens)
         for a, gen in zip(ready, gens):
             t = a.current

@@ -110,7 +110,9 @@ def build_subtask_lists(stages: Stages, preps: list[Preparation],
         rec.stl_raw = gen.text
         try:
             stl = stages.stl_builder.parse(gen.text)
+            rec.stl_parsed = True
         except EpisodeAborted as exc:
+            rec.stl_parsed = False
             if stages.stl_fallback != "single":
                 failures.append(Failure(p, exc, STL))
                 continue

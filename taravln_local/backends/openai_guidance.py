@@ -1,0 +1,62 @@
+"""Guided decoding over an OpenAI-compatible API: each server kind's own request field.
+
+``--model_args server=vllm|sglang|llamacpp|openai`` names the engine behind ``base_url``; without it
+the backend asks ``GET /models`` once (vLLM and SGLang name themselves in ``owned_by``, llama.cpp's
+servers say ``llamacpp`` or ``me``, OpenAI ``openai``/``system``) and falls back to vLLM's field.
+
+| server   | field sent with ``--guided on``                                   |
+|----------|-------------------------------------------------------------------|
+| vllm     | ``structured_outputs: {"regex": ...}`` (vLLM >= 0.12)              |
+| sglang   | ``regex: ...``                                                    |
+| llamacpp | ``grammar: <GBNF>``                                               |
+| openai   | ``response_format: {"type": "json_schema", ...}``; the JSON answer is written back as tags |
+
+    fields = guided_fields("llamacpp", ANSWER_FORMATS["stl"])     # {"grammar": "root ::= ..."}
+    text = tagged_answer("openai", ANSWER_FORMATS["stl"], raw)    # JSON -> <thought>..<subtask_list>..
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+SERVERS = ("vllm", "sglang", "llamacpp", "openai")
+_OWNERS = {"vllm": "vllm", "sglang": "sglang", "llamacpp": "llamacpp", "me": "llamacpp", "llama.cpp": "llamacpp",
+           "openai": "openai", "system": "openai", "openai-internal": "openai"}
+FIELD_NAMES = {"vllm": "structured_outputs", "sglang": "regex", "llamacpp": "grammar", "openai": "response_format"}
+
+
+def guided_fields(server: str, answer_format: Any) -> dict[str, Any]:
+    """The request-body fields that constrain one answer on ``server``."""
+    if server == "vllm":
+        return {"structured_outputs": {"regex": answer_format.regex()}}
+    if server == "sglang":
+        return {"regex": answer_format.regex()}
+    if server == "llamacpp":
+        return {"grammar": answer_format.ebnf()}
+    if server == "openai":
+        return {"response_format": {"type": "json_schema", "json_schema": {
+            "name": f"taravln_{answer_format.stage}", "schema": answer_format.json_schema(), "strict": True}}}
+    raise ValueError(f"unknown server kind {server!r}; expected one of {SERVERS}")
+
+
+def tagged_answer(server: str, answer_format: Any, text: str) -> str:
+    """The answer as the parsers read it: unchanged, except OpenAI's JSON object written back as tags
+    (an answer that is not the expected object is returned as it came, and fails parsing visibly)."""
+    if server != "openai" or answer_format is None:
+        return text
+    try:
+        answer = json.loads(text)
+    except json.JSONDecodeError:
+        return text
+    return answer_format.from_json(answer) if isinstance(answer, dict) else text
+
+
+def server_from_models(payload: Any) -> str | None:
+    """The server kind a ``GET /models`` answer names, or None when it names none we know."""
+    data = payload.get("data") if isinstance(payload, dict) else None
+    for entry in data if isinstance(data, list) else []:
+        owner = entry.get("owned_by") if isinstance(entry, dict) else None
+        if isinstance(owner, str) and owner.lower() in _OWNERS:
+            return _OWNERS[owner.lower()]
+    return None
