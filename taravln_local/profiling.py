@@ -32,6 +32,11 @@ def _percentile(values: list[float], q: float) -> float | None:
     return ordered[lo] + (ordered[hi] - ordered[lo]) * (k - lo)
 
 
+def _spread(values: list[float]) -> dict[str, float | None]:
+    return {"p50": _percentile(values, 0.5), "p95": _percentile(values, 0.95),
+            "mean": sum(values) / len(values) if values else None, "total": sum(values)}
+
+
 @dataclass
 class StageStats:
     calls: int = 0
@@ -40,24 +45,36 @@ class StageStats:
     completion_tokens: int = 0
     prefix_cached_tokens: int = 0  # prompt tokens not prefilled again (hf prefix reuse)
     call_latencies: list[float] = field(default_factory=list)
-    batch_seconds: float = 0.0
+    measured_calls: int = 0  # calls whose latency the backend measured itself (a server request)
+    batch_walls: list[float] = field(default_factory=list)
+    prefill_s: float = 0.0  # hf: generate() up to the first new token, summed over batches
+    decode_s: float = 0.0  # hf: the rest of generate()
+    ttft: list[float] = field(default_factory=list)  # hf: time to the first new token, per batch
+
+    @property
+    def batch_seconds(self) -> float:
+        return sum(self.batch_walls)
 
     def to_dict(self) -> dict[str, Any]:
-        lat = self.call_latencies
+        wall = self.batch_seconds
         return {
             "calls": self.calls,
             "batches": self.batches,
             "prompt_tokens": self.prompt_tokens,
             "completion_tokens": self.completion_tokens,
             "prefix_cached_tokens": self.prefix_cached_tokens,
-            "latency_s": {
-                "p50": _percentile(lat, 0.5),
-                "p95": _percentile(lat, 0.95),
-                "mean": sum(lat) / len(lat) if lat else None,
-                "total": sum(lat),
-            },
-            "batch_seconds": self.batch_seconds,
-            "tokens_per_s": (self.completion_tokens / self.batch_seconds) if self.batch_seconds > 0 else None,
+            # per call: measured by the backend for server requests, else the batch wall shared out
+            "latency_s": _spread(self.call_latencies),
+            "latency_kind": ("measured" if self.measured_calls == self.calls else
+                             "amortized" if self.measured_calls == 0 else "mixed") if self.calls else None,
+            "amortized_per_call_s": wall / self.calls if self.calls else None,
+            "batch_wall_s": _spread(self.batch_walls),
+            "batch_seconds": wall,
+            "prefill_s": self.prefill_s if self.ttft else None,
+            "decode_s": self.decode_s if self.ttft else None,
+            "ttft_s": _spread(self.ttft) if self.ttft else None,
+            "tokens_per_s": (self.completion_tokens / wall) if wall > 0 else None,
+            "prompt_tokens_per_s": (self.prompt_tokens / wall) if wall > 0 else None,
         }
 
 
@@ -68,17 +85,30 @@ class _BatchRecord:
         self.seconds = 0.0
 
     def add(self, generations: list[Any]) -> None:
-        """Count the batch's calls and tokens; a generation without its own latency gets an even share."""
+        """Count the batch's calls and tokens; a generation without its own latency gets an even share.
+
+        hf generations carry their batch's prefill/decode split (``extra["timing"]``, one dict shared by
+        the batch's generations), counted once per distinct batch.
+        """
         elapsed = time.perf_counter() - self.started
         share = elapsed / len(generations) if generations else 0.0
+        seen: set[int] = set()
         for g in generations:
             self.stats.calls += 1
             self.stats.prompt_tokens += g.prompt_tokens
             self.stats.completion_tokens += g.completion_tokens
             self.stats.prefix_cached_tokens += g.extra.get("prefix_cached_tokens", 0)
-            if not g.latency_s:
-                g.latency_s = share
+            if g.latency_s and not g.extra.get("latency_amortized"):
+                self.stats.measured_calls += 1
+            else:
+                g.latency_s = g.latency_s or share
             self.stats.call_latencies.append(g.latency_s)
+            timing = g.extra.get("timing")
+            if timing is not None and id(timing) not in seen:
+                seen.add(id(timing))
+                self.stats.prefill_s += timing["prefill_s"]
+                self.stats.decode_s += timing["decode_s"]
+                self.stats.ttft.append(timing["prefill_s"])
 
 
 class Profiler:
@@ -95,7 +125,7 @@ class Profiler:
         finally:
             stats.batches += 1
             rec.seconds = time.perf_counter() - rec.started
-            stats.batch_seconds += rec.seconds
+            stats.batch_walls.append(rec.seconds)
 
     def summary(self) -> dict[str, Any]:
         """The profile block; ``build_results`` adds the authors' decision-call count beside ``decide``."""
@@ -112,6 +142,7 @@ def peak_memory() -> dict[str, int | None]:
     gpu = None
     torch = sys.modules.get("torch")
     if torch is not None and torch.cuda.is_available():
+        torch.cuda.synchronize()  # work still queued would not be counted yet
         gpu = int(torch.cuda.max_memory_allocated())
     return {"cpu_rss": cpu, "gpu": gpu}
 

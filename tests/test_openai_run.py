@@ -37,6 +37,9 @@ def test_principles_subset_reaches_the_translator(tmp_path):
                 "--model_args", f"base_url={server.base_url},model=m,concurrency=2"]
         assert main(args + ["--output_path", str(tmp_path / "rm"), "--principles", "RM"]) == 0
         rm_only = _system_prompts(server, "<before_instruction>")
+        profile = json.loads((tmp_path / "rm" / "profile.json").read_text())
+        # a server request's latency is its own, measured; no prefill split without the model in-process
+        assert profile["translate"]["latency_kind"] == "measured" and profile["translate"]["prefill_s"] is None
         n_before = len(server.chat_requests)
         assert main(args + ["--output_path", str(tmp_path / "off"), "--translator", "off"]) == 0
         after_off = server.chat_requests[n_before:]

@@ -27,6 +27,26 @@ from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
 
 
+def _first_token_clock() -> Any:
+    """A logits processor that only reads the clock: its first call comes right after the prefill
+    forward pass, so it splits one ``generate`` into prefill (time to first token) and decode."""
+    import torch
+    from transformers import LogitsProcessor
+
+    class FirstTokenClock(LogitsProcessor):
+        def __init__(self) -> None:
+            self.first: float | None = None
+
+        def __call__(self, input_ids: Any, scores: Any) -> Any:
+            if self.first is None:
+                if scores.is_cuda:
+                    torch.cuda.synchronize()
+                self.first = time.perf_counter()
+            return scores
+
+    return FirstTokenClock()
+
+
 def _as_list(value: Any) -> list[int]:
     if value is None:
         return []
@@ -94,6 +114,12 @@ class HFModel:
         """The batch laid out to reuse its shared prefix's KV cache; None: prefill everything."""
         return None
 
+    def _cache_kwarg(self) -> str:
+        """``cache`` in newer transformers 5.x, ``past_key_values`` before the rename."""
+        import inspect
+
+        return "cache" if "cache" in inspect.signature(type(self.model).forward).parameters else "past_key_values"
+
     def chat(self, conversations: list[Conversation], gen: GenerationConfig) -> list[Generation]:
         cap = self.opts.batch_size or len(conversations) or 1
         out: list[Generation] = []
@@ -122,26 +148,34 @@ class HFModel:
                 reuse: dict[str, Any] = {}
             else:
                 inputs = {k: v.to(device) for k, v in inputs.items()}
-                reuse = {"past_key_values": plan.cache}
+                reuse = {self._cache_kwarg(): plan.cache}
             if gen.seed is not None:
                 torch.manual_seed(gen.seed)
+            clock = _first_token_clock()
+            t_generate = time.perf_counter()
             with torch.inference_mode(), warnings.catch_warnings():
                 # bitsandbytes 8-bit on CPU warns at every matmul that it casts inputs to float16.
                 warnings.filterwarnings("ignore", message=r"MatMul8bitLt: inputs will be cast")
-                warnings.filterwarnings("ignore", message=r".*past_key_values.*deprecated", category=FutureWarning)
                 sequences = self.model.generate(**inputs, generation_config=self.generation_config(gen),
-                                                logits_processor=self.guide.processors(gen), **reuse)
+                                                logits_processor=[clock, *self.guide.processors(gen)], **reuse)
+            if sequences.is_cuda:
+                torch.cuda.synchronize()
+            t_end = time.perf_counter()
+            first = clock.first or t_end
+            timing = {"prefill_s": first - t_generate, "decode_s": t_end - first}
             prompt_len = inputs["input_ids"].shape[1]
             new = sequences[:, prompt_len:].tolist()
             prompt_tokens = inputs["attention_mask"].sum(dim=1).tolist()
             stops = self.stop_ids()
             for row, i in enumerate(ok):
                 results[i] = self._finish(new[row], int(prompt_tokens[row]), stops, gen, extras[i])
+                results[i].extra["timing"] = timing  # one dict per batch: the profiler counts it once
                 if plan is not None:
                     results[i].extra["prefix_cached_tokens"] = plan.prefix_tokens
         latency = (time.perf_counter() - t0) / len(conversations)
         for g in results:
             g.latency_s = latency
+            g.extra["latency_amortized"] = True  # the batch's wall shared out, not a request's own latency
             g.extra["batch_size"] = len(conversations)
             if gen.answer_format is not None:
                 g.extra["guided"] = True

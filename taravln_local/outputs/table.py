@@ -36,6 +36,7 @@ def format_table(results: dict[str, Any]) -> str:
             continue
         lines.append(f"{name:<11} {g['n']:>4} {g.get('aborted', 0):>4}  {_fmt(g['SR']):>6}  {_fmt(g['NE']):>6}  "
                      f"{_fmt(g['ISR']):>6}  {_fmt(g.get('bertscore_f1'), 4):>9}")
+    lines += profile_lines(results.get("profile"))
     calls = results.get("calls") or {}
     line = savings_line(calls)
     if line:
@@ -79,3 +80,28 @@ def savings_line(calls: dict[str, Any]) -> str | None:
         return f"decision calls: {made} made vs {lo} in the authors' loop ({100.0 * saved / lo:.1f}% saved)"
     return (f"decision calls: {made} made vs {lo}-{hi} in the authors' loop (early termination saved "
             f"{lo - made}-{hi - made}, {100.0 * (lo - made) / lo:.1f}-{100.0 * (hi - made) / hi:.1f}%)")
+
+
+PAPER_TRANSLATION_S = (0.8, 2.5)  # the paper's GPT-4.1 translator, seconds per instruction over the API
+
+
+def profile_lines(profile: dict[str, Any] | None) -> list[str]:
+    """Per stage: calls, batch wall, the amortized time per call (named so), prefill/decode, throughput."""
+    if not profile:
+        return []
+    out = [f"{'stage':<10} {'calls':>5} {'batches':>7} {'wall_s':>8} {'per_call_s':>10} {'batch_p50':>9} "
+           f"{'prefill_s':>9} {'decode_s':>8} {'tok/s':>7} {'cached_tok':>10}"]
+    for stage in ("translate", "stl", "decide"):
+        st = profile.get(stage) or {}
+        if not st.get("calls"):
+            continue
+        out.append(f"{stage:<10} {st['calls']:>5} {st['batches']:>7} {st['batch_seconds']:>8.2f} "
+                   f"{_fmt(st.get('amortized_per_call_s')):>10} {_fmt((st.get('batch_wall_s') or {}).get('p50')):>9} "
+                   f"{_fmt(st.get('prefill_s'), 2):>9} {_fmt(st.get('decode_s'), 2):>8} "
+                   f"{_fmt(st.get('tokens_per_s'), 1):>7} {st.get('prefix_cached_tokens', 0):>10}")
+    tr = profile.get("translate") or {}
+    if tr.get("calls"):
+        lo, hi = PAPER_TRANSLATION_S
+        out.append(f"translation: {tr['amortized_per_call_s']:.3f} s per instruction, amortized over its batches "
+                   f"(the paper's API translator: {lo}-{hi} s each); per_call_s is batch wall / calls")
+    return out
