@@ -25,3 +25,31 @@ def test_decide_batching_makes_the_same_calls_at_every_batch_size(tmp_path):
     assert rows[0]["batches"] == rows[0]["calls"] and rows[1]["batches"] < rows[0]["batches"]
     assert all(r["prefill_s"] > 0 and r["decode_s"] > 0 for r in rows)
     assert "dec/s" in proc.stdout
+
+
+def _run(script: str, *args: str) -> subprocess.CompletedProcess:
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / script), *args], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return proc
+
+
+def test_early_termination_keeps_metrics_and_a_resumed_run_calls_nothing(tmp_path):
+    out = tmp_path / "e.json"
+    _run("early_termination.py", "--generated", "18", "--out", str(out))
+    rows = {r["set"]: r for r in json.loads(out.read_text())}
+    for r in rows.values():
+        assert r["metrics_identical"] is True and r["resumed_run_model_calls"] == 0
+        assert r["authors_calls"] == r["calls_early_stop_off"] >= r["calls_early_stop_on"]
+        lo, hi = r["upstream_range_with_early_stop"]
+        assert lo <= r["authors_calls"] <= hi
+    assert rows["demo"]["episodes"] == 12 and rows["generated"]["episodes"] == 18
+
+
+def test_ceiling_and_translation_batch_run(tmp_path):
+    proc = _run("ceiling.py", "--n", "256", "--out", str(tmp_path / "c.json"))
+    assert json.loads((tmp_path / "c.json").read_text())["ceiling_flops"] > 0 and "GFLOP/s" in proc.stdout
+    _run("translation_batch.py", "--llm", "tiny:qwen2", "--batch_sizes", "1,4", "--instructions", "4",
+         "--new_tokens", "4", "--out", str(tmp_path / "t.json"))
+    rows = json.loads((tmp_path / "t.json").read_text())["rows"]
+    assert [r["batch_size"] for r in rows] == [1, 4] and all(r["instructions"] == 4 for r in rows)
