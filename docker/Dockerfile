@@ -10,5 +10,5 @@ COPY pyproject.toml README.md ./
 COPY taravln_local ./taravln_local
 COPY prompts ./prompts
 COPY model_cards ./model_cards
-RUN pip install --no-cache-dir ".[hf,quant,openai,bertscore]"
+RUN pip install --no-cache-dir ".[hf,quant,openai,bertscore,guided]"
 ENTRYPOINT ["python", "-m", "taravln_local.eval"]

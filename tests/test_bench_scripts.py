@@ -53,3 +53,13 @@ def test_ceiling_and_translation_batch_run(tmp_path):
          "--new_tokens", "4", "--out", str(tmp_path / "t.json"))
     rows = json.loads((tmp_path / "t.json").read_text())["rows"]
     assert [r["batch_size"] for r in rows] == [1, 4] and all(r["instructions"] == 4 for r in rows)
+
+
+def test_gpu_benchmark_runs_in_smoke_mode(tmp_path):
+    """The real-architecture GPU benchmark, with shrunken configs on the CPU: same code path, seconds."""
+    proc = _run("gpu.py", "--smoke", "--out", str(tmp_path / "g.json"))
+    report = json.loads((tmp_path / "g.json").read_text())
+    assert [r["batch"] for r in report["decide"]] == [1, 8] and report["a2a_projection_minutes"] > 0
+    assert {(r["batch"], r["prefix_reuse"]) for r in report["translate"]} == {(1, False), (1, True), (8, False), (8, True)}
+    assert report["decide"][0]["image_tokens"] == 299 and not report["skipped"]
+    assert "full A2A" in proc.stdout

@@ -79,6 +79,12 @@ def assert_left_padded(mask) -> None:
         assert row == sorted(row), f"padding is not on the left: {row}"
 
 
+def warm(backend, convs) -> None:
+    """The first batch a model reuses a prefix for is also generated without reuse, once, to check the
+    answers agree (HFModel._check_reuse); count generate calls after it."""
+    backend.chat(convs[:2], GREEDY)
+
+
 def assert_prefix_then_padding(mask) -> None:
     """The prefix-reuse layout: the shared prefix in every row, then padding, then each row's own suffix."""
     rows = mask.tolist()
@@ -111,10 +117,12 @@ def test_decide_batch_is_one_generate_and_matches_single_answers(kind, vlm_backe
     backend = vlm_backends[kind]
     model = backend.models["vlm"].model
     convs = [decide(i, frames[i]) for i in range(4)]
+    warm(backend, convs)
+    assert backend.models["vlm"].prefix_cache.enabled  # the check agreed: reuse stays on
     with counting_generate(model) as calls:
         batch = backend.chat(convs, GREEDY)
     assert len(calls) == 1 and calls[0].shape[0] == 4
-    assert_left_padded(calls[0])
+    assert_prefix_then_padding(calls[0])  # the text system turn before the frame is prefilled once
     assert len(batch) == 4
     with counting_generate(model) as calls:
         alone = [backend.chat([c], GREEDY)[0] for c in convs]
@@ -122,7 +130,7 @@ def test_decide_batch_is_one_generate_and_matches_single_answers(kind, vlm_backe
     tokens = VISUAL_TOKENS[kind][0]
     for b, a in zip(batch, alone):
         assert b.error is None
-        assert b.text == a.text and b.extra["raw"] == a.extra["raw"]  # left padding changes nothing
+        assert b.text == a.text and b.extra["raw"] == a.extra["raw"]  # padding and reuse change nothing
         assert b.prompt_tokens == a.prompt_tokens  # non-pad tokens only
         assert b.completion_tokens == a.completion_tokens and 1 <= b.completion_tokens <= GREEDY.max_new_tokens
         assert b.extra["visual_tokens"] == [tokens] and b.extra["batch_size"] == 4
@@ -137,6 +145,7 @@ def test_max_pixels_downscales_and_min_pixels_never_undoes_it(kind, frames):
     info = backend.describe()
     assert info["max_pixels"] == 57600 and info["min_pixels"] <= 57600  # Qwen3-VL's default min is 65536
     assert info["models"]["vlm"]["visual_tokens_640x360"] == VISUAL_TOKENS[kind][1]
+    warm(backend, [decide(i, frames[i]) for i in range(4)])
     with counting_generate(backend.models["vlm"].model) as calls:
         gens = backend.chat([decide(i, frames[i]) for i in range(4)], GREEDY)
     assert [c.shape[0] for c in calls] == [3, 1]  # the batch_size cap chunks; one generate per chunk
@@ -150,6 +159,7 @@ def test_text_roles_share_one_llm_and_batch(llm_backend):
     assert llm_backend.model_for("translate") is llm_backend.model_for("stl")
     model = llm_backend.models["llm"].model
     convs = [translate(i) for i in range(4)]
+    warm(llm_backend, convs)
     with counting_generate(model) as calls:
         batch = llm_backend.chat(convs, GREEDY)
     assert len(calls) == 1

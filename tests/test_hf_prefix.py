@@ -62,3 +62,28 @@ def test_plan_layout_and_when_it_declines():
     assert cache.plan([[1, 2, 3]], [1, 2, 3], 0) is None  # shorter than MIN_PREFIX_TOKENS
     assert PrefixCache(Model(), enabled=False).plan([list(range(40))], list(range(30)), 0) is None
     assert common_prefix([1, 2, 3, 4], [1, 2, 9]) == 2 and common_prefix([], [1]) == 0
+
+
+@pytest.mark.parametrize("kind", ["qwen2.5-vl", "qwen3-vl"])
+def test_vlm_reuses_its_text_system_turn_with_the_same_answers(kind, tmp_path):
+    """The navigator's system turn comes before the frame: reused with Qwen-VL's 3D rotary positions
+    computed for the whole layout, the greedy answers are those of a plain batch."""
+    from PIL import Image
+
+    from taravln_local.backends.hf import create
+    from taravln_local.roles import Navigator, PromptSet
+
+    frame = tmp_path / "f.jpg"
+    Image.new("RGB", (640, 360), (60, 140, 40)).save(frame)
+    nav = Navigator(PromptSet())
+    stls = [[{"step": 1, "subtask": "walk" + " far" * k, "start_condition": "always", "end_condition": "x",
+              "state": "pending"}] for k in range(3)]
+    convs = [nav.conversation(f"farm_{i}", "0'0", s, frame) for i, s in enumerate(stls)]
+    answers = {}
+    for flag in ("on", "off"):
+        backend = create({"vlm": f"tiny:{kind}", "max_pixels": "57600", "prefix_cache": flag}, frozenset({"decide"}))
+        gens = backend.chat(convs, GenerationConfig(max_new_tokens=16))
+        answers[flag] = [g.text for g in gens], [g.extra.get("prefix_cached_tokens", 0) for g in gens]
+        assert backend.models["vlm"].prefix_cache.enabled == (flag == "on")  # the one-time check agreed
+    assert answers["on"][0] == answers["off"][0]
+    assert min(answers["on"][1]) > 1000 and answers["off"][1] == [0, 0, 0]  # ~1,350 of ~1,500 tokens

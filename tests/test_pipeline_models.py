@@ -53,14 +53,14 @@ def test_hf_tiny_models_run_the_demo_pipeline(tmp_path, vlm, batch_size):
     assert res["calls"]["n_answers_cut_at_token_limit"]["decide"] == cut > 0  # 12 new tokens, random weights
     assert all(r["translator_generation"]["finish_reason"] in ("stop", "length") for r in recs)
     # the profile says what each figure is: hf latencies are the batch wall shared out, prefill and decode
-    # are measured around generate(), and the text LLM prefills its shared system turn once
+    # are measured around generate(), and both models prefill their shared system turn once
     for stage in ("translate", "stl", "decide"):
         st = prof[stage]
         assert st["latency_kind"] == "amortized"
         assert st["amortized_per_call_s"] == pytest.approx(st["batch_seconds"] / st["calls"])
         assert st["prefill_s"] > 0 and st["decode_s"] > 0 and len(st["ttft_s"]) == 4
         assert st["prefill_s"] + st["decode_s"] <= st["batch_seconds"]
-    assert prof["translate"]["prefix_cached_tokens"] > 0 and prof["decide"]["prefix_cached_tokens"] == 0
+    assert prof["translate"]["prefix_cached_tokens"] > 0 and prof["decide"]["prefix_cached_tokens"] > 0
     nav = res["backends"]["navigator"]
     assert nav["random_weights"] is True
     # a random translator ignores the tags: recorded per episode and counted in results

@@ -17,8 +17,8 @@ multimodal model) is loaded once and serves every stage. Names: a model card, a 
 Other keys (see ``hf_loading.KNOWN_ARGS``): dtype (auto|bfloat16|float16|float32; auto = bf16 on CUDA,
 fp32 on CPU), device_map (auto on CUDA, else cpu), quant (4bit|8bit, bitsandbytes), attn_implementation,
 max_pixels, min_pixels, gguf_file (for llm), trust_remote_code (default false), batch_size (a cap:
-bigger batches are split into chunks, one generate each), prefix_cache (on|off, default on: the text
-LLM prefills its shared system turn once per run, see ``hf_prefix.py``).
+bigger batches are split into chunks, one generate each), prefix_cache (on|off, default on: each model
+prefills its shared system turn once per run, see ``hf_prefix.py``).
 
 Importing this module imports neither torch nor transformers: that happens in ``create``.
 """

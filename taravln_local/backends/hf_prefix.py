@@ -9,7 +9,10 @@ Left padding would shift the shared prefix to a different position in every row,
 laid out *prefix, padding, suffix*: the prefix sits at positions 0..L-1 in every row, the padding is
 masked out, and the model numbers positions from the attention mask, so each suffix continues at L.
 Greedy outputs are the same as without reuse (a test checks it token for token); ``prefix_cache=off``
-turns it off. Models whose positions depend on images (the Qwen-VL navigators) do not use it yet.
+turns it off. Qwen-VL navigators reuse the text system turn before the frame too, with their
+multimodal rotary positions computed for the whole reused layout. The first reused batch of each model
+is checked against a plain one (``HFModel._check_reuse``): a transformers version that numbers positions
+otherwise turns reuse off instead of changing answers.
 
     cache = PrefixCache(model, enabled=True)
     plan = cache.plan(rows, prefix_ids, pad_id)        # None: no usable shared prefix in this batch
@@ -20,10 +23,17 @@ from __future__ import annotations
 
 import copy
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 MIN_PREFIX_TOKENS = 16  # below this a copy of the cache costs more than the prefill it saves
+
+
+def cache_kwarg(model: Any) -> str:
+    """What ``generate`` calls a ready KV cache: ``cache`` in newer transformers 5.x, ``past_key_values`` before."""
+    import inspect
+
+    return "cache" if "cache" in inspect.signature(type(model).forward).parameters else "past_key_values"
 
 
 def common_prefix(a: list[int], b: list[int]) -> int:
@@ -40,6 +50,7 @@ class ReusePlan:
     attention_mask: Any
     cache: Any  # the KV cache of the L shared tokens, repeated for the batch
     prefix_tokens: int  # L: tokens per prompt not prefilled again
+    extra_inputs: dict[str, Any] = field(default_factory=dict)  # vision models: pixels, grids, 3D positions
 
 
 class PrefixCache:

@@ -15,6 +15,7 @@ returned text; the raw decode stays in ``Generation.extra["raw"]``.
 from __future__ import annotations
 
 import copy
+import logging
 import time
 import warnings
 from typing import Any
@@ -22,9 +23,11 @@ from typing import Any
 from taravln_local.backends.base import Generation, GenerationConfig
 from taravln_local.backends.hf_guidance import GrammarGuide
 from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_tokenizer, model_kwargs
-from taravln_local.backends.hf_prefix import PrefixCache, ReusePlan, common_prefix
+from taravln_local.backends.hf_prefix import PrefixCache, ReusePlan, cache_kwarg, common_prefix
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
+
+log = logging.getLogger(__name__)
 
 
 def _first_token_clock() -> Any:
@@ -64,7 +67,9 @@ class HFModel:
         self.tokenizer: Any = None
         self.load_s = 0.0
         self._guide: GrammarGuide | None = None
-        self.prefix_cache: PrefixCache | None = None  # text models build one (hf_prefix.py)
+        self.prefix_cache: PrefixCache | None = None  # built by the subclass once the model is loaded
+        self._prefix_ids: dict[str, list[int]] = {}
+        self._reuse_checked = False
 
     @property
     def guide(self) -> GrammarGuide:
@@ -110,15 +115,36 @@ class HFModel:
         """Floating inputs (pixel values) are cast to this; None leaves them alone (token ids only)."""
         return None
 
-    def reuse_plan(self, conversations: list[Conversation]) -> ReusePlan | None:
-        """The batch laid out to reuse its shared prefix's KV cache; None: prefill everything."""
-        return None
+    # -- prefix reuse (hf_prefix.py) --------------------------------------------------------------------
+    def render(self, conv: Conversation) -> str:
+        """The conversation as the model's chat template writes it, generation prompt included."""
+        raise NotImplementedError
 
-    def _cache_kwarg(self) -> str:
-        """``cache`` in newer transformers 5.x, ``past_key_values`` before the rename."""
-        import inspect
+    def shared_prefix(self, system: str) -> list[int]:
+        """The tokens every prompt with this system turn starts with: where two renderings that differ
+        only in the user turn part ways (template and system text, whatever the model's chat format)."""
+        if system not in self._prefix_ids:
+            a, b = (self.tokenizer(self.render(Conversation(system=system, user=u)), add_special_tokens=False)
+                    ["input_ids"] for u in ("\u2460", "\u2461"))
+            self._prefix_ids[system] = a[:common_prefix(a, b)]
+        return self._prefix_ids[system]
 
-        return "cache" if "cache" in inspect.signature(type(self.model).forward).parameters else "past_key_values"
+    def reuse_inputs(self, inputs: Any, plan: ReusePlan) -> dict[str, Any]:
+        """Inputs besides ids and mask that the reused layout needs (vision models: pixels, positions)."""
+        return {}
+
+    def reuse_plan(self, conversations: list[Conversation], inputs: Any) -> ReusePlan | None:
+        """The encoded batch laid out to reuse its shared prefix's KV cache; None: prefill everything."""
+        systems = {c.system for c in conversations}
+        if self.prefix_cache is None or not self.prefix_cache.enabled or len(systems) != 1:
+            return None
+        ids, mask = inputs["input_ids"], inputs["attention_mask"]
+        rows = [ids[i][mask[i] == 1].tolist() for i in range(ids.shape[0])]
+        plan = self.prefix_cache.plan(rows, self.shared_prefix(systems.pop()), self.tokenizer.pad_token_id)
+        if plan is not None:
+            plan.extra_inputs = self.reuse_inputs(inputs, plan)
+        return plan
+
 
     def chat(self, conversations: list[Conversation], gen: GenerationConfig) -> list[Generation]:
         cap = self.opts.batch_size or len(conversations) or 1
@@ -128,7 +154,6 @@ class HFModel:
         return out
 
     def _chat_chunk(self, conversations: list[Conversation], gen: GenerationConfig) -> list[Generation]:
-        import torch
 
         t0 = time.perf_counter()
         inputs, extras = self.encode(conversations)
@@ -137,35 +162,11 @@ class HFModel:
         for i, e in enumerate(extras):
             if "error" in e:
                 results[i] = Generation(text="", error=e.pop("error"), extra=e)
-        plan = self.reuse_plan(conversations) if len(ok) == len(conversations) else None
-        if plan is not None:
-            inputs = {"input_ids": plan.input_ids, "attention_mask": plan.attention_mask}
+        plan = self.reuse_plan(conversations, inputs) if ok and len(ok) == len(conversations) else None
         if ok:
-            dtype = self.input_dtype()
-            device = self.input_device()
-            if plan is None:
-                inputs = inputs.to(device=device, **({"dtype": dtype} if dtype is not None else {}))
-                reuse: dict[str, Any] = {}
-            else:
-                inputs = {k: v.to(device) for k, v in inputs.items()}
-                reuse = {self._cache_kwarg(): plan.cache}
-            if gen.seed is not None:
-                torch.manual_seed(gen.seed)
-            clock = _first_token_clock()
-            t_generate = time.perf_counter()
-            with torch.inference_mode(), warnings.catch_warnings():
-                # bitsandbytes 8-bit on CPU warns at every matmul that it casts inputs to float16.
-                warnings.filterwarnings("ignore", message=r"MatMul8bitLt: inputs will be cast")
-                sequences = self.model.generate(**inputs, generation_config=self.generation_config(gen),
-                                                logits_processor=[clock, *self.guide.processors(gen)], **reuse)
-            if sequences.is_cuda:
-                torch.cuda.synchronize()
-            t_end = time.perf_counter()
-            first = clock.first or t_end
-            timing = {"prefill_s": first - t_generate, "decode_s": t_end - first}
-            prompt_len = inputs["input_ids"].shape[1]
-            new = sequences[:, prompt_len:].tolist()
-            prompt_tokens = inputs["attention_mask"].sum(dim=1).tolist()
+            if plan is not None and not self._reuse_checked:
+                plan = self._check_reuse(inputs, plan, gen)
+            new, prompt_tokens, timing = self._generate(inputs, plan, gen)
             stops = self.stop_ids()
             for row, i in enumerate(ok):
                 results[i] = self._finish(new[row], int(prompt_tokens[row]), stops, gen, extras[i])
@@ -180,6 +181,58 @@ class HFModel:
             if gen.answer_format is not None:
                 g.extra["guided"] = True
         return results  # type: ignore[return-value]
+
+    def _generate(self, inputs: Any, plan: ReusePlan | None, gen: GenerationConfig):
+        """One ``generate``: (new token ids per row, prompt tokens per row, the prefill/decode timing)."""
+        import torch
+
+        dtype, device = self.input_dtype(), self.input_device()
+        if plan is None:
+            batch = inputs.to(device=device, **({"dtype": dtype} if dtype is not None else {}))
+            reuse: dict[str, Any] = {}
+        else:
+            batch = {"input_ids": plan.input_ids, "attention_mask": plan.attention_mask, **plan.extra_inputs}
+            batch = {k: v.to(device=device, dtype=dtype) if dtype is not None and v.is_floating_point()
+                     else v.to(device) for k, v in batch.items()}
+            reuse = {cache_kwarg(self.model): plan.cache}
+        if gen.seed is not None:
+            torch.manual_seed(gen.seed)
+        clock = _first_token_clock()
+        t_generate = time.perf_counter()
+        with torch.inference_mode(), warnings.catch_warnings():
+            # bitsandbytes 8-bit on CPU warns at every matmul that it casts inputs to float16.
+            warnings.filterwarnings("ignore", message=r"MatMul8bitLt: inputs will be cast")
+            sequences = self.model.generate(**batch, generation_config=self.generation_config(gen),
+                                            logits_processor=[clock, *self.guide.processors(gen)], **reuse)
+        if sequences.is_cuda:
+            torch.cuda.synchronize()
+        t_end = time.perf_counter()
+        first = clock.first or t_end
+        new = sequences[:, batch["input_ids"].shape[1]:].tolist()
+        return new, batch["attention_mask"].sum(dim=1).tolist(), {"prefill_s": first - t_generate,
+                                                                   "decode_s": t_end - first}
+
+    def _check_reuse(self, inputs: Any, plan: ReusePlan, gen: GenerationConfig) -> ReusePlan | None:
+        """Once per model: the first reused batch is also generated without reuse. The same answers (greedy,
+        up to the first stop) keep reuse on; a difference -- a transformers version that numbers positions
+        otherwise -- turns it off for this model, with a warning, and costs nothing after."""
+        import dataclasses
+
+        self._reuse_checked = True
+        greedy = dataclasses.replace(gen, temperature=0.0, answer_format=None, max_new_tokens=min(gen.max_new_tokens, 16))
+        stops = self.stop_ids()
+
+        def answers(rows: list[list[int]]) -> list[list[int]]:
+            return [r[: next((k + 1 for k, t in enumerate(r) if t in stops), len(r))] for r in rows]
+
+        fresh = copy.deepcopy(plan.cache)
+        reused = answers(self._generate(inputs, dataclasses.replace(plan, cache=fresh), greedy)[0])
+        if reused == answers(self._generate(inputs, None, greedy)[0]):
+            return plan
+        log.warning("hf: %s: prefix reuse changed a greedy answer with this transformers version; "
+                    "turned off for this model (prefix_cache=off silences this)", self.src.name)
+        self.prefix_cache.enabled = False
+        return None
 
     def _finish(self, ids: list[int], prompt_tokens: int, stops: set[int], gen: GenerationConfig,
                 extra: dict[str, Any]) -> Generation:
@@ -236,7 +289,6 @@ class TextModel(HFModel):
         self.model = AutoModelForCausalLM.from_pretrained(src.path, **model_kwargs(opts, src)).eval()
         self.load_s = time.perf_counter() - t0
         self.prefix_cache = PrefixCache(self.model, enabled=opts.prefix_cache)
-        self._prefix_ids: dict[str, list[int]] = {}
 
     def messages(self, conv: Conversation) -> list[dict[str, str]]:
         """Plain-string messages; a card with ``system_prompt: avoid`` (DeepSeek-R1 distills, whose authors
@@ -247,28 +299,12 @@ class TextModel(HFModel):
             return [{"role": "user", "content": f"{system}\n\n{user}" if system else user}]
         return msgs
 
-    def _render(self, conv: Conversation) -> str:
+    def render(self, conv: Conversation) -> str:
         return self.tokenizer.apply_chat_template(self.messages(conv), tokenize=False, add_generation_prompt=True,
                                                   **self.template_kwargs())
 
     def encode(self, conversations: list[Conversation]) -> tuple[Any, list[dict[str, Any]]]:
-        texts = [self._render(c) for c in conversations]
+        texts = [self.render(c) for c in conversations]
         # The chat template already holds every special token the model expects (BOS included).
         inputs = self.tokenizer(texts, return_tensors="pt", padding=True, add_special_tokens=False)
         return inputs, [{"visual_tokens": []} for _ in conversations]
-
-    def shared_prefix(self, system: str) -> list[int]:
-        """The tokens every prompt with this system turn starts with: where two renderings that differ
-        only in the user turn part ways (template and system text, whatever the model's chat format)."""
-        if system not in self._prefix_ids:
-            a, b = (self.tokenizer(self._render(Conversation(system=system, user=u)), add_special_tokens=False)
-                    ["input_ids"] for u in ("\u2460", "\u2461"))
-            self._prefix_ids[system] = a[:common_prefix(a, b)]
-        return self._prefix_ids[system]
-
-    def reuse_plan(self, conversations: list[Conversation]) -> ReusePlan | None:
-        systems = {c.system for c in conversations}
-        if self.prefix_cache is None or not self.prefix_cache.enabled or len(systems) != 1:
-            return None
-        rows = [self.tokenizer(self._render(c), add_special_tokens=False)["input_ids"] for c in conversations]
-        return self.prefix_cache.plan(rows, self.shared_prefix(systems.pop()), self.tokenizer.pad_token_id)

@@ -23,6 +23,7 @@ from typing import Any
 
 from taravln_local.backends.base import BackendError
 from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_processor, model_kwargs
+from taravln_local.backends.hf_prefix import PrefixCache
 from taravln_local.backends.hf_text import HFModel
 from taravln_local.messages import Conversation
 
@@ -72,6 +73,7 @@ class VisionModel(HFModel):
         self.tokenizer = self.processor.tokenizer
         self.model = AutoModelForImageTextToText.from_pretrained(src.path, **model_kwargs(opts, src)).eval()
         self.load_s = time.perf_counter() - t0
+        self.prefix_cache = PrefixCache(self.model, enabled=opts.prefix_cache)  # the text system turn
         ip = self.processor.image_processor
         self.patch_size = int(getattr(ip, "patch_size", 14) or 14)
         self.merge_size = int(getattr(ip, "merge_size", 1) or 1)
@@ -112,6 +114,29 @@ class VisionModel(HFModel):
         if self.fetch_image is not None:
             return {"do_resize": False}
         return {"size": {"shortest_edge": self.budget[0], "longest_edge": self.budget[1]}}
+
+    # -- prefix reuse: the system turn is text and comes before the frame -------------------------------
+    def render(self, conv: Conversation) -> str:
+        return self.processor.apply_chat_template(conv.to_hf_messages(), tokenize=False, add_generation_prompt=True,
+                                                  **self.template_kwargs())
+
+    def reuse_inputs(self, inputs: Any, plan: Any) -> dict[str, Any]:
+        """The frames, and for Qwen-VL the multimodal rotary positions of the whole reused layout (prefix,
+        padding, suffix with the image): generate then continues them itself."""
+        out = {k: inputs[k] for k in ("pixel_values", "image_grid_thw") if k in inputs}
+        if "mm_token_type_ids" in inputs:
+            out["mm_token_type_ids"] = (plan.input_ids == self.model.config.image_token_id).to(
+                inputs["mm_token_type_ids"].dtype)
+        rope_index = getattr(getattr(self.model, "model", None), "get_rope_index", None)
+        if rope_index is not None:
+            import inspect
+
+            accepted = inspect.signature(rope_index).parameters
+            kwargs = {k: v for k, v in {"image_grid_thw": out.get("image_grid_thw"), "attention_mask": plan.attention_mask,
+                                         "mm_token_type_ids": out.get("mm_token_type_ids")}.items()
+                      if k in accepted and v is not None}
+            out["position_ids"] = rope_index(plan.input_ids, **kwargs)[0]
+        return out
 
     # -- batch encoding -------------------------------------------------------------------------------
     def encode(self, conversations: list[Conversation]) -> tuple[Any, list[dict[str, Any]]]:
