@@ -87,3 +87,28 @@ def test_vlm_reuses_its_text_system_turn_with_the_same_answers(kind, tmp_path):
         assert backend.models["vlm"].prefix_cache.enabled == (flag == "on")  # the one-time check agreed
     assert answers["on"][0] == answers["off"][0]
     assert min(answers["on"][1]) > 1000 and answers["off"][1] == [0, 0, 0]  # ~1,350 of ~1,500 tokens
+
+
+def test_the_one_time_check_turns_reuse_off_when_answers_would_change(caplog):
+    """A prefix cache that does not belong to the prompts (as a transformers version that numbers positions
+    otherwise would produce) is caught by the first reused batch: reuse goes off, the answers stay right."""
+    import torch
+
+    from taravln_local.backends.hf import create
+
+    backend = create({"llm": "tiny:qwen2"}, frozenset({"translate"}))
+    model = backend.models["llm"]
+    plain = create({"llm": "tiny:qwen2", "prefix_cache": "off"}, frozenset({"translate"}))
+    batch = convs(USERS[:3])
+    inputs, _ = model.encode(batch)
+    plan = model.reuse_plan(batch, inputs)
+    key = tuple(model.shared_prefix(SYSTEM)[: plan.prefix_tokens])
+    wrong = torch.randint(5, 400, (1, len(key)), generator=torch.Generator().manual_seed(0))
+    with torch.inference_mode():
+        model.prefix_cache._entries[key] = model.model(input_ids=wrong, use_cache=True).past_key_values
+    gen = GenerationConfig(max_new_tokens=8)
+    with caplog.at_level("WARNING"):
+        got = backend.chat(batch, gen)
+    assert model.prefix_cache.enabled is False and "turned off" in caplog.text
+    assert [g.text for g in got] == [g.text for g in plain.chat(batch, gen)]
+    assert all("prefix_cached_tokens" not in g.extra for g in got)

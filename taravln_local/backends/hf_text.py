@@ -165,7 +165,7 @@ class HFModel:
         plan = self.reuse_plan(conversations, inputs) if ok and len(ok) == len(conversations) else None
         if ok:
             if plan is not None and not self._reuse_checked:
-                plan = self._check_reuse(inputs, plan, gen)
+                plan = self._check_reuse(conversations, inputs, plan, gen)
             new, prompt_tokens, timing = self._generate(inputs, plan, gen)
             stops = self.stop_ids()
             for row, i in enumerate(ok):
@@ -212,22 +212,32 @@ class HFModel:
         return new, batch["attention_mask"].sum(dim=1).tolist(), {"prefill_s": first - t_generate,
                                                                    "decode_s": t_end - first}
 
-    def _check_reuse(self, inputs: Any, plan: ReusePlan, gen: GenerationConfig) -> ReusePlan | None:
-        """Once per model: the first reused batch is also generated without reuse. The same answers (greedy,
-        up to the first stop) keep reuse on; a difference -- a transformers version that numbers positions
-        otherwise -- turns it off for this model, with a warning, and costs nothing after."""
+    def select_rows(self, inputs: Any, rows: list[int]) -> Any:
+        """The encoded batch restricted to some of its rows (vision models also slice their pixels)."""
+        n = inputs["input_ids"].shape[0]
+        return inputs.__class__({k: v[rows] if getattr(v, "shape", None) and v.shape[0] == n else v
+                                 for k, v in inputs.items()})
+
+    def _check_reuse(self, conversations: list[Conversation], inputs: Any, plan: ReusePlan,
+                     gen: GenerationConfig) -> ReusePlan | None:
+        """Once per model: the shortest and the longest prompt of the first reused batch are answered with
+        and without reuse (greedy, a few tokens, so padding sits between prefix and suffix). The same
+        answers keep reuse on; a difference -- a transformers version that numbers positions otherwise --
+        turns it off for this model, with a warning. Either way it costs nothing after."""
         import dataclasses
 
+        lengths = inputs["attention_mask"].sum(dim=1).tolist()
+        rows = sorted({lengths.index(min(lengths)), lengths.index(max(lengths))})
+        try:
+            sub = self.select_rows(inputs, rows)
+        except ValueError:  # a batch we cannot split (not one frame per conversation): check a later one
+            return None
         self._reuse_checked = True
-        greedy = dataclasses.replace(gen, temperature=0.0, answer_format=None, max_new_tokens=min(gen.max_new_tokens, 16))
-        stops = self.stop_ids()
-
-        def answers(rows: list[list[int]]) -> list[list[int]]:
-            return [r[: next((k + 1 for k, t in enumerate(r) if t in stops), len(r))] for r in rows]
-
-        fresh = copy.deepcopy(plan.cache)
-        reused = answers(self._generate(inputs, dataclasses.replace(plan, cache=fresh), greedy)[0])
-        if reused == answers(self._generate(inputs, None, greedy)[0]):
+        sub_plan = self.reuse_plan([conversations[i] for i in rows], sub)
+        if sub_plan is None:
+            return plan
+        greedy = dataclasses.replace(gen, temperature=0.0, answer_format=None, max_new_tokens=min(gen.max_new_tokens, 4))
+        if self._generate(sub, sub_plan, greedy)[0] == self._generate(sub, None, greedy)[0]:
             return plan
         log.warning("hf: %s: prefix reuse changed a greedy answer with this transformers version; "
                     "turned off for this model (prefix_cache=off silences this)", self.src.name)

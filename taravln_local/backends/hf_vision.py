@@ -120,6 +120,20 @@ class VisionModel(HFModel):
         return self.processor.apply_chat_template(conv.to_hf_messages(), tokenize=False, add_generation_prompt=True,
                                                   **self.template_kwargs())
 
+    def select_rows(self, inputs: Any, rows: list[int]) -> Any:
+        """Rows of the batch with their own frames: pixel rows are grouped per image by its grid."""
+        out = super().select_rows(inputs, rows)
+        if "pixel_values" in inputs and "image_grid_thw" in inputs:
+            grid = inputs["image_grid_thw"]
+            per_image = grid.prod(dim=-1).tolist()
+            if len(per_image) != inputs["input_ids"].shape[0]:
+                raise ValueError("not one frame per conversation")
+            starts = [sum(per_image[:i]) for i in range(len(per_image))]
+            out["pixel_values"] = __import__("torch").cat(
+                [inputs["pixel_values"][starts[i]:starts[i] + per_image[i]] for i in rows])
+            out["image_grid_thw"] = grid[rows]
+        return out
+
     def reuse_inputs(self, inputs: Any, plan: Any) -> dict[str, Any]:
         """The frames, and for Qwen-VL the multimodal rotary positions of the whole reused layout (prefix,
         padding, suffix with the image): generate then continues them itself."""
