@@ -6,7 +6,6 @@ layout) and ``run`` produce the same file shape.
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -20,6 +19,7 @@ from taravln_local.actions import ACTIONS
 from taravln_local.protocol.aggregate import aggregate
 from taravln_local.record import EpisodeRecord
 from taravln_local.stages import DECIDE, STL, TRANSLATE
+from taravln_local.text_safety import dumps
 
 
 def versions() -> dict[str, Any]:
@@ -124,7 +124,7 @@ def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], promp
 
 def _write_json(path: Path, data: Any) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, ensure_ascii=False, default=str), encoding="utf-8")
+    tmp.write_text(dumps(data, indent=2, default=str), encoding="utf-8")
     os.replace(tmp, path)
 
 

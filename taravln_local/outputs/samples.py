@@ -19,13 +19,15 @@ from pathlib import Path
 from typing import Iterable, Iterator
 
 from taravln_local.record import EpisodeRecord
+from taravln_local.text_safety import dumps
 
 SAMPLES_NAME = "samples_a2a.jsonl"
 log = logging.getLogger(__name__)
 
 
 def _line(record: EpisodeRecord) -> str:
-    return json.dumps(record.to_json(), ensure_ascii=False) + "\n"
+    """One JSON line; never fails on text UTF-8 cannot hold (see ``text_safety.dumps``)."""
+    return dumps(record.to_json()) + "\n"
 
 
 class SamplesFile:

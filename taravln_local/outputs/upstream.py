@@ -24,6 +24,7 @@ from typing import Any
 
 from taravln_local.errors import EpisodeAborted
 from taravln_local.record import EpisodeRecord, StepRecord
+from taravln_local.text_safety import dumps
 
 SIDECAR = "taravln_episode.json"
 _SIDECAR_FIELDS = ("status", "abort_reason", "abort_stage", "upstream_exception", "end_reason",
@@ -31,7 +32,7 @@ _SIDECAR_FIELDS = ("status", "abort_reason", "abort_stage", "upstream_exception"
 
 
 def _dump(path: Path, data: Any, indent: int) -> None:
-    path.write_text(json.dumps(data, indent=indent, ensure_ascii=False), encoding="utf-8")
+    path.write_text(dumps(data, indent=indent), encoding="utf-8")
 
 
 def format_log(log: list[dict]) -> str:

@@ -35,6 +35,7 @@ from taravln_local.roles.translator import Translator
 from taravln_local.runner.active import ActiveEpisode
 from taravln_local.runner.prepare import Failure, Preparation, build_subtask_lists, translate
 from taravln_local.stages import DECIDE, LOAD
+from taravln_local.text_safety import sanitize
 from taravln_local.timecode import horizon_tara
 
 if TYPE_CHECKING:
@@ -61,6 +62,17 @@ class Stages:
     bertscorer: BertScorer | None = None
     complexity: str = "auto"
     stl_fallback: str = "abort"  # "single": an unparsable subtask list becomes one subtask
+
+
+def _safe(gens: list[Generation]) -> list[Generation]:
+    """Model text as it leaves a backend: lone surrogates replaced and counted (text_safety.py)."""
+    for g in gens:
+        g.text, n = sanitize(g.text)
+        if g.error:
+            g.error = sanitize(g.error)[0]
+        if n:
+            g.extra["replaced_code_points"] = n
+    return gens
 
 
 class Runner:
@@ -93,7 +105,7 @@ class Runner:
         with self.profiler.batch(stage) as rec:
             gens = self.s.llm_backend.chat(conversations, self.s.generation[stage])
             rec.add(gens)
-        return gens
+        return _safe(gens)
 
     def _prepare(self, episodes: list[Episode]) -> list[ActiveEpisode]:
         """Translate (one batch), score BERTScore, build subtask lists (one batch), set up trackers."""
@@ -139,7 +151,7 @@ class Runner:
         with self.profiler.batch(DECIDE) as rec:
             gens = s.navigator_backend.chat(convs, s.generation[DECIDE])
             rec.add(gens)
-        for a, gen in zip(ready, gens):
+        for a, gen in zip(ready, _safe(gens)):
             t = a.current
             try:
                 if gen.error:

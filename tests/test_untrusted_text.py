@@ -1,0 +1,46 @@
+"""Text UTF-8 cannot hold -- a lone surrogate from a model's answer or a dataset file -- never crashes a
+run, a resume or ``score``, and nothing is lost: model text is sanitised (and the replacements counted) as it
+leaves the backend, any other such text is stored as JSON escapes and read back unchanged."""
+
+from __future__ import annotations
+
+import json
+
+from a2a_builders import write_episode
+from taravln_local.eval.cli import main
+from taravln_local.text_safety import sanitize
+
+LABELS = [(0, 0.4, "[WAIT]"), (0.4, 5.0, "[FORWARD]"), (5.0, 999, "[STOP]")]
+STL = '<subtask_list>[{"step": 1, "subtask": "walk \ud83d", "start_condition": "always", "end_condition": "b"}]</subtask_list>'
+
+
+def test_sanitize_replaces_and_counts():
+    assert sanitize("a\ud800b\udfffc") == ("a\ufffdb\ufffdc", 2)
+    assert sanitize("fine 🚜 text") == ("fine 🚜 text", 0)  # a real astral character is one code point
+
+
+def test_lone_surrogates_in_answers_and_data_do_not_crash_or_get_lost(tmp_path):
+    ds = tmp_path / "ds"
+    write_episode(ds, "farm_1", LABELS, instruction="walk \udc80 to the barrel")
+    decide = {f"{k // 5}'{k % 5 * 2}": "<thought>odd \ud800 char</thought><action> [FORWARD] </action>"
+              "<state> Subtask NO.1 keeps state of pending </state>" for k in range(30)}
+    responses = tmp_path / "r.json"
+    responses.write_text(json.dumps({"farm_1": {"translator": "<after_instruction>Go \udcff.</after_instruction>",
+                                                "stl": STL, "decide": decide}}))
+    out = tmp_path / "o"
+    args = ["run", "--dataset", str(ds), "--output_path", str(out), "--model", "replay",
+            "--model_args", f"responses={responses}", "--bertscore", "off", "--export_upstream"]
+    assert main(args) == 0
+    [rec] = [json.loads(line) for line in (out / "samples_a2a.jsonl").read_text(encoding="utf-8").splitlines()]
+    assert rec["status"] == "ok"
+    assert rec["after_instruction"] == "Go \ufffd." and rec["translator_generation"]["replaced_code_points"] == 1
+    assert rec["subtask_list"][0]["subtask"] == "walk \ufffd" and rec["stl_generation"]["replaced_code_points"] == 1
+    assert rec["steps"][0]["thought"] == "odd \ufffd char" and rec["steps"][0]["generation"]["replaced_code_points"] == 1
+    assert rec["before_instruction"] == "walk \udc80 to the barrel"  # the dataset's text, kept as it was
+    before = (out / "samples_a2a.jsonl").read_bytes()
+    assert main(args) == 0 and (out / "samples_a2a.jsonl").read_bytes() == before  # resume: nothing redone
+    exported = json.loads((out / "runs" / "taravln_local" / "farm_1" / "after_instruction.json").read_text())
+    assert exported[0]["before_instruction"] == "walk \udc80 to the barrel"
+    assert main(["score", "--dataset", str(ds), "--runs", str(out), "--output_path", str(tmp_path / "s")]) == 0
+    [again] = [json.loads(line) for line in (tmp_path / "s" / "samples_a2a.jsonl").read_text().splitlines()]
+    assert again == rec
