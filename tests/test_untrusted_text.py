@@ -44,3 +44,32 @@ def test_lone_surrogates_in_answers_and_data_do_not_crash_or_get_lost(tmp_path):
     assert main(["score", "--dataset", str(ds), "--runs", str(out), "--output_path", str(tmp_path / "s")]) == 0
     [again] = [json.loads(line) for line in (tmp_path / "s" / "samples_a2a.jsonl").read_text().splitlines()]
     assert again == rec
+
+
+def _reference(text, name, padded, ignore_case):
+    """The authors' pattern itself (fine on short texts)."""
+    import re
+
+    pad = r"\s*" if padded else ""
+    flags = re.DOTALL | (re.IGNORECASE if ignore_case else 0)
+    match = re.search(f"<{name}>{pad}(.*?){pad}</{name}>", text, flags)
+    return match.group(1) if match else None
+
+
+def test_tag_reading_is_the_authors_pattern_without_its_backtracking():
+    import random
+
+    from taravln_local.roles.tags import first_tag
+
+    rng = random.Random(5)
+    pieces = ["<action>", "</action>", "<ACTION>", "</Action>", " ", "  ", "\n", "\t", "\u00a0", "\x1c", "x",
+              "[STOP]", "<", ">", "/", "action", "<action", "</action"]
+    for _ in range(4000):
+        text = "".join(rng.choice(pieces) for _ in range(rng.randint(0, 14)))
+        for padded in (True, False):
+            for ignore_case in (True, False):
+                assert first_tag(text, "action", padded=padded, ignore_case=ignore_case) == \
+                       _reference(text, "action", padded, ignore_case), (text, padded, ignore_case)
+    # the pattern needs ~2.7 s for 2,000 spaces after an unclosed tag, and grows cubically; this is instant
+    assert first_tag("<action>" + " " * 20_000 + "x", "action", padded=True) is None
+    assert first_tag("<state>" + " \n" * 10_000 + "keep" + " " * 10_000 + "</state>", "state", padded=True) == "keep"

@@ -33,12 +33,24 @@ def check_mode(mode: str) -> str:
 
 
 def first_tag(text: str, name: str, *, padded: bool, ignore_case: bool = False) -> str | None:
-    """Group 1 of the first ``<name>(.*?)</name>`` (DOTALL), or ``None`` when the tag is absent.
+    """What group 1 of the authors' first ``<name>(.*?)</name>`` (DOTALL) holds, or ``None`` when absent.
 
-    ``padded=True`` uses the navigator's ``<name>\\s*(.*?)\\s*</name>``; ``padded=False`` the
-    translator's bare ``<name>(.*?)</name>``. The caller strips (or not) exactly as the authors do.
+    ``padded=True`` is the navigator's ``<name>\\s*(.*?)\\s*</name>``; ``padded=False`` the translator's
+    bare ``<name>(.*?)</name>``. The caller strips (or not) exactly as the authors do.
+
+    Computed in linear time rather than with that pattern, which backtracks cubically over a run of
+    whitespace (2,000 spaces after an unclosed tag: 2.7 s a call). The result is the same: the match
+    starts at the first opening tag -- a later one cannot have a closing tag when the first has none --
+    and ends at the first closing tag after it; the padded form's ``\\s*`` on both sides strip exactly the
+    characters ``str.strip()`` does (both use Python's Unicode whitespace). A test compares the two on
+    random answers.
     """
-    pad = r"\s*" if padded else ""
-    flags = re.DOTALL | (re.IGNORECASE if ignore_case else 0)
-    match = re.search(f"<{name}>{pad}(.*?){pad}</{name}>", text, flags)
-    return match.group(1) if match else None
+    flags = re.IGNORECASE if ignore_case else 0
+    opening = re.compile(re.escape(f"<{name}>"), flags).search(text)
+    if opening is None:
+        return None
+    closing = re.compile(re.escape(f"</{name}>"), flags).search(text, opening.end())
+    if closing is None:
+        return None
+    content = text[opening.end():closing.start()]
+    return content.strip() if padded else content
