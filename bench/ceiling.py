@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import torch
+from report import write_report
 
 
 def matmul_flops(dtype: torch.dtype, device: str, n: int = 2048, reps: int = 5) -> float:
@@ -71,9 +72,7 @@ def main() -> None:
                                        "fraction_of_ceiling": achieved / ceiling}
             print(f"{stage:<10} {model['parameters']:>12,} {tokens:>9} {prof['batch_seconds']:>8.2f} "
                   f"{achieved / 1e9:>9.2f} {100 * achieved / ceiling:>9.2f}%")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=2))
-    print(f"wrote {args.out}")
+    write_report(args.out, report)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ navigator's episodes alive. Prints a table and writes JSON.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import os
 import tempfile
@@ -20,6 +19,8 @@ from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TQDM_DISABLE", "1")
+
+from report import write_report  # noqa: E402
 
 from taravln_local.config import RunConfig  # noqa: E402
 from taravln_local.data.dataset_root import resolve_dataset_root  # noqa: E402
@@ -57,9 +58,7 @@ def main() -> None:
     for r in rows:
         print(f"{r['batch_size']:>5} {r['calls']:>5} {r['batches']:>7} {r['wall_s']:>7.2f} {r['decisions_per_s']:>6.2f} "
               f"{r['decisions_per_s'] / base:>7.2f}x {r['prefill_s']:>9.2f} {r['decode_s']:>8.2f}")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(rows, indent=2))
-    print(f"wrote {args.out}")
+    write_report(args.out, rows)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ import tempfile
 from pathlib import Path
 
 from PIL import Image
+from report import write_report
 
 from taravln_local.actions import ACTIONS, FORWARD, LEFT_ROTATE, RIGHT_ROTATE, STOP, WAIT
 from taravln_local.config import RunConfig
@@ -107,9 +108,7 @@ def main() -> None:
     for r in rows:
         print(f"{r['set']:<10} {r['episodes']:>8} {r['authors_calls']:>8} {r['calls_early_stop_on']:>6} "
               f"{r['saved_pct']:>6.1f}% {str(r['metrics_identical']):>9} {r['resumed_run_model_calls']:>13}")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(rows, indent=2))
-    print(f"wrote {args.out}")
+    write_report(args.out, rows)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,9 @@ import torch
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # run from a checkout without installing
 
+from ceiling import matmul_flops  # noqa: E402  (bench/ is on sys.path when this script runs)
+from report import write_report  # noqa: E402
+
 from taravln_local.backends.hf_prefix import PrefixCache, cache_kwarg  # noqa: E402
 
 A2A_DECISIONS = 234_000  # ~1,560 episodes at the authors' horizon (design estimate, see bench/README.md)
@@ -122,8 +125,6 @@ def main() -> None:
     if args.smoke:
         batches, args.decision_text_tokens, args.decision_new_tokens = batches[:2], 40, 4
         args.translation_prompt_tokens, args.translation_shared_tokens, args.translation_new_tokens = 60, 40, 4
-    from bench_ceiling import matmul_flops  # noqa: E402  (bench/ceiling.py, imported by path below)
-
     report: dict = {"device": torch.cuda.get_device_name(0) if device == "cuda" else "cpu", "dtype": str(dtype),
                     "torch": torch.__version__, "smoke": args.smoke, "skipped": [], "decide": [], "translate": []}
     import transformers
@@ -146,7 +147,7 @@ def main() -> None:
             continue
         try:
             inputs, n_image = decision_inputs(vlm, vlm_cfg, bs, args.decision_text_tokens, (26, 46), device)
-            wall = timed(lambda: generate(vlm, inputs, args.decision_new_tokens), args.reps)
+            wall = timed(lambda m=vlm: generate(m, inputs, args.decision_new_tokens), args.reps)
             report["decide"].append({"batch": bs, "wall_s": wall, "decisions_per_s": bs / wall,
                                      "prompt_tokens": inputs["input_ids"].shape[1], "image_tokens": n_image})
         except torch.OutOfMemoryError:
@@ -208,16 +209,8 @@ def main() -> None:
     for s in report["skipped"]:
         print(f"skipped: {s}")
     report["total_s"] = time.perf_counter() - t_start
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=2))
-    print(f"wrote {args.out} ({report['total_s']:.0f} s)")
+    write_report(args.out, report, f" ({report['total_s']:.0f} s)")
 
 
 if __name__ == "__main__":
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("bench_ceiling", HERE / "ceiling.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    sys.modules["bench_ceiling"] = module
     main()

@@ -11,7 +11,6 @@ modes do exactly the same decoding work: the difference is the prefill of the sh
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import time
@@ -19,6 +18,8 @@ from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TQDM_DISABLE", "1")
+
+from report import write_report  # noqa: E402
 
 from taravln_local.backends.base import GenerationConfig  # noqa: E402
 from taravln_local.backends.hf import create  # noqa: E402
@@ -66,9 +67,7 @@ def main() -> None:
     print(f"\n{'stage':<10} {'batch':>5} {'prompt':>6} {'cached':>6} {'off_s':>7} {'on_s':>7} {'speedup':>7} identical")
     for stage, n, prompt, cached, off, on, ratio, same in rows:
         print(f"{stage:<10} {n:>5} {prompt:>6} {cached:>6} {off:>7.2f} {on:>7.2f} {ratio:>6.2f}x {same}")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=2))
-    print(f"wrote {args.out}")
+    write_report(args.out, report)
 
 
 if __name__ == "__main__":

@@ -11,13 +11,14 @@ so every row does the same work. Prints a table, writes JSON.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 from pathlib import Path
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TQDM_DISABLE", "1")
+
+from report import write_report  # noqa: E402
 
 from taravln_local.backends.base import GenerationConfig  # noqa: E402
 from taravln_local.backends.hf import create  # noqa: E402
@@ -53,9 +54,7 @@ def main() -> None:
     print(f"\n{'batch':>5} {'instr':>5} {'wall_s':>7} {'ms/instr':>9} (the paper's API: {PAPER_S[0]}-{PAPER_S[1]} s each)")
     for r in rows:
         print(f"{r['batch_size']:>5} {r['instructions']:>5} {r['wall_s']:>7.2f} {r['ms_per_instruction']:>9.1f}")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps({"llm": args.llm, "new_tokens": args.new_tokens, "rows": rows}, indent=2))
-    print(f"wrote {args.out}")
+    write_report(args.out, {"llm": args.llm, "new_tokens": args.new_tokens, "rows": rows})
 
 
 if __name__ == "__main__":

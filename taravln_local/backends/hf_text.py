@@ -145,7 +145,6 @@ class HFModel:
             plan.extra_inputs = self.reuse_inputs(inputs, plan)
         return plan
 
-
     def chat(self, conversations: list[Conversation], gen: GenerationConfig) -> list[Generation]:
         cap = self.opts.batch_size or len(conversations) or 1
         out: list[Generation] = []
@@ -154,7 +153,6 @@ class HFModel:
         return out
 
     def _chat_chunk(self, conversations: list[Conversation], gen: GenerationConfig) -> list[Generation]:
-
         t0 = time.perf_counter()
         inputs, extras = self.encode(conversations)
         ok = [i for i, e in enumerate(extras) if "error" not in e]

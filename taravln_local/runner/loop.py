@@ -122,10 +122,10 @@ class Runner:
             self._abort(f.prep.record, f.error, f.stage)
         active = []
         for p in live:
-            stl = p.record.subtask_list if p.record.subtask_list is not None else []
-            p.record.subtask_list, p.record.subtask_count_stl = stl, len(stl)
+            if p.record.subtask_list is None:  # an action policy: no subtask list was built
+                p.record.subtask_list, p.record.subtask_count_stl = [], 0
             try:
-                tracker = s.tracker_factory(stl, p.episode.episode_id)
+                tracker = s.tracker_factory(p.record.subtask_list, p.episode.episode_id)
             except Exception as exc:  # e.g. a subtask list the tracker cannot hold
                 self._abort(p.record, exc, DECIDE)
                 continue
