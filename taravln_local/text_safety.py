@@ -1,4 +1,4 @@
-"""Untrusted text from a model made safe to store: lone surrogates replaced, and counted.
+"""Untrusted text from a model made safe to store and parse: lone surrogates replaced, length capped, both counted.
 
 A model (or a server, or a replay file written by hand) can emit a lone UTF-16 surrogate such as
 ``"\\ud800"``: Python keeps it in a ``str``, but it cannot be written as UTF-8, so one such answer would
@@ -6,6 +6,11 @@ make the samples file's append raise and every resume hit the same crash. The ru
 answer through :func:`sanitize` as it comes out of a backend; the number replaced is recorded with the
 answer (``generation["replaced_code_points"]``). Every JSON file we write goes through :func:`dumps`,
 which keeps any other such text (a dataset's) losslessly as JSON escapes.
+
+An answer is also cut at :data:`MAX_ANSWER_CHARS` (:func:`cap`): a server, a replay file or a runaway
+decode can return megabytes, and every parser and every samples line would carry them. No honest answer
+comes near it (1,024 tokens of English are about 5,000 characters); the cut is recorded with the answer
+(``generation["truncated_chars"]``) and the parsers then see a prefix, as they would of a token-limited answer.
 
     >>> sanitize("bad \\ud800 char")
     ('bad \\ufffd char', 1)
@@ -19,6 +24,8 @@ from typing import Any
 
 _SURROGATE = re.compile("[\ud800-\udfff]")
 REPLACEMENT = "\ufffd"
+#: Longest answer kept from any backend; what is beyond it is dropped (and counted).
+MAX_ANSWER_CHARS = 32_000
 
 
 def sanitize(text: str) -> tuple[str, int]:
@@ -26,6 +33,17 @@ def sanitize(text: str) -> tuple[str, int]:
     if not isinstance(text, str):
         return text, 0
     return _SURROGATE.subn(REPLACEMENT, text)
+
+
+def cap(text: str, limit: int = MAX_ANSWER_CHARS) -> tuple[str, int]:
+    """``text`` cut to ``limit`` characters, and how many were dropped.
+
+    >>> cap("abcdef", 4)
+    ('abcd', 2)
+    """
+    if not isinstance(text, str) or len(text) <= limit:
+        return text, 0
+    return text[:limit], len(text) - limit
 
 
 def dumps(data: Any, **kwargs: Any) -> str:

@@ -73,3 +73,30 @@ def test_tag_reading_is_the_authors_pattern_without_its_backtracking():
     # the pattern needs ~2.7 s for 2,000 spaces after an unclosed tag, and grows cubically; this is instant
     assert first_tag("<action>" + " " * 20_000 + "x", "action", padded=True) is None
     assert first_tag("<state>" + " \n" * 10_000 + "keep" + " " * 10_000 + "</state>", "state", padded=True) == "keep"
+
+
+def test_a_huge_answer_is_cut_and_the_cut_recorded(tmp_path):
+    """A 1 MB answer (a runaway decode, a hostile server, a hand-made replay file) is cut at the backend edge:
+    the parsers see the first MAX_ANSWER_CHARS, the record says how much was dropped, the samples line stays small."""
+    from taravln_local.text_safety import MAX_ANSWER_CHARS, cap
+
+    assert cap("x" * 10, 4) == ("xxxx", 6) and cap("short") == ("short", 0)
+    ds = tmp_path / "ds"
+    write_episode(ds, "farm_1", LABELS, instruction="walk to the barrel")
+    huge = "<thought>" + "blah " * 200_000 + "</thought><action>[FORWARD]</action>"
+    decide = {f"{k // 5}'{k % 5 * 2}": huge if k == 0 else
+              "<thought>t</thought><action>[FORWARD]</action><state>Subtask NO.1 keeps state of pending</state>"
+              for k in range(30)}
+    responses = tmp_path / "r.json"
+    responses.write_text(json.dumps({"farm_1": {"translator": "<after_instruction>Go.</after_instruction>",
+                                                "stl": STL, "decide": decide}}))
+    out = tmp_path / "o"
+    assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "replay", "--protocol",
+                 "corrected", "--model_args", f"responses={responses}", "--bertscore", "off"]) == 0
+    line = (out / "samples_a2a.jsonl").read_text(encoding="utf-8")
+    rec = json.loads(line)
+    first = rec["steps"][0]
+    assert first["generation"]["truncated_chars"] == len(huge) - MAX_ANSWER_CHARS
+    assert len(first["raw"]) == MAX_ANSWER_CHARS
+    assert "truncated_chars" not in rec["steps"][1]["generation"]
+    assert len(line) < 3 * MAX_ANSWER_CHARS

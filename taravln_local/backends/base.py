@@ -43,13 +43,18 @@ class GenerationConfig:
 @dataclass
 class Generation:
     """One answer. ``error`` is set (and ``text`` empty) when the backend gave up on this request;
-    the runner then aborts that episode with the error as its reason instead of crashing the run."""
+    the runner then aborts that episode with the error as its reason instead of crashing the run.
+
+    ``error_transient`` says whether trying again later may succeed (a server down, a timeout: a resumed
+    run retries the episode) or not (a request the server rejects as malformed, out of memory at batch
+    size 1: retrying on every resume would only repeat it)."""
 
     text: str
     prompt_tokens: int = 0
     completion_tokens: int = 0
     latency_s: float = 0.0
     error: str | None = None
+    error_transient: bool = True
     extra: dict[str, Any] = field(default_factory=dict)
 
 

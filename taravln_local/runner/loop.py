@@ -35,7 +35,7 @@ from taravln_local.roles.translator import Translator
 from taravln_local.runner.active import ActiveEpisode
 from taravln_local.runner.prepare import Failure, Preparation, build_subtask_lists, translate
 from taravln_local.stages import DECIDE, LOAD
-from taravln_local.text_safety import sanitize
+from taravln_local.text_safety import cap, sanitize
 from taravln_local.timecode import horizon_tara
 
 if TYPE_CHECKING:
@@ -65,13 +65,18 @@ class Stages:
 
 
 def _safe(gens: list[Generation]) -> list[Generation]:
-    """Model text as it leaves a backend: lone surrogates replaced and counted (text_safety.py)."""
+    """Model text as it leaves a backend: cut to MAX_ANSWER_CHARS and lone surrogates replaced, both counted
+    with the answer (text_safety.py)."""
     for g in gens:
+        g.text, cut = cap(g.text)
         g.text, n = sanitize(g.text)
         if g.error:
-            g.error = sanitize(g.error)[0]
+            g.error = sanitize(cap(g.error, 1000)[0])[0]
         if n:
             g.extra["replaced_code_points"] = n
+        if cut:
+            g.extra["truncated_chars"] = cut
+            log.warning("an answer of %d characters was cut to %d", len(g.text) + cut, len(g.text))
     return gens
 
 
@@ -155,7 +160,7 @@ class Runner:
             t = a.current
             try:
                 if gen.error:
-                    raise EpisodeAborted(f"navigator at {t}: {gen.error}", transient=True)
+                    raise EpisodeAborted(f"navigator at {t}: {gen.error}", transient=gen.error_transient)
                 d = s.navigator.parse(gen.text)
                 step = StepRecord(str(t), d.action, d.state, d.thought, latency_s=gen.latency_s, raw=gen.text,
                                   generation=generation_facts(gen))

@@ -82,7 +82,7 @@ def translate(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> 
         rec = p.record
         rec.translator_generation = generation_facts(gen)
         if gen.error:
-            failures.append(Failure(p, EpisodeAborted(f"translator: {gen.error}", transient=True), TRANSLATE))
+            failures.append(Failure(p, EpisodeAborted(f"translator: {gen.error}", transient=gen.error_transient), TRANSLATE))
             continue
         tr = stages.translator.parse(gen.text)
         rec.after_instruction, rec.translator_thought = tr.after_instruction, tr.thought
@@ -105,7 +105,7 @@ def build_subtask_lists(stages: Stages, preps: list[Preparation],
         rec = p.record
         rec.stl_generation = generation_facts(gen)
         if gen.error:
-            failures.append(Failure(p, EpisodeAborted(f"subtask list: {gen.error}", transient=True), STL))
+            failures.append(Failure(p, EpisodeAborted(f"subtask list: {gen.error}", transient=gen.error_transient), STL))
             continue
         rec.stl_raw = gen.text
         try:
