@@ -25,14 +25,20 @@ from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
 from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS
 from taravln_local.roles.prompt_set import PRINCIPLES as PRINCIPLE_NAMES
 from taravln_local.runner.prepare import STL_FALLBACKS
+from taravln_local.secret_args import refuse_secrets
 
 
-def _opt(default: Any, help: str, choices: tuple[str, ...] | None = None) -> Any:
-    return field(default=default, metadata={"help": help, "choices": choices})
+def _opt(default: Any, help: str, choices: tuple[str, ...] | None = None, takes: str | None = None) -> Any:
+    """A config field. ``takes="list"``: a comma-separated flag, also written as a list in a config file;
+    ``takes="table"``: ``k=v,k=v`` options, also written as a table (TOML) or an object (JSON)."""
+    return field(default=default, metadata={"help": help, "choices": choices, "takes": takes})
 
 
 def check_fields(obj: Any, required: tuple[str, ...]) -> None:
-    """Shared ``__post_init__`` checks: required fields set, values within their declared choices."""
+    """Shared ``__post_init__`` checks: value types (config files can hold any), required fields set,
+    values within their declared choices."""
+    for f in fields(obj):
+        setattr(obj, f.name, coerce_value(f, getattr(obj, f.name)))
     for name in required:
         if not getattr(obj, name):
             raise UsageError(f"--{name} is required")
@@ -43,28 +49,73 @@ def check_fields(obj: Any, required: tuple[str, ...]) -> None:
             raise UsageError(f"--{f.name} must be one of {', '.join(choices)}; got {value!r}")
 
 
+_TYPE_WORDS = {"str": "a string", "int": "an integer", "bool": "true or false"}
+
+
+def coerce_value(f: Any, value: Any) -> Any:
+    """``value`` checked against field ``f``'s declared type; lists and tables joined where the flag takes them.
+
+    The command line already gives the right types; a config file can give anything (``batch_size = "abc"``,
+    ``principles = 5``), and each wrong type is one line naming the key, not a traceback later.
+
+        scenes = ["farm", "forest"]          -> "farm,forest"
+        model_args = {dtype = "bfloat16"}    -> "dtype=bfloat16"
+    """
+    base = str(f.type).replace(" | None", "").strip()
+    if value is None:
+        if "None" in str(f.type) or f.default is None:
+            return None
+        raise UsageError(f"{f.name}: a value is required (got null)")
+    takes = f.metadata.get("takes")
+    if takes == "list" and isinstance(value, (list, tuple)):
+        if not all(isinstance(v, str) and "," not in v for v in value):
+            raise UsageError(f"{f.name}: a list must hold strings without commas; got {value!r}")
+        return ",".join(v.strip() for v in value)
+    if takes == "table" and isinstance(value, dict):
+        return _join_table(f.name, value)
+    ok = {"str": isinstance(value, str), "bool": isinstance(value, bool),
+          "int": isinstance(value, int) and not isinstance(value, bool)}.get(base, True)
+    if not ok:
+        also = {"list": " or a list of strings", "table": " or a table of options"}.get(takes or "", "")
+        raise UsageError(f"{f.name} must be {_TYPE_WORDS.get(base, base)}{also}; got {value!r} "
+                         f"({type(value).__name__})")
+    return value
+
+
+def _join_table(name: str, table: dict[str, Any]) -> str:
+    items = []
+    for key, v in table.items():
+        if isinstance(v, bool):
+            v = "1" if v else "0"
+        if not isinstance(v, (str, int, float)) or "," in str(v) or "=" in str(key) or "," in str(key):
+            raise UsageError(f"{name}.{key}: option values must be strings or numbers without commas; got {v!r}")
+        items.append(f"{key}={v}")
+    return ",".join(items)
+
+
 @dataclass
 class RunConfig:
     dataset: str = _opt(None, "A2A dataset folder ({place}_{id}/...) or 'demo' for the bundled synthetic set")
     output_path: str = _opt(None, "output folder (samples_a2a.jsonl, results.json, profile.json)")
     model: str = _opt(None, "backend for the navigator (and for translator/STL unless --llm_model)",
                       tuple(MODEL_MAPPING))
-    model_args: str = _opt("", "backend options k=v,k=v (e.g. llm=...,vlm=...,dtype=bfloat16,quant=4bit)")
+    model_args: str = _opt("", "backend options k=v,k=v (e.g. llm=...,vlm=...,dtype=bfloat16,quant=4bit)",
+                           takes="table")
     llm_model: str | None = _opt(None, "separate backend for the translator and the subtask list",
                                  LANGUAGE_BACKENDS)
-    llm_model_args: str = _opt("", "options of --llm_model, k=v,k=v")
+    llm_model_args: str = _opt("", "options of --llm_model, k=v,k=v", takes="table")
     translator: str = _opt("on", "'off' gives the AgriVLN baseline (instruction straight to the subtask list)",
                            ("on", "off"))
     principles: str = _opt(",".join(PRINCIPLE_NAMES), "translation principles, any subset of IR,ER,HL,RR,RM "
-                           "(empty string: none)")
+                           "(empty string: none)", takes="list")
     protocol: str = _opt("faithful", "evaluation protocol: the authors' code bit-exact, or the corrected one",
                          PROTOCOLS)
     protocol_variant: str = _opt("tara", "evaluation start 4.0 s (T-araVLN) or 2.0 s (AgriVLN)", VARIANTS)
     early_stop: str = _opt("on", "stop calling the VLM once an episode's outcome is decided (same metrics)",
                            ("on", "off"))
     batch_size: int = _opt(8, "episodes stepped together; one backend batch per step")
-    scenes: str | None = _opt(None, "comma-separated scenes to run (default: all)")
-    episodes: str | None = _opt(None, "comma-separated episode ids to run (default: all)")
+    scenes: str | None = _opt(None, "comma-separated scenes to run (default: all)", takes="list")
+    episodes: str | None = _opt(None, "comma-separated episode ids to run (default: all)", takes="list")
     limit: int | None = _opt(None, "run only the first N episodes -- for testing only, recorded in results")
     seed: int = _opt(0, "seed for sampling backends and the random baseline")
     resume: str = _opt("on", "skip episodes already in samples_a2a.jsonl under the same config", ("on", "off"))
@@ -82,6 +133,8 @@ class RunConfig:
     export_upstream: bool = _opt(False, "also write runs/<exp>/<episode>/*.json in the authors' layout under OUT")
     progress: str = _opt("auto", "progress bar on stderr (auto: only on a TTY outside CI)", ("auto", "on", "off"))
     offline: bool = _opt(False, "set the Hugging Face offline variables before any model library loads")
+    fail_fast: bool = _opt(False, "stop at the first internal error (a bug) with its traceback, instead of "
+                           "recording the episode, going on, and exiting 3 at the end")
 
     def __post_init__(self) -> None:
         check_fields(self, ("dataset", "output_path", "model"))
@@ -95,6 +148,8 @@ class RunConfig:
         bad_scenes = [s for s in self.scene_list or [] if s not in SCENE_NAMES]
         if bad_scenes:
             raise UsageError(f"--scenes: unknown {bad_scenes}; choose from {','.join(SCENE_NAMES)}")
+        for name in ("model_args", "llm_model_args"):
+            refuse_secrets(name, getattr(self, name))
 
     @property
     def principle_list(self) -> list[str]:
@@ -121,9 +176,15 @@ def load_config_file(path: str, cls: type | None = None) -> dict[str, Any]:
         data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
     except FileNotFoundError:
         raise UsageError(f"--config: file not found: {path}") from None
+    except OSError as exc:
+        raise UsageError(f"--config: {path}: cannot read ({exc.strerror or exc})") from None
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"--config: {path}: cannot parse ({exc})") from None
-    data = data.get("run", data)  # allow a [run] table
+    if isinstance(data, dict):
+        data = data.get("run", data)  # allow a [run] table
+    if not isinstance(data, dict):
+        raise UsageError(f"--config: {path}: the top level must be a table of options (an object in JSON); "
+                         f"got {type(data).__name__}")
     known = {f.name for f in fields(cls or RunConfig)}
     unknown = sorted(set(data) - known)
     if unknown:

@@ -25,7 +25,7 @@ from taravln_local.backends.registry import location_args
 
 # RunConfig fields that never change what an episode's outputs are
 NON_OUTPUT_FIELDS = ("output_path", "batch_size", "scenes", "episodes", "limit", "resume",
-                     "export_upstream", "progress", "offline", "config")
+                     "export_upstream", "progress", "offline", "config", "fail_fast")
 _MODEL_ARGS = (("model", "model_args"), ("llm_model", "llm_model_args"))
 
 

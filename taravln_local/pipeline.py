@@ -4,9 +4,10 @@
     from taravln_local.pipeline import run_evaluation
     results = run_evaluation(RunConfig(dataset="demo", output_path="out/demo", model="random"))
 
-Order matters for resuming: the config hash is fixed (prompts and dataset path included) and the
-output folder claimed *before* any model loads, so a mismatched folder fails in a second, not after
-minutes of loading weights.
+Order matters for resuming: the config hash is fixed (prompts and dataset path included), the output
+folder locked and checked *before* any model loads, so a mismatched or busy folder fails in a second, not
+after minutes of loading weights; and the folder is claimed (``run_config.json`` written) only once the
+backends are built, so a command that fails to start leaves the folder as it was.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,10 +23,11 @@ from taravln_local.backends.base import Backend, GenerationConfig, parse_model_a
 from taravln_local.backends.registry import create_backend
 from taravln_local.config import RunConfig
 from taravln_local.data.episode import scene_of
-from taravln_local.errors import UsageError
+from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.identity import config_hash
 from taravln_local.outputs.results import build_results, write_results
-from taravln_local.outputs.run_lock import claim_output_folder
+from taravln_local.outputs.folder_identity import check_output_folder, claim_output_folder
+from taravln_local.outputs.folder_lock import FolderLock
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
 from taravln_local.profiling import Profiler
@@ -93,19 +96,26 @@ def _bertscorer(cfg: RunConfig, uses_translator: bool) -> tuple[Any, dict[str, A
     return scorer, {"enabled": True, **scorer.describe()}
 
 
-def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
-    started = time.time()
-    if cfg.offline:
-        for var in OFFLINE_VARS:
-            os.environ[var] = "1"
+@dataclass
+class RunPlan:
+    """What a run is, fixed before the output folder is touched: dataset, episodes, prompts, identity."""
+
+    root: Path
+    all_ids: list[str]
+    selected: list[str]
+    prompts: Any
+    prompt_hashes: dict[str, str]
+    run_hash: str
+
+    def folder_config(self, cfg: RunConfig) -> dict[str, Any]:
+        """What ``run_config.json`` holds."""
+        return {**cfg.to_dict(), "dataset_path": str(self.root), "prompt_hashes": self.prompt_hashes}
+
+
+def plan_run(cfg: RunConfig) -> RunPlan:
     from taravln_local.data.dataset_root import resolve_dataset_root
-    from taravln_local.data.load import discover_episodes, load_episode
-    from taravln_local.data.validate import check_frame_readable
-    from taravln_local.roles.navigator import Navigator
+    from taravln_local.data.load import discover_episodes
     from taravln_local.roles.prompt_set import PromptSet
-    from taravln_local.roles.subtask_state import SubtaskTracker
-    from taravln_local.roles.subtasks import SubtaskListBuilder
-    from taravln_local.roles.translator import Translator
 
     root = resolve_dataset_root(cfg.dataset)
     all_ids = discover_episodes(root)
@@ -113,22 +123,58 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
     prompts = PromptSet()
     prompt_hashes = prompts.hashes(cfg.principle_list)
     run_hash = config_hash(cfg.to_dict(), {"dataset_path": str(root), "prompt_hashes": prompt_hashes})
-    out = Path(cfg.output_path)
-    claim_output_folder(out, run_hash, {**cfg.to_dict(), "dataset_path": str(root), "prompt_hashes": prompt_hashes},
-                        cfg.resume == "on")
-    samples = SamplesFile(out / SAMPLES_NAME)
-    done = samples.latest_by_episode(run_hash) if cfg.resume == "on" else {}
-    retry = sorted(e for e in selected if e in done and done[e].abort_transient)
-    if retry:
-        log.info("resuming: retrying %d episodes a backend gave up on (%s%s)", len(retry),
-                 ", ".join(retry[:5]), " ..." if len(retry) > 5 else "")
-    todo = [e for e in selected if e not in done or e in retry]
-    if len(todo) < len(selected):
-        log.info("resuming: %d of %d episodes already done in %s", len(selected) - len(todo), len(selected),
-                 out / SAMPLES_NAME)
+    return RunPlan(root, all_ids, selected, prompts, prompt_hashes, run_hash)
 
-    navigator_backend, llm_backend = build_backends(cfg)
-    mode = cfg.protocol
+
+def episodes_to_run(plan: RunPlan, samples: SamplesFile, resume: bool) -> list[str]:
+    """The selected episodes minus those already in the samples file; aborts a later run may not meet
+    (a backend gave up, our code failed) are run again."""
+    done = samples.latest_by_episode(plan.run_hash) if resume else {}
+    retry = sorted(e for e in plan.selected if e in done and done[e].retry_on_resume)
+    if retry:
+        log.info("resuming: retrying %d episodes a backend gave up on or an internal error stopped (%s%s)",
+                 len(retry), ", ".join(retry[:5]), " ..." if len(retry) > 5 else "")
+    todo = [e for e in plan.selected if e not in done or e in retry]
+    if len(todo) < len(plan.selected):
+        log.info("resuming: %d of %d episodes already done in %s", len(plan.selected) - len(todo),
+                 len(plan.selected), samples.path)
+    return todo
+
+
+def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
+    """Run and evaluate; raises :class:`IncompleteRun` (exit 3) after writing the results when some episode
+    hit an internal error."""
+    started = time.time()
+    if cfg.offline:
+        for var in OFFLINE_VARS:
+            os.environ[var] = "1"
+    plan = plan_run(cfg)
+    out = Path(cfg.output_path)
+    with FolderLock(out, "run"):
+        results = _run_in_folder(cfg, plan, out, started)
+    n_internal = results["n-samples"]["internal_errors"]
+    if n_internal:
+        raise IncompleteRun(f"{n_internal} episodes hit an internal error (a bug, not the model or the data; "
+                            "tracebacks in the log above); the same command retries them once it is fixed")
+    return results
+
+
+def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float) -> dict[str, Any]:
+    from taravln_local.data.load import load_episode
+    from taravln_local.data.validate import check_frame_readable
+    from taravln_local.roles.navigator import Navigator
+    from taravln_local.roles.subtask_state import SubtaskTracker
+    from taravln_local.roles.subtasks import SubtaskListBuilder
+    from taravln_local.roles.translator import Translator
+
+    resume = cfg.resume == "on"
+    samples = SamplesFile(out / SAMPLES_NAME)
+    check_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume, samples)
+    todo = episodes_to_run(plan, samples, resume)
+
+    navigator_backend, llm_backend = build_backends(cfg)  # model_args are validated here
+    claim_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume)
+    mode, prompts = cfg.protocol, plan.prompts
     translator = Translator(prompts, cfg.principle_list, mode) if cfg.translator == "on" else None
     uses_translator = llm_backend is not None and translator is not None
     bertscorer, bertscore_info = _bertscorer(cfg, uses_translator)
@@ -142,15 +188,16 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
         bertscorer=bertscorer, complexity=cfg.complexity, stl_fallback=cfg.stl_fallback,
     )
     profiler = Profiler()
+    selected = plan.selected
     progress = ProgressBar(total=len(selected), already=len(selected) - len(todo), mode=cfg.progress)
 
     def on_record(record: EpisodeRecord) -> None:
-        record.config_hash = run_hash
+        record.config_hash = plan.run_hash
         samples.append(record)
 
     try:
-        Runner(stages, cfg.batch_size, on_record, profiler, progress.update).run(
-            todo, load=lambda eid: load_episode(root, eid, strict=mode == "corrected"))
+        Runner(stages, cfg.batch_size, on_record, profiler, progress.update, fail_fast=cfg.fail_fast).run(
+            todo, load=lambda eid: load_episode(plan.root, eid, strict=mode == "corrected"))
     finally:
         progress.close()
         navigator_backend.close()
@@ -158,14 +205,14 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
             llm_backend.close()
 
     wanted = set(selected)
-    records = [r for eid, r in samples.latest_by_episode(run_hash).items() if eid in wanted]
-    config = {**cfg.to_dict(), "dataset_path": str(root), "hash": run_hash, "command": "run"}
+    records = [r for eid, r in samples.latest_by_episode(plan.run_hash).items() if eid in wanted]
+    config = {**cfg.to_dict(), "dataset_path": str(plan.root), "hash": plan.run_hash, "command": "run"}
     results = build_results(
-        records, config=config, prompt_hashes=prompt_hashes, profile=profiler.summary(), started=started,
+        records, config=config, prompt_hashes=plan.prompt_hashes, profile=profiler.summary(), started=started,
         complexity=cfg.complexity, limit=cfg.limit,
         backends={"navigator": navigator_backend.describe(),
                   "llm": llm_backend.describe() if llm_backend is not None else None},
-        bertscore=bertscore_info, n_selected=len(selected), n_in_dataset=len(all_ids),
+        bertscore=bertscore_info, n_selected=len(selected), n_in_dataset=len(plan.all_ids),
     )
     write_results(out, results)
     if cfg.export_upstream:

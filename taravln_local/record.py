@@ -74,6 +74,7 @@ class EpisodeRecord:
     abort_stage: str | None = None  # load | translate | stl | decide | score
     upstream_exception: str | None = None  # what the authors' code raises here (faithful)
     abort_transient: bool | None = None  # a backend gave up: a resumed run tries the episode again
+    abort_internal: bool | None = None  # our code failed (a bug, not the model or the data): retried on resume
     # --- evaluation (None while unscored or when aborted)
     type: str | None = None  # valid_stop | deviation | no_stop
     stop_t: float | None = None
@@ -135,7 +136,13 @@ class EpisodeRecord:
         self.status, self.abort_reason, self.abort_stage = ABORTED, exc.reason, stage
         self.upstream_exception = exc.upstream_exception
         self.abort_transient = exc.transient or None
+        self.abort_internal = exc.internal or None
         self.clear_score()
+
+    @property
+    def retry_on_resume(self) -> bool:
+        """Aborted for a reason a later run may not meet: a backend gave up, or our code failed."""
+        return bool(self.abort_transient or self.abort_internal)
 
     @property
     def rescorable(self) -> bool:
@@ -154,7 +161,7 @@ class EpisodeRecord:
         if len(score.judges) != len(self.steps):
             raise ValueError(f"{self.episode_id}: {len(score.judges)} judges for {len(self.steps)} steps")
         self.status, self.abort_reason, self.abort_stage = OK, None, None
-        self.upstream_exception, self.abort_transient = None, None
+        self.upstream_exception, self.abort_transient, self.abort_internal = None, None, None
         self.type, self.stop_t, self.SR, self.NE = score.type, score.stop_t, score.SR, score.NE
         self.ISR = [score.ISR[0], score.ISR[1]]
         self.RNE, self.ne_branch, self.decided_at = score.RNE, score.ne_branch, score.decided_at

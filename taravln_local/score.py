@@ -31,7 +31,8 @@ from taravln_local.data.episode import SCENES, scene_of
 from taravln_local.errors import EpisodeAborted, UsageError
 from taravln_local.identity import score_hash
 from taravln_local.outputs.results import build_results, write_results
-from taravln_local.outputs.run_lock import LOCK_NAME, read_lock
+from taravln_local.outputs.folder_identity import CONFIG_NAME, read_run_config
+from taravln_local.outputs.folder_lock import FolderLock
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
@@ -50,8 +51,8 @@ class ScoreConfig:
     protocol: str = _opt("faithful", "evaluation protocol", PROTOCOLS)
     protocol_variant: str = _opt("tara", "evaluation start 4.0 s (tara) or 2.0 s (agrivln)", VARIANTS)
     complexity: str = _opt("auto", "subtask count for low/high", COMPLEXITY_CHOICES)
-    scenes: str | None = _opt(None, "comma-separated scenes")
-    episodes: str | None = _opt(None, "comma-separated episode ids")
+    scenes: str | None = _opt(None, "comma-separated scenes", takes="list")
+    episodes: str | None = _opt(None, "comma-separated episode ids", takes="list")
     bertscore: str = _opt("off", "BERTScore of before vs after instruction when the runs hold them", ("on", "off"))
     bertscore_model: str | None = _opt(None, "BERTScore encoder id or local path")
     bertscore_layers: int | None = _opt(None, "BERTScore encoder layer")
@@ -98,7 +99,7 @@ def _json_or_none(path: Path) -> dict[str, Any] | None:
 
 
 def read_our_folder(runs: Path) -> Source:
-    lock = read_lock(runs) or {}
+    lock = read_run_config(runs) or {}
     run_hash = lock.get("config_hash")
     records = SamplesFile(runs / SAMPLES_NAME).latest_by_episode(run_hash)
     if run_hash is None and records:  # a folder without its run_config.json: trust the records
@@ -134,15 +135,14 @@ def _check_output(out: Path, runs: Path) -> None:
     if out_r == runs_r or runs_r in out_r.parents:
         raise UsageError(f"--output_path {out} is inside --runs {runs}: score never writes into the folder it "
                          "reads; choose another --output_path")
-    if (out / LOCK_NAME).exists():
-        raise UsageError(f"--output_path {out} holds a run (its {LOCK_NAME}); scoring into it would replace "
+    if (out / CONFIG_NAME).exists():
+        raise UsageError(f"--output_path {out} holds a run (its {CONFIG_NAME}); scoring into it would replace "
                          "that run's records; choose another --output_path")
 
 
 # ---------------------------------------------------------------------------------------------- score
 def score_runs(cfg: ScoreConfig) -> dict[str, Any]:
     from taravln_local.data.dataset_root import resolve_dataset_root
-    from taravln_local.data.load import discover_episodes, load_episode
 
     started = time.time()
     root = resolve_dataset_root(cfg.dataset)
@@ -150,6 +150,13 @@ def score_runs(cfg: ScoreConfig) -> dict[str, Any]:
     if not runs.is_dir():
         raise UsageError(f"--runs {cfg.runs}: not a folder")
     _check_output(out, runs)
+    with FolderLock(out, "score"):
+        return _score_into(cfg, root, runs, out, started)
+
+
+def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: float) -> dict[str, Any]:
+    from taravln_local.data.load import discover_episodes, load_episode
+
     dataset_ids = discover_episodes(root)
     ours = (runs / SAMPLES_NAME).exists()
     source = read_our_folder(runs) if ours else read_authors_folder(runs)

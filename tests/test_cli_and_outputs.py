@@ -44,7 +44,8 @@ def test_random_and_fixed_baselines_write_the_contract_files(dataset, tmp_path, 
     assert rec["after_instruction"] is None and rec["bertscore_f1"] is None  # a policy: no translator
     res = json.loads((out / "results.json").read_text())
     assert set(res["results"]) >= {"all", "farm", "mountain", "low", "high"}
-    assert res["n-samples"] == {"original": 3, "selected": 3, "effective": 3, "aborted": 0, "limit": None}
+    assert res["n-samples"] == {"original": 3, "selected": 3, "effective": 3, "aborted": 0, "internal_errors": 0,
+                                 "limit": None}
     assert res["config"]["dataset_path"] == str(dataset.resolve()) and len(res["config"]["hash"]) == 16
     assert res["complexity_source"] == "label"
     assert res["results"]["low"]["n"] == 2 and res["results"]["high"]["n"] == 1

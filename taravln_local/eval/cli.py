@@ -4,8 +4,9 @@
     python -m taravln_local.eval score --dataset DIR --runs runs/qualitative_experiment --output_path out/s
 
 Exit codes: 0 when the command completed (aborted episodes included, and counted in results);
-2 with one line on stderr for unusable arguments, an unreadable dataset root, or a backend that
-cannot be built.
+2 with one line on stderr for unusable arguments, an unreadable dataset root, a busy output folder, or a
+backend that cannot be built; 3 when results were written but some episodes hit an internal error (a
+bug: tracebacks in the log; the same command retries them); 130 when interrupted.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import sys
 
 from taravln_local.backends.base import BackendError
 from taravln_local.config import RunConfig, add_arguments, config_from_args
-from taravln_local.errors import UsageError
+from taravln_local.errors import IncompleteRun, UsageError
 
 
 class _StderrHandler(logging.StreamHandler):
@@ -72,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, BackendError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except IncompleteRun as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 3
     except KeyboardInterrupt:
         print("interrupted: finished episodes are saved; run the same command again to resume", file=sys.stderr)
         return 130

@@ -30,9 +30,15 @@ def _line(record: EpisodeRecord) -> str:
     return dumps(record.to_json()) + "\n"
 
 
+def _short(exc: BaseException) -> str:
+    text = str(exc)
+    return text if len(text) <= 200 else text[:200] + " ..."
+
+
 class SamplesFile:
     def __init__(self, path: Path):
         self.path = Path(path)
+        self._reported: set[int] = set()  # line numbers already warned about
         self._repair_tail()
 
     def _repair_tail(self) -> None:
@@ -51,20 +57,34 @@ class SamplesFile:
             os.fsync(f.fileno())
 
     def records(self) -> Iterator[EpisodeRecord]:
+        """Every readable record in file order. A line that is not a record (``123``, no ``episode_id``,
+        invalid UTF-8, a hand edit gone wrong) is skipped with one warning naming its line number -- once
+        per line, however often the file is read -- so that episode is simply run again."""
         if not self.path.exists():
             return
-        with open(self.path, encoding="utf-8") as f:
-            for lineno, line in enumerate(f, 1):
-                if not line.strip():
+        with open(self.path, "rb") as f:
+            for lineno, raw in enumerate(f, 1):
+                if not raw.strip():
                     continue
                 try:
-                    yield EpisodeRecord.from_json(json.loads(line))
-                except (json.JSONDecodeError, ValueError, TypeError) as exc:
-                    log.warning("%s:%d: unreadable line skipped (%s)", self.path, lineno, exc)
+                    yield EpisodeRecord.from_json(json.loads(raw.decode("utf-8")))
+                except (UnicodeDecodeError, json.JSONDecodeError, ValueError, TypeError, RecursionError) as exc:
+                    if lineno not in self._reported:
+                        self._reported.add(lineno)
+                        log.warning("%s:%d: unreadable line skipped, its episode will be run again (%s)",
+                                    self.path, lineno, _short(exc))
 
     def latest_by_episode(self, config_hash: str | None = None) -> dict[str, EpisodeRecord]:
         """The last record of each episode (written under ``config_hash``, when given)."""
         return {r.episode_id: r for r in self.records() if config_hash is None or r.config_hash == config_hash}
+
+    def config_hashes(self) -> dict[str, int]:
+        """How many records were written under each config hash (records without one are not counted)."""
+        counts: dict[str, int] = {}
+        for r in self.records():
+            if isinstance(r.config_hash, str):
+                counts[r.config_hash] = counts.get(r.config_hash, 0) + 1
+        return counts
 
     def append(self, record: EpisodeRecord) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -57,7 +57,8 @@ def format_table(results: dict[str, Any]) -> str:
     if calls.get("n_stl_fallbacks"):
         lines.append(f"unusable subtask lists replaced by one subtask (--stl_fallback single): {calls['n_stl_fallbacks']}")
     for item in (results.get("aborted") or [])[:10]:
-        lines.append(f"aborted ({item.get('stage') or '?'}) {item['reason']}")
+        kind = "internal error" if item.get("kind") == "internal" else "aborted"
+        lines.append(f"{kind} ({item.get('stage') or '?'}) {item['reason']}")
     if len(results.get("aborted") or []) > 10:
         lines.append(f"... and {len(results['aborted']) - 10} more aborted (see results.json)")
     return "\n".join(lines)

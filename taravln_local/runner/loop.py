@@ -9,6 +9,13 @@ Every episode given to :meth:`Runner.run` comes out as exactly one :class:`~tara
 through ``on_record``: scored, or aborted with the stage and the reason (and whatever was measured
 before). Nothing here imports torch: models sit behind the backend protocol.
 
+Two kinds of abort are kept apart. :class:`EpisodeAborted` is the model or the data doing something
+bad (an unparsable answer, a missing frame, a server that gave up): the episode's outcome. Any other
+exception -- raised by a parser, the tracker, a backend's ``chat`` -- is our code failing: the episode (or
+the whole batch, when a backend call raised) is recorded as an *internal* abort with the traceback in the
+log, :attr:`Runner.internal_errors` counts it, and the command exits 3 at the end; with ``fail_fast`` the
+exception is raised at once, after the record is written.
+
     runner = Runner(stages, batch_size=8, on_record=samples.append)
     runner.run(episode_ids, load=lambda eid: load_episode(root, eid, strict=True))
 """
@@ -34,7 +41,7 @@ from taravln_local.roles.subtasks import SubtaskListBuilder
 from taravln_local.roles.translator import Translator
 from taravln_local.runner.active import ActiveEpisode
 from taravln_local.runner.prepare import Failure, Preparation, build_subtask_lists, translate
-from taravln_local.stages import DECIDE, LOAD
+from taravln_local.stages import DECIDE, LOAD, SCORE, STL, TRANSLATE
 from taravln_local.text_safety import cap, sanitize
 from taravln_local.timecode import horizon_tara
 
@@ -82,12 +89,15 @@ def _safe(gens: list[Generation]) -> list[Generation]:
 
 class Runner:
     def __init__(self, stages: Stages, batch_size: int, on_record: Callable[[EpisodeRecord], None],
-                 profiler: Profiler | None = None, progress: Callable[[EpisodeRecord], None] | None = None):
+                 profiler: Profiler | None = None, progress: Callable[[EpisodeRecord], None] | None = None,
+                 fail_fast: bool = False):
         self.s = stages
         self.batch_size = batch_size
         self.on_record = on_record
         self.profiler = profiler or Profiler()
         self.progress = progress or (lambda record: None)
+        self.fail_fast = fail_fast
+        self.internal_errors = 0  # episodes our code failed on (see the module docstring)
 
     # ----------------------------------------------------------------- records
     def _emit(self, record: EpisodeRecord) -> None:
@@ -95,12 +105,25 @@ class Runner:
         self.progress(record)
 
     def _abort(self, record: EpisodeRecord, exc: BaseException, stage: str) -> None:
-        if not isinstance(exc, EpisodeAborted):  # a bug or an unexpected library error: say exactly what
-            log.error("%s: unexpected error at %s", record.episode_id, stage, exc_info=exc)
-            exc = EpisodeAborted(f"unexpected {type(exc).__name__}: {exc}")
+        if not isinstance(exc, EpisodeAborted):
+            self._abort_internal([record], exc, stage)
+            return
         record.abort(exc, stage)
         log.warning("aborted %s", record.abort_reason)
         self._emit(record)
+
+    def _abort_internal(self, records: list[EpisodeRecord], exc: Exception, stage: str) -> None:
+        """Our code failed on these episodes (one, or a whole batch when a backend call raised)."""
+        ids = ", ".join(r.episode_id for r in records)
+        log.error("internal error at %s for %s -- a bug in taravln_local or a library, not the model or the data",
+                  stage, ids, exc_info=exc)
+        reason = sanitize(cap(f"internal error: {type(exc).__name__}: {exc}", 500)[0])[0]
+        for record in records:
+            self.internal_errors += 1
+            record.abort(EpisodeAborted(reason, internal=True), stage)
+            self._emit(record)
+        if self.fail_fast:
+            raise exc
 
     # ------------------------------------------------------------- preparation
     def _run_batch(self, stage: str, conversations: list[Conversation]) -> list[Generation]:
@@ -118,11 +141,14 @@ class Runner:
         live = [Preparation.start(ep) for ep in episodes]
         failures: list[Failure] = []
         if s.llm_backend is not None:  # action policies need neither stage
-            if s.translator is not None:
-                live, failed = translate(s, live, self._run_batch)
+            stage_fns = ([(TRANSLATE, translate)] if s.translator is not None else []) + [(STL, build_subtask_lists)]
+            for stage, fn in stage_fns:
+                try:
+                    live, failed = fn(s, live, self._run_batch)
+                except Exception as exc:  # a backend call or a stage's own code raised: the whole batch
+                    self._abort_internal([p.record for p in live], exc, stage)
+                    live, failed = [], []
                 failures += failed
-            live, failed = build_subtask_lists(s, live, self._run_batch)
-            failures += failed
         for f in failures:
             self._abort(f.prep.record, f.error, f.stage)
         active = []
@@ -153,9 +179,13 @@ class Runner:
                 self._fail_active(a, exc)
         if not ready:
             return
-        with self.profiler.batch(DECIDE) as rec:
-            gens = s.navigator_backend.chat(convs, s.generation[DECIDE])
-            rec.add(gens)
+        try:
+            with self.profiler.batch(DECIDE) as rec:
+                gens = s.navigator_backend.chat(convs, s.generation[DECIDE])
+                rec.add(gens)
+        except Exception as exc:  # the backend itself failed: every episode of the batch
+            self._abort_internal([a.close("aborted") for a in ready], exc, DECIDE)
+            return
         for a, gen in zip(ready, _safe(gens)):
             t = a.current
             try:
@@ -185,7 +215,11 @@ class Runner:
 
     def _finish(self, a: ActiveEpisode) -> None:
         record = a.close()
-        score_record(record, a.prep.episode, self.s.protocol, self.s.variant, self.s.complexity)
+        try:
+            score_record(record, a.prep.episode, self.s.protocol, self.s.variant, self.s.complexity)
+        except Exception as exc:  # the evaluator's own failure (its protocol outcomes are EpisodeAborted)
+            self._abort_internal([record], exc, SCORE)
+            return
         if not record.ok:
             log.warning("aborted %s", record.abort_reason)
         self._emit(record)

@@ -1,0 +1,82 @@
+"""Which config an output folder belongs to, so a resume never mixes two configs in one folder.
+
+Two witnesses say it: ``OUT/run_config.json`` (the config and its hash, written by the run that claimed
+the folder) and the ``config_hash`` of every record in ``samples_a2a.jsonl``. A run whose hash differs
+from either is refused with what differs (:func:`taravln_local.identity.config_diff`) and how to go on
+(a new folder, or ``--resume off`` to start over) -- so a deleted or corrupt ``run_config.json`` cannot let a
+second config write into the folder.
+
+Claiming happens in two steps, both under the folder lock (:mod:`.folder_lock`):
+
+    check_output_folder(out, run_hash, config, resume=True, samples=samples)  # before any model loads
+    ...build the backends (their model_args are validated here)...
+    claim_output_folder(out, run_hash, config, resume=True)                   # only now is anything written
+
+so a command that fails to start (a bad ``--model_args``, weights that do not load) leaves the folder as it
+was, and a folder whose earlier run wrote no episode at all may be claimed by any config.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+from taravln_local.errors import UsageError
+from taravln_local.identity import config_diff
+from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
+from taravln_local.text_safety import dumps
+
+CONFIG_NAME = "run_config.json"
+log = logging.getLogger(__name__)
+
+
+def read_run_config(out: Path) -> dict[str, Any] | None:
+    """The ``run_config.json`` of a folder ``run`` wrote into, or None (missing or unreadable)."""
+    try:
+        data = json.loads((Path(out) / CONFIG_NAME).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return data if isinstance(data, dict) and isinstance(data.get("config_hash"), str) else None
+
+
+def check_output_folder(out: Path, config_hash: str, config: dict[str, Any], resume: bool,
+                        samples: SamplesFile) -> None:
+    """Refuse to resume into a folder that belongs to another config (by its run_config.json or its records)."""
+    if not resume:
+        return  # the old run is discarded at claim time
+    previous = read_run_config(out)
+    counts = samples.config_hashes()
+    foreign = {h: n for h, n in counts.items() if h != config_hash}
+    if not foreign and (previous is None or previous["config_hash"] == config_hash):
+        if previous is None and (out / CONFIG_NAME).exists():
+            log.warning("%s: unreadable; its records all match this config, so it is written again",
+                        out / CONFIG_NAME)
+        return
+    if previous is not None and previous["config_hash"] != config_hash and not counts:
+        log.info("%s: the earlier run (config %s) wrote no episode; this run takes the folder over",
+                 out, previous["config_hash"])
+        return
+    other = previous["config_hash"] if previous is not None and previous["config_hash"] != config_hash \
+        else max(foreign, key=foreign.get)
+    witness = (f"its {CONFIG_NAME} says {other}" if previous is not None and previous["config_hash"] == other
+               else f"{CONFIG_NAME} is {'unreadable' if (out / CONFIG_NAME).exists() else 'missing'}")
+    records = f"; {sum(foreign.values())} records in {SAMPLES_NAME} were written under other configs" if foreign else ""
+    diff = config_diff(previous.get("config", {}), config) if previous is not None else []
+    raise UsageError(
+        f"{out} holds a run with a different config (hash {other} != {config_hash}: {witness}{records}; "
+        f"differs in: {', '.join(diff) or 'unknown (no readable config to compare)'}). "
+        "Use a new --output_path, or --resume off to discard that run."
+    )
+
+
+def claim_output_folder(out: Path, config_hash: str, config: dict[str, Any], resume: bool) -> None:
+    """Write ``run_config.json`` (atomically); with ``resume`` off, first discard the folder's earlier run."""
+    if not resume:
+        for name in (SAMPLES_NAME, "results.json", "profile.json"):
+            (out / name).unlink(missing_ok=True)
+    tmp = out / (CONFIG_NAME + ".tmp")
+    tmp.write_text(dumps({"config_hash": config_hash, "config": config}, indent=2), encoding="utf-8")
+    os.replace(tmp, out / CONFIG_NAME)

@@ -1,0 +1,105 @@
+"""Config files with wrong value types, and secrets in model_args (issue 7, items 9 and 11).
+
+Each bad value is one line on stderr and exit 2 -- no traceback, and nothing written to the output folder;
+lists and tables are accepted where the flag takes a list or k=v options. A model_arg that looks like a
+credential is refused before anything is written, so it reaches neither run_config.json nor results.json.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from taravln_local.eval.cli import main
+
+BASE = 'dataset = "demo"\nmodel = "random"\nbertscore = "off"\n'
+
+
+def _write(tmp_path, body: str, name: str = "c.toml"):
+    path = tmp_path / name
+    path.write_text(body)
+    return path
+
+
+@pytest.mark.parametrize("line, message", [
+    ('batch_size = "abc"', "batch_size must be an integer; got 'abc' (str)"),
+    ("principles = 5", "principles must be a string or a list of strings; got 5 (int)"),
+    ("model_args = 3", "model_args must be a string or a table of options; got 3 (int)"),
+    ("limit = true", "limit must be an integer; got True (bool)"),
+    ("seed = 1.5", "seed must be an integer; got 1.5 (float)"),
+    ('export_upstream = "yes"', "export_upstream must be true or false; got 'yes' (str)"),
+    ("early_stop = true", "early_stop must be a string; got True (bool)"),
+    ('scenes = ["farm", 3]', "scenes: a list must hold strings without commas"),
+    ("model_args = {seed = [1]}", "model_args.seed: option values must be strings or numbers"),
+])
+def test_a_wrong_value_type_is_one_line_and_exit_2(tmp_path, capsys, line, message):
+    out = tmp_path / "o"
+    config = _write(tmp_path, BASE + f'output_path = "{out}"\n' + line + "\n")
+    assert main(["run", "--config", str(config)]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+    assert not out.exists()
+
+
+def test_lists_and_tables_are_accepted_where_the_flag_takes_them(tmp_path):
+    out = tmp_path / "o"
+    config = _write(tmp_path, BASE + f'output_path = "{out}"\nscenes = ["farm", "forest"]\n'
+                              'model_args = {seed = 4}\nprinciples = ["IR", "ER"]\n')
+    assert main(["run", "--config", str(config)]) == 0
+    cfg = json.loads((out / "results.json").read_text())["config"]
+    assert (cfg["scenes"], cfg["model_args"], cfg["principles"]) == ("farm,forest", "seed=4", "IR,ER")
+    same = tmp_path / "o2"
+    assert main(["run", "--dataset", "demo", "--model", "random", "--bertscore", "off", "--output_path", str(same),
+                 "--scenes", "farm,forest", "--model_args", "seed=4", "--principles", "IR,ER"]) == 0
+    assert json.loads((same / "results.json").read_text())["config"]["hash"] == cfg["hash"]
+
+
+@pytest.mark.parametrize("text, name, message", [
+    ("[1, 2]", "c.json", "the top level must be a table of options (an object in JSON); got list"),
+    ('{"run": 5}', "c.json", "got int"),
+    ("dataset = ", "c.toml", "cannot parse"),
+])
+def test_a_config_file_of_the_wrong_shape_is_one_line(tmp_path, capsys, text, name, message):
+    assert main(["run", "--config", str(_write(tmp_path, text, name))]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_score_config_types_are_checked_too(tmp_path, capsys):
+    config = _write(tmp_path, f'dataset = "demo"\nruns = "{tmp_path}"\noutput_path = "{tmp_path / "s"}"\n'
+                              "bertscore_layers = \"six\"\n")
+    assert main(["score", "--config", str(config)]) == 2
+    assert "bertscore_layers must be an integer" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------- item 11: secrets
+@pytest.mark.parametrize("args, phrase", [
+    ("base_url=http://127.0.0.1:9/v1,api_key=SECRET123", "api_key= names a secret"),
+    ("base_url=http://user:hunter2@example.org/v1", "base_url= has credentials in its URL"),
+    ("base_url=http://127.0.0.1:9/v1,token=abc", "token= names a secret"),
+    ("base_url=http://127.0.0.1:9/v1,extra_body=sk-abcdefghijklmnop", "extra_body= holds what looks like a key"),
+])
+def test_secret_looking_model_args_are_refused_before_anything_is_written(tmp_path, capsys, args, phrase):
+    out = tmp_path / "o"
+    assert main(["run", "--dataset", "demo", "--model", "openai", "--model_args", args,
+                 "--output_path", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert phrase in err and "api_key_env=VAR" in err
+    assert "SECRET123" not in err and "hunter2" not in err
+    assert not out.exists()
+
+
+def test_secret_looking_llm_model_args_and_config_files_are_refused(tmp_path, capsys):
+    config = _write(tmp_path, BASE + f'output_path = "{tmp_path / "o"}"\nllm_model = "openai"\n'
+                              'llm_model_args = {api_key = "SECRET123"}\n')
+    assert main(["run", "--config", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert "--llm_model_args: api_key= names a secret" in err and "SECRET123" not in err
+
+
+def test_naming_the_variable_is_fine(tmp_path):
+    from taravln_local.secret_args import secret_problems
+
+    assert secret_problems({"api_key_env": "MY_KEY", "base_url": "https://api.example.org/v1", "llm": "qwen"}) == []

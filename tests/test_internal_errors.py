@@ -1,0 +1,111 @@
+"""Bugs are not episodes (issue 7, item 15).
+
+An exception that is not :class:`EpisodeAborted` -- our code or a library failing, not the model or the
+data -- used to be recorded as an ordinary abort and the run exited 0, so a bug looked like a bad episode
+and nobody noticed. Now it is an *internal* abort: counted in results.json, the traceback in the log, exit 3
+at the end, retried on resume; ``--fail_fast`` raises it at once. The bug is injected by making a real
+function of the runner (or a real backend's ``chat``) raise.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from a2a_builders import write_episode
+from taravln_local.backends.baselines import _Policy
+from taravln_local.eval.cli import main
+from taravln_local.runner.active import ActiveEpisode
+
+LABELS = [(0, 0.4, "[WAIT]"), (0.4, 3.0, "[FORWARD]"), (3.0, 999, "[STOP]")]
+
+
+@pytest.fixture
+def ds(tmp_path):
+    root = tmp_path / "ds"
+    for k in range(3):
+        write_episode(root, f"farm_{k + 1}", LABELS, subtask_count=1)
+    return root
+
+
+def _run(ds, out, *extra):
+    return main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "random", "--batch_size", "3",
+                 *extra])
+
+
+def _records(out):
+    return {r["episode_id"]: r for r in map(json.loads, (out / "samples_a2a.jsonl").read_text().splitlines())}
+
+
+def _bug_in_farm_2(monkeypatch):
+    real = ActiveEpisode.advance
+
+    def advance(self, action):
+        if self.record.episode_id == "farm_2":
+            raise ZeroDivisionError("injected bug")
+        return real(self, action)
+
+    monkeypatch.setattr(ActiveEpisode, "advance", advance)
+
+
+def test_a_bug_is_counted_apart_exits_3_and_is_retried_once_fixed(ds, tmp_path, monkeypatch, capsys):
+    out = tmp_path / "o"
+    with monkeypatch.context() as m:
+        _bug_in_farm_2(m)
+        assert _run(ds, out) == 3
+    captured = capsys.readouterr()
+    assert "1 episodes hit an internal error" in captured.err and "Traceback" in captured.err
+    assert "internal error (decide) farm_2: internal error: ZeroDivisionError: injected bug" in captured.out
+    rec = _records(out)
+    assert rec["farm_2"]["abort_internal"] is True and rec["farm_2"]["status"] == "aborted"
+    assert rec["farm_1"]["status"] == rec["farm_3"]["status"] == "ok"
+    results = json.loads((out / "results.json").read_text())
+    assert results["n-samples"]["internal_errors"] == 1
+    assert [a["kind"] for a in results["aborted"]] == ["internal"]
+
+    assert _run(ds, out) == 0  # fixed: the same command runs farm_2 again, and only it
+    lines = (out / "samples_a2a.jsonl").read_text().splitlines()
+    assert len(lines) == 4 and json.loads(lines[-1])["episode_id"] == "farm_2"
+    assert _records(out)["farm_2"]["status"] == "ok"
+
+
+def test_fail_fast_raises_the_bug_after_writing_its_record(ds, tmp_path, monkeypatch):
+    _bug_in_farm_2(monkeypatch)
+    out = tmp_path / "o"
+    with pytest.raises(ZeroDivisionError, match="injected bug"):
+        _run(ds, out, "--fail_fast")
+    assert _records(out)["farm_2"]["abort_internal"] is True
+
+
+def test_a_backend_that_raises_aborts_its_batch_as_internal_and_the_run_goes_on(tmp_path, monkeypatch, capsys):
+    root = tmp_path / "ds"
+    for k in range(6):
+        write_episode(root, f"farm_{k + 1}", LABELS, subtask_count=1)
+    real, calls = _Policy.chat, []
+
+    def chat(self, conversations, generation):
+        calls.append([c.meta["episode_id"] for c in conversations])
+        if len(calls) == 1:
+            raise RuntimeError("device-side assert triggered")
+        return real(self, conversations, generation)
+
+    monkeypatch.setattr(_Policy, "chat", chat)
+    out = tmp_path / "o"
+    assert _run(root, out) == 3
+    assert calls[0] == ["farm_1", "farm_2", "farm_3"]
+    rec = _records(out)
+    for eid in calls[0]:
+        assert rec[eid]["abort_internal"] and rec[eid]["abort_stage"] == "decide"
+        assert "RuntimeError: device-side assert triggered" in rec[eid]["abort_reason"]
+    assert [rec[f"farm_{k}"]["status"] for k in (4, 5, 6)] == ["ok"] * 3
+    assert capsys.readouterr().err.count("Traceback") == 1  # one batch, one traceback
+
+
+def test_an_ordinary_abort_is_not_a_bug(tmp_path, capsys):
+    root = tmp_path / "ds"
+    write_episode(root, "farm_1", LABELS)
+    (root / "farm_1" / "label.json").write_text("[]")  # a dataset problem: the outcome, exit 0
+    assert main(["run", "--dataset", str(root), "--output_path", str(tmp_path / "o"), "--model", "random"]) == 0
+    rec = _records(tmp_path / "o")["farm_1"]
+    assert rec["status"] == "aborted" and rec["abort_internal"] is None

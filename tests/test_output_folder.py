@@ -1,0 +1,160 @@
+"""The output folder has one writer and one config (issue 7, items 5-8).
+
+- two shells on one folder: the second says who holds it and exits 2; a killed holder never blocks the resume;
+- the folder's config comes from run_config.json *and* the records, so deleting the former changes nothing;
+- a command that fails to start writes nothing, and a folder whose run wrote no episode can be taken over;
+- a bad line in samples_a2a.jsonl (``123``, no episode_id, invalid UTF-8) is one warning with its line number,
+  once, and that episode is run again; ``score`` reads around it too.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from a2a_builders import write_episode
+from taravln_local.eval.cli import main
+
+LABELS = [(0, 0.4, "[WAIT]"), (0.4, 3.0, "[FORWARD]"), (3.0, 999, "[STOP]")]
+
+
+@pytest.fixture
+def ds(tmp_path):
+    root = tmp_path / "ds"
+    for k in range(3):
+        write_episode(root, f"farm_{k + 1}", LABELS, subtask_count=1)
+    return root
+
+
+def _run(ds: Path, out: Path, *extra: str) -> int:
+    return main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "random", *extra])
+
+
+def _lines(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "samples_a2a.jsonl").read_text().splitlines()]
+
+
+# ---------------------------------------------------------------- item 5: one writer at a time
+def _hold_lock(out: Path) -> subprocess.Popen:
+    """Another process holding the folder, as a run does (the real lock, in a real second process)."""
+    code = ("import sys, time; from pathlib import Path; from taravln_local.outputs.folder_lock import FolderLock\n"
+            "with FolderLock(Path(sys.argv[1]), 'run'):\n    print('locked', flush=True); time.sleep(120)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "locked"
+    return proc
+
+
+def test_a_second_run_on_a_busy_folder_exits_2_naming_the_holder_and_a_killed_holder_blocks_nothing(ds, tmp_path,
+                                                                                                  capsys):
+    out = tmp_path / "o"
+    holder = _hold_lock(out)
+    try:
+        assert _run(ds, out) == 2
+        err = capsys.readouterr().err
+        assert f"pid {holder.pid}" in err and "in use by another run" in err
+        assert not (out / "samples_a2a.jsonl").exists() and not (out / "run_config.json").exists()
+        assert main(["score", "--dataset", str(ds), "--runs", str(ds), "--output_path", str(out)]) == 2
+    finally:
+        os.kill(holder.pid, signal.SIGKILL)
+        holder.wait()
+    assert (out / ".taravln.lock").exists()  # the killed holder's file is still there ...
+    assert _run(ds, out) == 0  # ... and does not block
+    assert len(_lines(out)) == 3
+
+
+def test_two_runs_started_together_write_each_episode_once(tmp_path):
+    """Without the lock both runs appended every episode of the demo set (22 lines for 12 episodes)."""
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "taravln_local.eval", "run", "--dataset", "demo", "--output_path", str(out),
+           "--model", "random", "--batch_size", "1", "--bertscore", "off"]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    codes = [p.wait(timeout=120) for p in procs]
+    assert sorted(codes) in ([0, 0], [0, 2])  # the second waits its turn (finds nothing to do) or is refused
+    ids = [r["episode_id"] for r in _lines(out)]
+    assert len(ids) == len(set(ids)) == 12
+
+
+# ------------------------------------------------ item 6: the records are the folder's identity too
+@pytest.mark.parametrize("damage", ["delete", "corrupt"])
+def test_a_lost_run_config_does_not_let_another_config_into_the_folder(ds, tmp_path, capsys, damage):
+    out = tmp_path / "o"
+    assert _run(ds, out) == 0
+    config = out / "run_config.json"
+    config.unlink() if damage == "delete" else config.write_text("{not json")
+    assert _run(ds, out, "--seed", "5") == 2
+    err = capsys.readouterr().err
+    assert "different config" in err and "3 records" in err
+    assert len({r["config_hash"] for r in _lines(out)}) == 1 and len(_lines(out)) == 3
+    assert _run(ds, out) == 0  # the same config resumes, nothing redone, and the file is written again
+    assert len(_lines(out)) == 3 and json.loads(config.read_text())["config_hash"] == _lines(out)[0]["config_hash"]
+
+
+# ------------------------------------------------------- item 7: a failed start claims nothing
+def test_a_command_that_fails_to_start_leaves_the_folder_free(ds, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert _run(ds, out, "--model_args", "bogus=1") == 2
+    assert "unknown model_args" in capsys.readouterr().err
+    assert not (out / "run_config.json").exists()
+    assert _run(ds, out, "--seed", "3") == 0  # the corrected command is not "a different config"
+
+
+def test_a_folder_whose_run_wrote_no_episode_can_be_taken_over(ds, tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "run_config.json").write_text(json.dumps({"config_hash": "0123456789abcdef", "config": {"seed": 9}}))
+    assert _run(ds, out) == 0
+    assert json.loads((out / "run_config.json").read_text())["config_hash"] == _lines(out)[0]["config_hash"]
+
+
+def test_an_output_path_that_is_a_file_is_one_line(ds, tmp_path, capsys):
+    target = tmp_path / "afile"
+    target.write_text("x")
+    assert _run(ds, target) == 2
+    assert main(["score", "--dataset", str(ds), "--runs", str(ds), "--output_path", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("is a file, not a folder") == 2 and "Traceback" not in err
+    assert target.read_text() == "x"
+
+
+# ------------------------------------------------------------ item 8: one bad line in the samples
+@pytest.mark.parametrize("bad", [b"123", b'{"scene": "farm"}', b'{"episode_id": 5}', b"\xff\xfe{]", b"[[[[[[" * 5000])
+def test_a_bad_samples_line_is_one_warning_and_its_episode_is_run_again(ds, tmp_path, capsys, bad):
+    out = tmp_path / "o"
+    assert _run(ds, out) == 0
+    samples = out / "samples_a2a.jsonl"
+    lines = samples.read_bytes().splitlines(keepends=True)
+    samples.write_bytes(lines[0] + bad + b"\n" + lines[2])  # farm_2's line replaced by garbage
+    capsys.readouterr()
+    assert _run(ds, out) == 0
+    err = capsys.readouterr().err
+    assert err.count(f"{samples}:2: unreadable line skipped") == 1 and "Traceback" not in err
+    assert [json.loads(x)["episode_id"] for x in samples.read_bytes().splitlines()[3:]] == ["farm_2"]
+    results = json.loads((out / "results.json").read_text())
+    assert results["n-samples"]["effective"] == 3
+    assert main(["score", "--dataset", str(ds), "--runs", str(out), "--output_path", str(tmp_path / "s")]) == 0
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_a_torn_last_line_is_dropped_and_redone(ds, tmp_path):
+    out = tmp_path / "o"
+    assert _run(ds, out) == 0
+    samples = out / "samples_a2a.jsonl"
+    data = samples.read_bytes()
+    samples.write_bytes(data[: len(data) - 40])  # a crash mid-write of the last record
+    assert _run(ds, out) == 0
+    assert sorted(r["episode_id"] for r in _lines(out)) == ["farm_1", "farm_2", "farm_3"]
+
+
+def test_lock_file_names_its_holder(tmp_path):
+    from taravln_local.outputs.folder_lock import FolderLock
+
+    with FolderLock(tmp_path / "o", "score"):
+        info = json.loads((tmp_path / "o" / ".taravln.lock").read_text())
+        assert info["pid"] == os.getpid() and info["command"] == "score" and time.strftime("%Y") in info["started"]
