@@ -82,6 +82,7 @@ class RunConfig:
     export_upstream: bool = _opt(False, "also write runs/<exp>/<episode>/*.json in the authors' layout under OUT")
     progress: str = _opt("auto", "progress bar on stderr (auto: only on a TTY outside CI)", ("auto", "on", "off"))
     offline: bool = _opt(False, "set the Hugging Face offline variables before any model library loads")
+    follow_links: bool = _opt(False, "follow symlinks that leave the dataset root (default: the episode aborts)")
 
     def __post_init__(self) -> None:
         check_fields(self, ("dataset", "output_path", "model"))

@@ -19,6 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union
 
+from taravln_local.data.frame_image import MAX_FRAME_BYTES
+from taravln_local.data.safe_files import read_regular
+
 
 @dataclass(frozen=True)
 class TextPart:
@@ -33,7 +36,7 @@ class ImagePart:
 
     def data_url(self) -> str:
         """``data:image/jpeg;base64,...`` exactly as the authors send frames."""
-        data = base64.b64encode(Path(self.path).read_bytes()).decode("ascii")
+        data = base64.b64encode(read_regular(Path(self.path), MAX_FRAME_BYTES)).decode("ascii")  # never a FIFO
         return f"data:image/jpeg;base64,{data}"
 
 

@@ -136,7 +136,8 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
         navigator_backend=navigator_backend, llm_backend=llm_backend,
         translator=translator if llm_backend is not None else None,
         stl_builder=SubtaskListBuilder(prompts, mode), navigator=Navigator(prompts, mode),
-        tracker_factory=lambda stl, eid: SubtaskTracker(stl, mode, episode_id=eid), check_frame=check_frame_readable,
+        tracker_factory=lambda stl, eid: SubtaskTracker(stl, mode, episode_id=eid),
+        check_frame=lambda path: check_frame_readable(path, root=root, follow_links=cfg.follow_links),
         generation=generation_configs(cfg),
         protocol=cfg.protocol, variant=cfg.protocol_variant, early_stop=cfg.early_stop == "on",
         bertscorer=bertscorer, complexity=cfg.complexity, stl_fallback=cfg.stl_fallback,
@@ -150,7 +151,7 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
 
     try:
         Runner(stages, cfg.batch_size, on_record, profiler, progress.update).run(
-            todo, load=lambda eid: load_episode(root, eid, strict=mode == "corrected"))
+            todo, load=lambda eid: load_episode(root, eid, mode == "corrected", follow_links=cfg.follow_links))
     finally:
         progress.close()
         navigator_backend.close()

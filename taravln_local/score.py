@@ -55,6 +55,7 @@ class ScoreConfig:
     bertscore: str = _opt("off", "BERTScore of before vs after instruction when the runs hold them", ("on", "off"))
     bertscore_model: str | None = _opt(None, "BERTScore encoder id or local path")
     bertscore_layers: int | None = _opt(None, "BERTScore encoder layer")
+    follow_links: bool = _opt(False, "follow symlinks that leave the dataset root (default: the episode aborts)")
     config: str | None = _opt(None, "TOML/JSON file with these keys")
 
     def __post_init__(self) -> None:
@@ -176,7 +177,8 @@ def score_runs(cfg: ScoreConfig) -> dict[str, Any]:
         ep = None
         if record.rescorable or source.authors:
             try:  # the label problem first: that is why the authors leave an empty folder
-                ep = load_episode(root, eid, strict=cfg.protocol == "corrected", frames=False)
+                ep = load_episode(root, eid, strict=cfg.protocol == "corrected", frames=False,
+                                  follow_links=cfg.follow_links)
             except EpisodeAborted as exc:
                 if record.rescorable:
                     record.abort(exc, LOAD)

@@ -17,6 +17,7 @@ Per frame, visual tokens = (H / (patch * merge)) * (W / (patch * merge)) after r
 
 from __future__ import annotations
 
+import io
 import time
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,8 @@ from taravln_local.backends.base import BackendError
 from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_processor, model_kwargs
 from taravln_local.backends.hf_prefix import PrefixCache
 from taravln_local.backends.hf_text import HFModel
+from taravln_local.data.frame_image import MAX_FRAME_BYTES
+from taravln_local.data.safe_files import read_regular
 from taravln_local.messages import Conversation
 
 
@@ -93,13 +96,14 @@ class VisionModel(HFModel):
 
     # -- frames -----------------------------------------------------------------------------------------
     def load_image(self, path: Path):
-        """The frame, already resized to the pixel budget when qwen-vl-utils is available."""
-        if self.fetch_image is not None:
-            ele = {"image": str(path), "min_pixels": self.budget[0], "max_pixels": self.budget[1]}
-            return self.fetch_image(ele, image_patch_size=self.patch_size)
+        """The frame, already resized to the pixel budget when qwen-vl-utils is available (read as a regular
+        file of bounded size: a frame swapped for a FIFO after the runner's check cannot block)."""
         from PIL import Image
 
-        with Image.open(path) as img:
+        with Image.open(io.BytesIO(read_regular(Path(path), MAX_FRAME_BYTES))) as img:
+            if self.fetch_image is not None:
+                ele = {"image": img, "min_pixels": self.budget[0], "max_pixels": self.budget[1]}
+                return self.fetch_image(ele, image_patch_size=self.patch_size)
             return img.convert("RGB")
 
     def images_kwargs(self) -> dict[str, Any]:

@@ -12,6 +12,10 @@ is where problems become :class:`~taravln_local.errors.EpisodeAborted`::
 
 ``strict=False`` is the faithful mode (only what stops the authors' pipeline aborts); ``strict=True``
 is the corrected mode. See :mod:`taravln_local.data.validate` for the list of checks.
+
+Nothing under the root that leads outside it is read: an episode folder, ``frames/``, a frame or a JSON
+file that is a link out of the root aborts its episode, unless ``follow_links=True`` (``--follow_links``).
+The root itself may be a link (a dataset on another disk); it is resolved once (:mod:`.safe_files`).
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import re
 from pathlib import Path
 
 from taravln_local.data.episode import SCENES, Episode, Segment, scene_of
+from taravln_local.data.safe_files import Confinement, Refused
 from taravln_local.data.validate import validate_episode_dir
 from taravln_local.errors import EpisodeAborted, UsageError
 from taravln_local.timecode import horizon_tara
@@ -65,10 +70,12 @@ def discover_episodes(root: Path) -> list[str]:
     return sorted(ids, key=episode_sort_key)
 
 
-def load_episode(root: Path, episode_id: str, strict: bool = False, frames: bool = True) -> Episode:
+def load_episode(root: Path, episode_id: str, strict: bool = False, frames: bool = True,
+                 follow_links: bool = False) -> Episode:
     """Read and validate one episode; raises :class:`EpisodeAborted` on the first fatal problem.
 
-    ``frames=False`` skips the frame checks: ``score`` needs labels and info only.
+    ``frames=False`` skips the frame checks: ``score`` needs labels and info only. ``follow_links``
+    follows links that leave the dataset root (refused by default).
 
     ``Episode.length`` keeps the raw ``info.json`` value (``None`` when the key is missing: the
     faithful evaluator reproduces what the authors' code does with that, Q13). Non-fatal findings
@@ -77,7 +84,12 @@ def load_episode(root: Path, episode_id: str, strict: bool = False, frames: bool
     episode_dir = Path(root) / episode_id
     if not episode_dir.is_dir():
         raise EpisodeAborted(f"{episode_id}: episode folder: not found under {root}", "FileNotFoundError")
-    v = validate_episode_dir(episode_dir, strict=strict, horizon=horizon_tara if frames else None)
+    inside = Confinement.of(root, follow_links)
+    try:
+        inside.check(episode_dir)
+    except Refused as e:
+        raise EpisodeAborted(f"{episode_id}: episode folder: {e}", e.upstream) from None
+    v = validate_episode_dir(episode_dir, strict=strict, horizon=horizon_tara if frames else None, inside=inside)
     fatal = v.first_fatal
     if fatal is not None:
         raise fatal.to_abort()

@@ -16,8 +16,14 @@ Every finding is a :class:`Problem` whose ``reason`` is one line naming the epis
 
 Checks run in the order the authors' pipeline meets the data (scene, label check, instruction,
 decision loop, evaluation), so the first fatal problem is the one that would have stopped it.
-Frames are only checked for *existence* here (a directory listing, cheap on 1,560 episodes); the
-runner decodes each frame as it is used with :func:`check_frame_readable`.
+Frames are only checked for *existence* here (a directory listing, cheap on 1,560 episodes: it also tells
+links and FIFOs apart without a system call per frame); the runner decodes each frame as it is used with
+:func:`check_frame_readable`.
+
+Every file is read through :mod:`.safe_files`: nothing under the root that leads outside it is read (unless
+``--follow_links``), only regular files are opened, JSON files are size-capped, frames are bounded by
+:mod:`.frame_image`. Each refusal is one more fatal :class:`Problem`, with ``upstream_exception`` what the
+authors' plain ``open()`` would have raised (``None`` where it follows the link, hangs or reads on).
 """
 
 from __future__ import annotations
@@ -30,6 +36,8 @@ from typing import Any, Callable
 
 from taravln_local.actions import LABEL_ACTIONS, STOP
 from taravln_local.data.episode import SCENES, Segment, first_stop_start, scene_of
+from taravln_local.data.frame_image import MAX_FRAME_BYTES, BadFrame, decode_frame
+from taravln_local.data.safe_files import MAX_JSON_BYTES, Confinement, Refused, require_regular
 from taravln_local.errors import EpisodeAborted
 from taravln_local.timecode import Timecode, horizon_tara
 
@@ -142,10 +150,12 @@ def _label_semantics(labels: list[dict]) -> list[tuple[str, str, bool]]:
 # The whole folder
 
 
-def _read_json(path: Path) -> tuple[Any, tuple[str, str] | None]:
+def _read_json(path: Path, inside: Confinement) -> tuple[Any, tuple[str, str | None] | None]:
     """Parsed JSON, or ``(None, (message, upstream_exception))``."""
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = inside.read(path, MAX_JSON_BYTES).decode("utf-8")
+    except Refused as e:
+        return None, (str(e), e.upstream)
     except FileNotFoundError:
         return None, ("missing file", "FileNotFoundError")
     except UnicodeDecodeError as e:
@@ -162,15 +172,18 @@ def validate_episode_dir(
     episode_dir: Path,
     strict: bool,
     horizon: Callable[[float], list[Timecode]] | None = horizon_tara,
+    inside: Confinement | None = None,
 ) -> Validation:
     """All problems of ``episode_dir`` (named ``{place}_{id}``), in pipeline order.
 
     ``strict=False`` is the faithful mode: only what stops the authors' pipeline is fatal.
     ``horizon`` maps the stop start time to the frames the decision loop will read; ``None`` checks
     no frames (scoring reads labels, info and run files only, as the authors' evaluator does).
+    ``inside`` is the dataset root files must stay in (default: the folder holding ``episode_dir``).
     """
     episode_id = episode_dir.name
     v = Validation(episode_id)
+    inside = inside or Confinement.of(episode_dir.parent)
 
     def add(file: str, message: str, fatal: bool, kind: str, upstream: str | None = None) -> None:
         v.problems.append(Problem(episode_id, file, message, fatal, kind, upstream))
@@ -182,7 +195,7 @@ def validate_episode_dir(
             True, "scene", "ValueError")
 
     # 2. label.json -- check_label_format, then what decide/evaluate do with it
-    labels, err = _read_json(episode_dir / "label.json")
+    labels, err = _read_json(episode_dir / "label.json", inside)
     sst = None
     if err:
         add("label.json", err[0], True, "label_json", err[1])
@@ -212,7 +225,7 @@ def validate_episode_dir(
                     "earlier predictions match no label", False, "late_start")
 
     # 3. info.json -- instruction for the translator, length for the evaluator
-    info, err = _read_json(episode_dir / "info.json")
+    info, err = _read_json(episode_dir / "info.json", inside)
     if err:
         add("info.json", err[0], True, "info_json", err[1])
     elif not isinstance(info, dict):
@@ -223,7 +236,7 @@ def validate_episode_dir(
 
     # 4. frames the decision loop will read
     if horizon is not None and sst is not None and v.first_fatal is None:
-        _check_frames(episode_dir, horizon(sst), add)
+        _check_frames(episode_dir, horizon(sst), add, inside)
     return v
 
 
@@ -251,37 +264,62 @@ def _check_info(info: dict, episode_id: str, strict: bool, add: Callable[..., No
             "episode_id")
 
 
-def _check_frames(episode_dir: Path, needed: list[Timecode], add: Callable[..., None]) -> None:
+def _check_frames(episode_dir: Path, needed: list[Timecode], add: Callable[..., None],
+                  inside: Confinement) -> None:
+    """Each needed frame is listed, a regular file, and inside the root: from the listing's file types,
+    so only links cost a ``stat`` (the decode is :func:`check_frame_readable`'s, one frame at a time)."""
     frames_dir = episode_dir / "frames"
     try:
-        present = set(os.listdir(frames_dir))
+        inside.check(frames_dir)
+        with os.scandir(frames_dir) as it:
+            present = {e.name: e for e in it}
+    except Refused as e:
+        add("frames/", str(e), True, "frame_outside", e.upstream)
+        return
     except OSError:
         add("frames/", "missing folder", True, "frame_missing", "FileNotFoundError")
         return
     for t in needed:
         name = f"frame_{t}.jpg"
-        if name not in present:
-            add(f"frames/{name}", f"missing (the decision loop reads 0'0..{needed[-1]})", True,
-                "frame_missing", "FileNotFoundError")
+        entry = present.get(name)
+        try:
+            if entry is None:
+                add(f"frames/{name}", f"missing (the decision loop reads 0'0..{needed[-1]})", True,
+                    "frame_missing", "FileNotFoundError")
+                return
+            if entry.is_symlink():
+                inside.check(entry.path)
+            if not entry.is_file():
+                require_regular(entry.path)  # Refused naming the kind, or the OSError of a dangling link
+        except Refused as e:
+            add(f"frames/{name}", str(e), True, "frame_unsafe", e.upstream)
+            return
+        except OSError as e:
+            add(f"frames/{name}", f"unreadable ({e.strerror or e})", True, "frame_missing", type(e).__name__)
             return
 
 
-def check_frame_readable(path: Path, episode_id: str | None = None) -> None:
-    """Decode-check one frame just before it is sent to a model; raises :class:`EpisodeAborted`.
+def check_frame_readable(path: Path, episode_id: str | None = None, *, root: Path | None = None,
+                         follow_links: bool = False) -> None:
+    """Check one frame just before it is sent to a model; raises :class:`EpisodeAborted`.
 
-    The reason names the frame relative to the episode folder, e.g.
-    ``farm_3: frames/frame_2'4.jpg: unreadable image (cannot identify image file ...)``.
+    The frame must lie inside ``root`` (default: the dataset root of the layout,
+    ``root/{episode}/frames/frame_*.jpg``) unless ``follow_links``, be a regular file, and decode
+    completely within :mod:`.frame_image`'s bounds -- one read, one decode. The reason names the frame
+    relative to the episode folder, e.g. ``farm_3: frames/frame_2'4.jpg: unreadable image (image file is
+    truncated)``.
     """
-    from PIL import Image, UnidentifiedImageError
-
     path = Path(path)
     episode_id = episode_id or path.parent.parent.name
     where = f"{episode_id}: {path.parent.name}/{path.name}"
+    inside = Confinement.of(root if root is not None else path.parent.parent.parent, follow_links)
     try:
-        with Image.open(path) as im:
-            im.verify()
+        decode_frame(inside.read(path, MAX_FRAME_BYTES))
     except FileNotFoundError:
         raise EpisodeAborted(f"{where}: missing", "FileNotFoundError") from None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
-        detail = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise EpisodeAborted(f"{where}: unreadable image ({detail})", None) from None
+    except Refused as e:
+        raise EpisodeAborted(f"{where}: {e}", e.upstream) from None
+    except BadFrame as e:
+        raise EpisodeAborted(f"{where}: {e}", None) from None
+    except OSError as e:
+        raise EpisodeAborted(f"{where}: unreadable ({e.strerror or e})", type(e).__name__) from None
