@@ -148,6 +148,20 @@ def test_follow_links_reads_them(linked, tmp_path, capsys):
     assert cfg["follow_links"] is True
 
 
+def test_score_refuses_or_follows_the_same_links(linked, tmp_path, capsys):
+    """Rescoring a --follow_links run: the same flag keeps its records, without it they abort at load."""
+    ds, _ = linked
+    run(ds, tmp_path / "out", capsys, "--follow_links")
+    for flag, status in (("--follow_links", "ok"), (None, "aborted")):
+        out = tmp_path / f"score{flag}"
+        assert main(["score", "--dataset", str(ds), "--runs", str(tmp_path / "out"), "--output_path", str(out),
+                     *([flag] if flag else [])]) == 0
+        capsys.readouterr()
+        recs = {r["episode_id"]: r for r in map(json.loads, (out / "samples_a2a.jsonl").read_text().splitlines())}
+        assert recs["farm_1"]["status"] == "ok"
+        assert {recs[f"farm_{i}"]["status"] for i in (2, 3, 4)} == {status}, flag
+
+
 def test_links_inside_the_root_and_a_linked_root_are_fine(tmp_path, capsys):
     """A dataset on another disk (the root a link), episodes and frames linked to each other inside it."""
     real = tmp_path / "disk2" / "A2A"
