@@ -135,6 +135,7 @@ class RunConfig:
     offline: bool = _opt(False, "set the Hugging Face offline variables before any model library loads")
     fail_fast: bool = _opt(False, "stop at the first internal error (a bug) with its traceback, instead of "
                            "recording the episode, going on, and exiting 3 at the end")
+    follow_links: bool = _opt(False, "follow symlinks that leave the dataset root (default: the episode aborts)")
 
     def __post_init__(self) -> None:
         check_fields(self, ("dataset", "output_path", "model"))

@@ -27,6 +27,9 @@ from taravln_local.backends.registry import location_args
 NON_OUTPUT_FIELDS = ("output_path", "batch_size", "scenes", "episodes", "limit", "resume",
                      "export_upstream", "progress", "offline", "config", "fail_fast")
 _MODEL_ARGS = (("model", "model_args"), ("llm_model", "llm_model_args"))
+# Fields added after runs already existed, with the default that reproduces those runs: hashed only when set
+# to something else, so adding an option never makes an existing folder "a different config".
+LATER_FIELDS = {"follow_links": False}
 
 
 def _digest(blob: Any) -> str:
@@ -35,7 +38,8 @@ def _digest(blob: Any) -> str:
 
 def output_config(config: dict[str, Any]) -> dict[str, Any]:
     """The output-determining part of a ``RunConfig.to_dict()``: model_args parsed, location keys out."""
-    keyed = {k: v for k, v in config.items() if k not in NON_OUTPUT_FIELDS}
+    keyed = {k: v for k, v in config.items()
+             if k not in NON_OUTPUT_FIELDS and not (k in LATER_FIELDS and v == LATER_FIELDS[k])}
     for backend_key, args_key in _MODEL_ARGS:
         if args_key in keyed:
             args = parse_model_args(keyed[args_key])

@@ -54,3 +54,9 @@ def test_score_hash_depends_on_source_and_settings():
     assert a != score_hash("0123456789abcdef", "corrected", "tara", "auto")
     assert a != score_hash("upstream:/runs/x", "faithful", "tara", "auto")
     assert a == score_hash("0123456789abcdef", "faithful", "tara", "auto") and len(a) == 16
+
+
+def test_an_option_added_later_keeps_old_hashes_at_its_default():
+    old = {k: v for k, v in cfg().items() if k != "follow_links"}
+    assert config_hash(cfg(follow_links=False), EXTRA) == config_hash(old, EXTRA)
+    assert config_hash(cfg(follow_links=True), EXTRA) != config_hash(old, EXTRA)
