@@ -16,9 +16,10 @@ multimodal model) is loaded once and serves every stage. Names: a model card, a 
 
 Other keys (see ``hf_loading.KNOWN_ARGS``): dtype (auto|bfloat16|float16|float32; auto = bf16 on CUDA,
 fp32 on CPU), device_map (auto on CUDA, else cpu), quant (4bit|8bit, bitsandbytes), attn_implementation,
-max_pixels, min_pixels, gguf_file (for llm), trust_remote_code (default false), batch_size (a cap:
-bigger batches are split into chunks, one generate each), prefix_cache (on|off, default on: each model
-prefills its shared system turn once per run, see ``hf_prefix.py``).
+max_pixels, min_pixels, gguf_file (for llm), trust_remote_code (default false), allow_pickle (default
+false: only safetensors / GGUF weights load, see ``hf_weights.py``), batch_size (a cap: bigger batches
+are split into chunks, one generate each), prefix_cache (on|off, default on: each model prefills its
+shared system turn once per run, see ``hf_prefix.py``).
 
 Importing this module imports neither torch nor transformers: that happens in ``create``.
 """
@@ -83,6 +84,7 @@ class HFBackend:
             "batch_size": opts.batch_size,
             "prefix_cache": opts.prefix_cache,
             "trust_remote_code": opts.trust_remote_code,
+            "allow_pickle": opts.allow_pickle,
             "random_weights": any(d["random_weights"] for d in models.values()),
         }
 
@@ -110,6 +112,7 @@ class HFBackend:
 def _load(src: Any, opts: Any, want: str):
     """A TextModel or VisionModel for ``src``; ``want`` ("llm" / "vlm") only decides the error messages."""
     from taravln_local.backends.hf_loading import is_multimodal, read_config
+    from taravln_local.backends.hf_weights import one_line
 
     config = read_config(src, opts.trust_remote_code)
     try:
@@ -126,7 +129,7 @@ def _load(src: Any, opts: Any, want: str):
     except BackendError:
         raise
     except (OSError, ValueError, ImportError) as exc:  # offline cache misses, bad folders, missing extras
-        raise BackendError(f"hf: cannot load {want}={src.name!r} ({src.path}): {exc}") from exc
+        raise BackendError(f"hf: cannot load {want}={src.name!r} ({src.path}): {one_line(str(exc))}") from exc
 
 
 def create(args: dict[str, str], stages: frozenset[str]) -> HFBackend:

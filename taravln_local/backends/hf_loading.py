@@ -3,7 +3,8 @@
 Everything that decides *which* weights load and *how* lives here, so it is written into results
 once (``describe()``) and tested once: the model name -> source resolution (model card, ``tiny:``
 factory, local folder, ``.gguf`` file, hub id), dtype / device_map defaults, bitsandbytes 4/8-bit,
-attention implementation, ``trust_remote_code``, safetensors preference and the processor class.
+attention implementation, ``trust_remote_code`` and the processor class. Which weight *files* may load
+(safetensors or GGUF; pickles only with ``allow_pickle=1``) is ``hf_weights.py``.
 
     opts = LoadOptions.from_args({"dtype": "auto", "quant": "4bit", "max_pixels": "57600"})
     src = resolve_source("tiny:qwen2.5-vl")          # ModelSource(path=..., random_weights=True)
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.backends.base import BackendError
+from taravln_local.backends.hf_weights import one_line, weights_kwargs
 
 log = logging.getLogger(__name__)
 
@@ -29,10 +31,17 @@ QUANTS = ("4bit", "8bit")
 #: Every key the hf backend understands; anything else in --model_args is a typo and an error.
 KNOWN_ARGS = frozenset({
     "llm", "vlm", "dtype", "device_map", "quant", "attn_implementation", "max_pixels", "min_pixels",
-    "gguf_file", "trust_remote_code", "batch_size", "prefix_cache",
+    "gguf_file", "trust_remote_code", "batch_size", "prefix_cache", "allow_pickle",
 })
 _TRUE, _FALSE = {"1", "true", "yes", "on"}, {"0", "false", "no", "off", ""}
 _announced_random: set[str] = set()
+
+
+def _flag(args: dict[str, str], key: str) -> bool:
+    value = args.get(key, "false").strip().lower()
+    if value not in _TRUE | _FALSE:
+        raise BackendError(f"hf: {key}={args[key]!r} is not true/false")
+    return value in _TRUE
 
 
 def _int_arg(args: dict[str, str], key: str) -> int | None:
@@ -58,6 +67,7 @@ class LoadOptions:
     max_pixels: int | None = None
     min_pixels: int | None = None
     trust_remote_code: bool = False
+    allow_pickle: bool = False  # load pickled .bin weights too (hf_weights.py); off: safetensors / GGUF only
     batch_size: int | None = None
     prefix_cache: bool = True  # prefill the shared system turn once (text models; greedy outputs unchanged)
     cuda: bool = False
@@ -86,9 +96,7 @@ class LoadOptions:
         unknown = sorted(set(args) - KNOWN_ARGS)
         if unknown:
             raise BackendError(f"hf: unknown model_args {unknown}; known: {', '.join(sorted(KNOWN_ARGS))}")
-        trust = args.get("trust_remote_code", "false").strip().lower()
-        if trust not in _TRUE | _FALSE:
-            raise BackendError(f"hf: trust_remote_code={args['trust_remote_code']!r} is not true/false")
+        trust, allow_pickle = (_flag(args, key) for key in ("trust_remote_code", "allow_pickle"))
         prefix = args.get("prefix_cache", "on").strip().lower()
         if prefix not in _TRUE | _FALSE:
             raise BackendError(f"hf: prefix_cache={args['prefix_cache']!r} is not on/off")
@@ -101,7 +109,8 @@ class LoadOptions:
             attn_implementation=args.get("attn_implementation") or None,
             max_pixels=_int_arg(args, "max_pixels"),
             min_pixels=_int_arg(args, "min_pixels"),
-            trust_remote_code=trust in _TRUE,
+            trust_remote_code=trust,
+            allow_pickle=allow_pickle,
             batch_size=_int_arg(args, "batch_size"),
             prefix_cache=prefix in _TRUE,
             cuda=torch.cuda.is_available(),
@@ -205,12 +214,9 @@ def model_kwargs(opts: LoadOptions, src: ModelSource) -> dict[str, Any]:
     }
     if opts.attn_implementation:
         kw["attn_implementation"] = opts.attn_implementation
-    if src.gguf_file:
-        if opts.quant:
-            raise BackendError("hf: quant= cannot be combined with a GGUF model (it is dequantized on load)")
-        kw["gguf_file"] = src.gguf_file
-    elif Path(src.path).is_dir() and any(Path(src.path).glob("*.safetensors")):
-        kw["use_safetensors"] = True  # never fall back to pickled .bin weights when safetensors exist
+    if src.gguf_file and opts.quant:
+        raise BackendError("hf: quant= cannot be combined with a GGUF model (it is dequantized on load)")
+    kw.update(weights_kwargs(src, opts.allow_pickle))  # safetensors (or GGUF) unless allow_pickle=1
     if opts.quant:
         kw["quantization_config"] = quantization_config(opts)
     return kw
@@ -235,13 +241,17 @@ def read_config(src: ModelSource, trust_remote_code: bool) -> dict[str, Any]:
         return {"model_type": "gguf"}
     local = Path(src.path) / "config.json"
     if local.is_file():
-        return json.loads(local.read_text(encoding="utf-8"))
+        try:
+            return json.loads(local.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise BackendError(f"hf: cannot read {local}: {one_line(str(exc))}") from None
     from transformers import AutoConfig
 
     try:
         return AutoConfig.from_pretrained(src.path, trust_remote_code=trust_remote_code).to_dict()
     except Exception as exc:  # OSError offline, ValueError for unknown model types
-        raise BackendError(f"hf: cannot read the config of {src.name!r} ({src.path}): {exc}") from exc
+        raise BackendError(f"hf: cannot read the config of {src.name!r} ({src.path}): "
+                           f"{one_line(str(exc))}") from exc
 
 
 def is_multimodal(config: dict[str, Any]) -> bool:
@@ -325,7 +335,8 @@ def load_processor(src: ModelSource, opts: LoadOptions, config: dict[str, Any], 
 
             proc = AutoProcessor.from_pretrained(src.path, **kw)
     except Exception as exc:
-        raise BackendError(f"hf: cannot load the processor of {src.name!r} ({src.path}): {exc}") from exc
+        raise BackendError(f"hf: cannot load the processor of {src.name!r} ({src.path}): "
+                           f"{one_line(str(exc))}") from exc
     if not hasattr(proc, "image_processor") or not hasattr(proc, "tokenizer"):
         raise BackendError(f"hf: {src.name!r}: AutoProcessor returned {type(proc).__name__}, not an image processor")
     _prepare_tokenizer(proc.tokenizer)

@@ -24,6 +24,7 @@ from taravln_local.backends.base import Generation, GenerationConfig
 from taravln_local.backends.hf_guidance import GrammarGuide
 from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_tokenizer, model_kwargs
 from taravln_local.backends.hf_prefix import PrefixCache, ReusePlan, cache_kwarg, common_prefix
+from taravln_local.backends.hf_weights import load_weights
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
 
@@ -294,7 +295,7 @@ class TextModel(HFModel):
 
         t0 = time.perf_counter()
         self.tokenizer = load_tokenizer(src, opts)
-        self.model = AutoModelForCausalLM.from_pretrained(src.path, **model_kwargs(opts, src)).eval()
+        self.model = load_weights(AutoModelForCausalLM, src, model_kwargs(opts, src), opts.allow_pickle).eval()
         self.load_s = time.perf_counter() - t0
         self.prefix_cache = PrefixCache(self.model, enabled=opts.prefix_cache)
 

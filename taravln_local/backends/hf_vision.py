@@ -25,6 +25,7 @@ from taravln_local.backends.base import BackendError
 from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_processor, model_kwargs
 from taravln_local.backends.hf_prefix import PrefixCache
 from taravln_local.backends.hf_text import HFModel
+from taravln_local.backends.hf_weights import load_weights
 from taravln_local.messages import Conversation
 
 
@@ -71,7 +72,8 @@ class VisionModel(HFModel):
         t0 = time.perf_counter()
         self.processor = load_processor(src, opts, config)
         self.tokenizer = self.processor.tokenizer
-        self.model = AutoModelForImageTextToText.from_pretrained(src.path, **model_kwargs(opts, src)).eval()
+        self.model = load_weights(AutoModelForImageTextToText, src, model_kwargs(opts, src),
+                                  opts.allow_pickle).eval()
         self.load_s = time.perf_counter() - t0
         self.prefix_cache = PrefixCache(self.model, enabled=opts.prefix_cache)  # the text system turn
         ip = self.processor.image_processor
