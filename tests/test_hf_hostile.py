@@ -1,11 +1,15 @@
-"""The ``hf`` backend against hostile checkpoints (issue 7, item 13).
+"""The ``hf`` backend against hostile checkpoints and memory pressure (issue 7, items 13 and 14).
 
 Weights: only safetensors (or GGUF) load unless ``allow_pickle=1``, for folders and hub ids alike, and a
-broken checkpoint is one ``error:`` line with exit status 2, never a traceback.
+broken checkpoint is one ``error:`` line with exit status 2, never a traceback. Out of memory: a batch
+that does not fit is halved and retried down to 1, with the same greedy answers; the error is injected by
+wrapping the real model's ``generate`` ("test by injecting the error"), everything else is the real
+tiny model.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 from pathlib import Path
@@ -18,7 +22,8 @@ torch = pytest.importorskip("torch")
 from taravln_local.backends.base import BackendError, GenerationConfig  # noqa: E402
 from taravln_local.backends.hf import create  # noqa: E402
 from taravln_local.eval.cli import main  # noqa: E402
-from taravln_local.messages import Conversation  # noqa: E402
+from taravln_local.messages import Conversation, ImagePart, TextPart  # noqa: E402
+from taravln_local.record import generation_facts  # noqa: E402
 from taravln_local.testing import tiny_model_path  # noqa: E402
 
 GREEDY = GenerationConfig(max_new_tokens=6)
@@ -142,3 +147,126 @@ def test_a_broken_checkpoint_is_one_line_and_exit_2(kind, slot, breakage, extra,
     assert len(lines) == 1 and lines[0].startswith("error: hf: "), err
     assert expected in lines[0] and str(folder) in lines[0]
     assert not (tmp_path / "out" / "results.json").exists()
+
+
+# ---------------------------------------------------------------------------------------------------
+# Item 14: out of memory halves the batch
+
+
+@contextlib.contextmanager
+def out_of_memory_when(model, too_big, error=None):
+    """The model's real ``generate``, except that it raises an out-of-memory error when
+    ``too_big(input_ids)``; yields the batch sizes ``generate`` was called with."""
+    sizes = []
+    original = model.generate
+
+    def generate(*args, **kwargs):
+        ids = kwargs["input_ids"]
+        sizes.append(ids.shape[0])
+        if too_big(ids):
+            raise error or torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 2.00 GiB")
+        return original(*args, **kwargs)
+
+    model.generate = generate
+    try:
+        yield sizes
+    finally:
+        del model.generate
+
+
+def answers(gens):
+    return [(g.text, g.prompt_tokens, g.completion_tokens, g.error) for g in gens]
+
+
+def test_out_of_memory_halves_the_batch_with_the_same_answers_and_remembers_the_size():
+    backend = create({"llm": "tiny:qwen2"}, TEXT_ROLES)  # its own: the settled size is per model
+    model = backend.models["llm"]
+    convs = [translate(i) for i in range(5)]
+    reference = backend.chat(convs, GREEDY)  # also the one-off prefix-reuse check
+    assert all("oom_batch_size" not in g.extra for g in reference) and model.backoff.settled is None
+    with out_of_memory_when(model.model, lambda ids: ids.shape[0] > 2) as sizes:
+        gens = backend.chat(convs, GREEDY)
+    assert sizes == [5, 3, 2, 2, 1]  # 5 does not fit, nor 3; 2 does, and the rest follow at 2
+    assert answers(gens) == answers(reference)  # greedy answers do not depend on the split
+    assert [g.extra["oom_batch_size"] for g in gens] == [2, 2, 2, 2, 1]
+    assert [g.extra["batch_size"] for g in gens] == [2, 2, 2, 2, 1]
+    assert all(g.extra["prefix_cached_tokens"] >= 16 for g in gens)  # each half planned its own reuse
+    assert generation_facts(gens[0])["oom_batch_size"] == 2  # it lands in the records
+    assert backend.describe()["models"]["llm"]["oom_batch_size"] == 2
+    with out_of_memory_when(model.model, lambda ids: ids.shape[0] > 2) as sizes:
+        later = backend.chat(convs[:4], GREEDY)
+    assert sizes == [2, 2]  # later batches start at the settled size: no out-of-memory at every step
+    assert answers(later) == answers(reference[:4])
+    backend.close()
+    assert backend.describe()["models"]["llm"]["oom_batch_size"] == 2  # kept for results.json
+
+
+def test_a_conversation_that_never_fits_fails_alone_and_not_transiently(llm):
+    convs = [translate(i) for i in range(4)]
+    reference = llm.chat(convs, GREEDY)
+    longest = max(g.prompt_tokens for g in reference)  # the last one: prompts grow with i
+    llm.models["llm"].backoff.settled = None
+    with out_of_memory_when(llm.models["llm"].model, lambda ids: ids.shape[1] >= longest) as sizes:
+        gens = llm.chat(convs, GREEDY)
+    assert sizes == [4, 2, 2, 1, 1]  # the batch holding the longest prompt halves down to it alone
+    assert answers(gens[:3]) == answers(reference[:3])
+    assert [g.extra["oom_batch_size"] for g in gens] == [2, 2, 1, 1]
+    failed = gens[3]
+    assert failed.text == "" and failed.error_transient is False
+    assert failed.error == "hf: out of memory at batch size 1 (CUDA out of memory. Tried to allocate 2.00 GiB)"
+    llm.models["llm"].backoff.settled = None
+
+
+MPS_OOM = RuntimeError("MPS backend out of memory (MPS allocated: 17.2 GB, other allocations: 1.1 GB)")
+
+
+@pytest.mark.parametrize("error,caught", [
+    (torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 2.00 GiB"), True),
+    (MPS_OOM, True),
+    (RuntimeError("CUDA error: out of memory"), True),
+    (RuntimeError("[enforce fail at alloc_cpu.cpp:127] err == 0. DefaultCPUAllocator: can't allocate memory: "
+                  "you tried to allocate 100000000000000 bytes. Error code 12 (Cannot allocate memory)"), True),
+    (MemoryError(), True),
+    (RuntimeError("shape mismatch"), False),
+    (ValueError("out of memory"), False),
+])
+def test_what_counts_as_out_of_memory(error, caught):
+    from taravln_local.backends.hf_oom import is_out_of_memory
+
+    assert is_out_of_memory(error) is caught
+
+
+@pytest.mark.parametrize("error", [MPS_OOM, RuntimeError("shape mismatch")])
+def test_only_out_of_memory_is_retried(error, llm):
+    model = llm.models["llm"]
+    model.backoff.settled = None
+    convs = [translate(i) for i in range(2)]
+    with out_of_memory_when(model.model, lambda ids: ids.shape[0] > 1, error=error) as sizes:
+        if error is MPS_OOM:
+            assert all(g.error is None for g in llm.chat(convs, GREEDY))
+        else:
+            with pytest.raises(RuntimeError, match="shape mismatch"):  # a real bug is neither retried nor hidden
+                llm.chat(convs, GREEDY)
+    assert sizes == ([2, 1, 1] if error is MPS_OOM else [2])
+    model.backoff.settled = None
+
+
+def test_a_navigator_batch_backs_off_with_the_same_answers(tmp_path):
+    from PIL import Image
+
+    frames = []
+    for i in range(2):
+        frames.append(tmp_path / f"f{i}.jpg")
+        Image.new("RGB", (640, 360), (50 * i, 120, 30)).save(frames[-1])
+    backend = create({"vlm": "tiny:qwen2.5-vl", "max_pixels": "12544"}, frozenset({"decide"}))  # few tokens: fast
+    convs = [Conversation(system="You are a navigator. Answer <action>...</action>.",
+                          user=[TextPart("Subtasks: go" + " far" * i + ". Frame:"), ImagePart(f)],
+                          meta={"stage": "decide"}) for i, f in enumerate(frames)]
+    short = GenerationConfig(max_new_tokens=3)
+    reference = backend.chat(convs, short)
+    with out_of_memory_when(backend.models["vlm"].model, lambda ids: ids.shape[0] > 1) as sizes:
+        gens = backend.chat(convs, short)
+    assert sizes == [2, 1, 1]  # each conversation re-encoded with its own frame
+    assert answers(gens) == answers(reference)
+    assert [g.extra["visual_tokens"] for g in gens] == [g.extra["visual_tokens"] for g in reference]
+    assert [g.extra["oom_batch_size"] for g in gens] == [1, 1]

@@ -1,9 +1,10 @@
 """A causal LM in-process (translator and STL roles), plus the batched-generation core both HF models share.
 
-One ``chat`` call is one ``model.generate`` call (or one per chunk when a ``batch_size`` cap is set):
-prompts are left-padded with an attention mask, greedy when ``temperature == 0``, and only the new
-tokens are decoded. ``<think>…</think>`` reasoning (DeepSeek-R1 distills, Qwen3) is stripped from the
-returned text; the raw decode stays in ``Generation.extra["raw"]``.
+One ``chat`` call is one ``model.generate`` call (or one per chunk when a ``batch_size`` cap is set, or
+smaller ones after running out of memory: ``hf_oom.py``): prompts are left-padded with an attention mask,
+greedy when ``temperature == 0``, and only the new tokens are decoded. ``<think>…</think>`` reasoning
+(DeepSeek-R1 distills, Qwen3) is stripped from the returned text; the raw decode stays in
+``Generation.extra["raw"]``.
 
     model = TextModel(resolve_source("tiny:qwen2"), LoadOptions.from_args({}))
     [gen] = model.chat([conversation], GenerationConfig(max_new_tokens=64))
@@ -23,6 +24,7 @@ from typing import Any
 from taravln_local.backends.base import Generation, GenerationConfig
 from taravln_local.backends.hf_guidance import GrammarGuide
 from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_tokenizer, model_kwargs
+from taravln_local.backends.hf_oom import OOMBackoff
 from taravln_local.backends.hf_prefix import PrefixCache, ReusePlan, cache_kwarg, common_prefix
 from taravln_local.backends.hf_weights import load_weights
 from taravln_local.messages import Conversation
@@ -71,6 +73,7 @@ class HFModel:
         self.prefix_cache: PrefixCache | None = None  # built by the subclass once the model is loaded
         self._prefix_ids: dict[str, list[int]] = {}
         self._reuse_checked = False
+        self.backoff = OOMBackoff(src.name)  # the batch size this model settled on after running out of memory
 
     @property
     def guide(self) -> GrammarGuide:
@@ -148,10 +151,7 @@ class HFModel:
 
     def chat(self, conversations: list[Conversation], gen: GenerationConfig) -> list[Generation]:
         cap = self.opts.batch_size or len(conversations) or 1
-        out: list[Generation] = []
-        for start in range(0, len(conversations), cap):
-            out.extend(self._chat_chunk(conversations[start:start + cap], gen))
-        return out
+        return self.backoff.answer(conversations, cap, lambda chunk: self._chat_chunk(chunk, gen))
 
     def _chat_chunk(self, conversations: list[Conversation], gen: GenerationConfig) -> list[Generation]:
         t0 = time.perf_counter()
@@ -231,12 +231,14 @@ class HFModel:
             sub = self.select_rows(inputs, rows)
         except ValueError:  # a batch we cannot split (not one frame per conversation): check a later one
             return None
-        self._reuse_checked = True
         sub_plan = self.reuse_plan([conversations[i] for i in rows], sub)
         if sub_plan is None:
+            self._reuse_checked = True
             return plan
         greedy = dataclasses.replace(gen, temperature=0.0, answer_format=None, max_new_tokens=min(gen.max_new_tokens, 4))
-        if self._generate(sub, sub_plan, greedy)[0] == self._generate(sub, None, greedy)[0]:
+        same = self._generate(sub, sub_plan, greedy)[0] == self._generate(sub, None, greedy)[0]
+        self._reuse_checked = True  # only once answered: out of memory here checks the smaller retry instead
+        if same:
             return plan
         log.warning("hf: %s: prefix reuse changed a greedy answer with this transformers version; "
                     "turned off for this model (prefix_cache=off silences this)", self.src.name)
@@ -271,6 +273,7 @@ class HFModel:
             "attn_implementation": getattr(m.config, "_attn_implementation", None),
             "parameters": sum(p.numel() for p in m.parameters()),
             "load_s": round(self.load_s, 3),
+            "oom_batch_size": self.backoff.settled,  # None: never ran out of memory
             "grammar_compile_s": round(self._guide.compile_s, 3) if self._guide is not None else None,
             "chat_template_kwargs": self.template_kwargs(),
             "system_prompt": "in user turn" if self.src.quirk("system_prompt") == "avoid" else "system turn",
