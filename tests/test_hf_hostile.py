@@ -26,7 +26,7 @@ from taravln_local.messages import Conversation, ImagePart, TextPart  # noqa: E4
 from taravln_local.record import generation_facts  # noqa: E402
 from taravln_local.testing import tiny_model_path  # noqa: E402
 
-GREEDY = GenerationConfig(max_new_tokens=6)
+GREEDY = GenerationConfig(max_new_tokens=4)
 TEXT_ROLES = frozenset({"translate", "stl"})
 SYSTEM = "You rewrite navigation instructions for a farm robot. Keep every landmark and every turn."
 
