@@ -133,6 +133,7 @@ class RunConfig:
     export_upstream: bool = _opt(False, "also write runs/<exp>/<episode>/*.json in the authors' layout under OUT")
     progress: str = _opt("auto", "progress bar on stderr (auto: only on a TTY outside CI)", ("auto", "on", "off"))
     offline: bool = _opt(False, "set the Hugging Face offline variables before any model library loads")
+    label: str | None = _opt(None, "the name of this run in reports and tables (default: made from the config)")
     fail_fast: bool = _opt(False, "stop at the first internal error (a bug) with its traceback, instead of "
                            "recording the episode, going on, and exiting 3 at the end")
     follow_links: bool = _opt(False, "follow symlinks that leave the dataset root (default: the episode aborts)")

@@ -25,7 +25,7 @@ from taravln_local.backends.registry import location_args
 
 # RunConfig fields that never change what an episode's outputs are
 NON_OUTPUT_FIELDS = ("output_path", "batch_size", "scenes", "episodes", "limit", "resume",
-                     "export_upstream", "progress", "offline", "config", "fail_fast")
+                     "export_upstream", "progress", "offline", "config", "fail_fast", "label")
 _MODEL_ARGS = (("model", "model_args"), ("llm_model", "llm_model_args"))
 # Fields added after runs already existed, with the default that reproduces those runs: hashed only when set
 # to something else, so adding an option never makes an existing folder "a different config".
