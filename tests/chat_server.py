@@ -7,6 +7,12 @@ talks to vLLM. Each request is answered by the next scripted :class:`Reply` (FIF
 is empty, by ``responder(body)`` (default: echo the user's text). Every request is recorded (headers,
 JSON body, arrival time) and the server tracks how many requests were in flight at once.
 
+Hostile modes, for the deadline and size-cap tests: :meth:`Reply.drip` sends a valid answer one byte at
+a time (every byte well within any read timeout, the whole far beyond it), optionally dripping the
+headers too; :meth:`Reply.huge` streams an answer of any size in 64 KiB writes, with or without a
+``Content-Length`` (or with a lying one), and records in ``server.body_bytes_sent`` how much of it went
+out before the client hung up.
+
     with ChatServer() as server:
         server.push(Reply.status(500), Reply.ok("fine"))        # first request fails, second answers
         backend = create({"base_url": server.base_url, "model": "m"}, frozenset({"stl"}))
@@ -33,13 +39,17 @@ from typing import Any, Callable
 class Reply:
     """What the server does with one request. Build with the class methods."""
 
-    kind: str = "ok"  # ok | status | drop | raw
+    kind: str = "ok"  # ok | status | drop | raw | drip | huge
     text: str = ""
     delay_s: float = 0.0
     status: int = 200
     headers: dict[str, str] = field(default_factory=dict)
     raw_body: str = ""
     usage: dict[str, int] | None = None
+    interval_s: float = 0.0  # drip: pause between bytes
+    drip_headers: bool = False  # drip: the status line and headers drip too, not only the body
+    size: int = 0  # huge: bytes of answer text
+    length: str | None = "exact"  # huge: "exact" Content-Length, None (close-delimited body), or a literal value
 
     @classmethod
     def ok(cls, text: str, delay_s: float = 0.0, usage: dict[str, int] | None = None) -> "Reply":
@@ -62,6 +72,17 @@ class Reply:
     def drop(cls) -> "Reply":
         """Close the connection without answering (httpx: RemoteProtocolError)."""
         return cls("drop")
+
+    @classmethod
+    def drip(cls, interval_s: float, text: str = "dripped answer", headers: bool = False) -> "Reply":
+        """A valid answer written one byte every ``interval_s`` -- a per-read timeout never fires."""
+        return cls("drip", text=text, interval_s=interval_s, drip_headers=headers)
+
+    @classmethod
+    def huge(cls, size: int, length: str | None = "exact") -> "Reply":
+        """A valid answer whose text is ``size`` bytes of ``a``, streamed; ``length`` None: no Content-Length
+        (the body ends when the connection closes), any other string: sent as the Content-Length."""
+        return cls("huge", size=size, length=length)
 
     @classmethod
     def malformed(cls) -> "Reply":
@@ -102,6 +123,7 @@ class ChatServer:
         self.requests: list[RecordedRequest] = []
         self.in_flight = 0
         self.max_in_flight = 0
+        self.body_bytes_sent: list[int] = []  # per drip/huge reply: body bytes written before the end or a hang-up
         self._script: deque[Reply] = deque()
         self._lock = threading.Lock()
         self._stopped = threading.Event()
@@ -207,6 +229,69 @@ class _ChatHandler(BaseHTTPRequestHandler):
         except OSError:  # the client gave up (timeout) while we slept
             self.close_connection = True
 
+    def _write_slowly(self, data: bytes, interval_s: float) -> int:
+        """One byte per ``interval_s``; how many went out before the end, a hang-up or the server's stop."""
+        for i in range(len(data)):
+            if self.owner._stopped.wait(interval_s):
+                return i
+            try:
+                self.wfile.write(data[i:i + 1])
+                self.wfile.flush()
+            except OSError:
+                return i
+        return len(data)
+
+    def _drip(self, completion: dict[str, Any], reply: Reply) -> None:
+        data = json.dumps(completion).encode("utf-8")
+        head = (f"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\n"
+                f"Content-Length: {len(data)}\r\n\r\n").encode("ascii")
+        self.close_connection = True
+        sent = 0
+        if reply.drip_headers:
+            complete = self._write_slowly(head, reply.interval_s) == len(head)
+        else:
+            try:
+                self.wfile.write(head)
+                complete = True
+            except OSError:
+                complete = False
+        if complete:
+            sent = self._write_slowly(data, reply.interval_s)
+        with self.owner._lock:
+            self.owner.body_bytes_sent.append(sent)
+
+    def _huge(self, body: dict[str, Any], reply: Reply) -> None:
+        # {"choices": [{"message": {"content": "aaaa..."}}]} streamed: the text never exists in one piece here
+        prefix = json.dumps(self.owner._completion(body, Reply.ok("")))
+        marker = '"content": ""'
+        assert marker in prefix
+        head, tail = prefix.split(marker, 1)
+        head, tail = (head + '"content": "').encode(), ('"' + tail).encode()
+        total = len(head) + reply.size + len(tail)
+        self.close_connection = True
+        sent = 0
+        try:
+            self.send_response(200)
+            self.send_header("Content-Type", "application/json")
+            if reply.length is not None:
+                self.send_header("Content-Length", str(total) if reply.length == "exact" else reply.length)
+            self.end_headers()
+            self.wfile.write(head)
+            sent += len(head)
+            chunk = b"a" * 65536
+            left = reply.size
+            while left > 0 and not self.owner._stopped.is_set():
+                piece = chunk if left >= len(chunk) else chunk[:left]
+                self.wfile.write(piece)
+                sent += len(piece)
+                left -= len(piece)
+            self.wfile.write(tail)
+            sent += len(tail)
+        except OSError:  # the client stopped reading and hung up: what we want to count
+            pass
+        with self.owner._lock:
+            self.owner.body_bytes_sent.append(sent)
+
     def do_GET(self) -> None:
         self._record(None)
         if self.path.rstrip("/").endswith("/v1/models"):
@@ -250,6 +335,10 @@ class _ChatHandler(BaseHTTPRequestHandler):
                 self._send(reply.status, reply.raw_body, reply.headers)
             elif reply.kind == "raw":
                 self._send(200, reply.raw_body, reply.headers)
+            elif reply.kind == "drip":
+                self._drip(owner._completion(body, reply), reply)
+            elif reply.kind == "huge":
+                self._huge(body, reply)
             else:
                 self._send(200, json.dumps(owner._completion(body, reply)), reply.headers)
         finally:
