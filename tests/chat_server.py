@@ -11,7 +11,8 @@ Hostile modes, for the deadline and size-cap tests: :meth:`Reply.drip` sends a v
 a time (every byte well within any read timeout, the whole far beyond it), optionally dripping the
 headers too; :meth:`Reply.huge` streams an answer of any size in 64 KiB writes, with or without a
 ``Content-Length`` (or with a lying one), and records in ``server.body_bytes_sent`` how much of it went
-out before the client hung up.
+out before the client hung up; :meth:`Reply.raw_bytes` sends any body byte for byte (invalid UTF-8,
+a gzip bomb, a gzip header over garbage).
 
     with ChatServer() as server:
         server.push(Reply.status(500), Reply.ok("fine"))        # first request fails, second answers
@@ -39,7 +40,7 @@ from typing import Any, Callable
 class Reply:
     """What the server does with one request. Build with the class methods."""
 
-    kind: str = "ok"  # ok | status | drop | raw | drip | huge
+    kind: str = "ok"  # ok | status | drop | raw | bytes | drip | huge
     text: str = ""
     delay_s: float = 0.0
     status: int = 200
@@ -50,6 +51,7 @@ class Reply:
     drip_headers: bool = False  # drip: the status line and headers drip too, not only the body
     size: int = 0  # huge: bytes of answer text
     length: str | None = "exact"  # huge: "exact" Content-Length, None (close-delimited body), or a literal value
+    data: bytes = b""  # bytes: the body exactly as sent (invalid UTF-8, a gzip stream, ...)
 
     @classmethod
     def ok(cls, text: str, delay_s: float = 0.0, usage: dict[str, int] | None = None) -> "Reply":
@@ -83,6 +85,11 @@ class Reply:
         """A valid answer whose text is ``size`` bytes of ``a``, streamed; ``length`` None: no Content-Length
         (the body ends when the connection closes), any other string: sent as the Content-Length."""
         return cls("huge", size=size, length=length)
+
+    @classmethod
+    def raw_bytes(cls, data: bytes, headers: dict[str, str] | None = None) -> "Reply":
+        """HTTP 200 with ``data`` as the body, byte for byte (e.g. ``Content-Encoding: gzip`` in ``headers``)."""
+        return cls("bytes", data=data, headers=dict(headers or {}))
 
     @classmethod
     def malformed(cls) -> "Reply":
@@ -216,8 +223,8 @@ class _ChatHandler(BaseHTTPRequestHandler):
             owner.requests.append(RecordedRequest(self.command, self.path, {k.lower(): v for k, v in self.headers.items()},
                                                   body, time.monotonic() - owner._t0))
 
-    def _send(self, status: int, payload: str, headers: dict[str, str] | None = None) -> None:
-        data = payload.encode("utf-8")
+    def _send(self, status: int, payload: str | bytes, headers: dict[str, str] | None = None) -> None:
+        data = payload.encode("utf-8") if isinstance(payload, str) else payload
         try:
             self.send_response(status)
             self.send_header("Content-Type", "application/json")
@@ -335,6 +342,8 @@ class _ChatHandler(BaseHTTPRequestHandler):
                 self._send(reply.status, reply.raw_body, reply.headers)
             elif reply.kind == "raw":
                 self._send(200, reply.raw_body, reply.headers)
+            elif reply.kind == "bytes":
+                self._send(200, reply.data, reply.headers)
             elif reply.kind == "drip":
                 self._drip(owner._completion(body, reply), reply)
             elif reply.kind == "huge":

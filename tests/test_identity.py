@@ -18,7 +18,7 @@ def cfg(**kw) -> dict:
 
 def test_each_backend_declares_its_location_args():
     assert set(location_args("openai")) == {"base_url", "concurrency", "timeout", "max_retries", "backoff",
-                                            "api_key_env", "server"}
+                                            "max_response_mb", "api_key_env", "server"}
     assert set(location_args("hf")) == {"device_map", "batch_size", "prefix_cache"}
     assert location_args("replay") == () and location_args(None) == ()
 

@@ -204,7 +204,8 @@ def test_api_key_sent_as_bearer_and_never_shown(monkeypatch):
         desc = backend.describe()
     assert ok.error is None
     assert secret not in json.dumps(desc) and "TARAVLN_TEST_KEY" not in json.dumps(desc)
-    assert "HTTP 400" in bad.error and secret not in bad.error and "***" in bad.error
+    assert "HTTP 400" in bad.error and secret not in bad.error and "[REDACTED]" in bad.error
+    assert bad.extra["redacted_secrets"] == 1
 
 
 def test_absent_key_sends_no_authorization(monkeypatch):
@@ -218,13 +219,14 @@ def test_absent_key_sends_no_authorization(monkeypatch):
 
 # ------------------------------------------------------------------------------------- args, parsing
 def test_describe_and_bad_args():
-    args = {"base_url": "http://user:pw@127.0.0.1:9/v1/", "llm": "a", "vlm": "b", "concurrency": "3"}
+    args = {"base_url": "http://127.0.0.1:9/v1/", "llm": "a", "vlm": "b", "concurrency": "3"}
     with create(args, frozenset({"translate", "stl", "decide"})) as backend:
         desc = backend.describe()
         assert backend.name == "openai" and backend.needs_language is True
-    assert desc == {"backend": "openai", "base_url": "http://***@127.0.0.1:9/v1",
+    assert desc == {"backend": "openai", "base_url": "http://127.0.0.1:9/v1",
                     "models": {"decide": "b", "stl": "a", "translate": "a"}, "concurrency": 3,
-                    "timeout_s": 120.0, "max_retries": 4, "backoff_s": 0.5, "extra_body": {}, "server": None}
+                    "timeout_s": 120.0, "max_retries": 4, "backoff_s": 0.5, "max_response_bytes": 4 * 2**20,
+                    "extra_body": {}, "server": None}
     bad = [({"model": "m", "concurency": "2"}, "unknown model_args"), ({"llm": "a"}, "no model for stage 'decide'"),
            ({"model": "m", "concurrency": "0"}, "concurrency must be >= 1"),
            ({"model": "m", "timeout": "soon"}, "not a number"), ({"model": "m", "base_url": "127.0.0.1:8000"}, "http(s)"),

@@ -85,3 +85,29 @@ def test_a_server_that_keeps_failing_aborts_episodes_and_the_run_completes(tmp_p
     assert rc == 0 and "retrying 3 episodes a backend gave up on" in capsys.readouterr().err
     res = json.loads((tmp_path / "o" / "results.json").read_text())
     assert res["n-samples"]["aborted"] == 0 and res["n-samples"]["effective"] == 3
+
+
+def test_a_request_the_server_rejects_is_final_and_not_retried_on_resume(tmp_path, capsys):
+    """A 400 is the request's fault and would repeat: the episodes abort as not transient, and the same
+    command run again does not send them again (before issue 7 every error was transient)."""
+    ds = _dataset(tmp_path, 2)
+
+    def command(server):
+        return ["run", "--dataset", str(ds), "--output_path", str(tmp_path / "o"), "--model", "openai",
+                "--bertscore", "off", "--model_args",
+                f"base_url={server.base_url},model=m,max_retries=3,backoff=0.01,concurrency=2"]
+
+    with ChatServer(responder=lambda body: Reply.status_code(400, '{"error": {"message": "unknown field"}}')) as server:
+        assert main(command(server)) == 0
+        n_requests = len(server.chat_requests)
+    recs = [json.loads(l) for l in (tmp_path / "o" / "samples_a2a.jsonl").read_text().splitlines()]
+    assert n_requests == 2  # one try per episode: a 400 is not retried
+    assert [r["status"] for r in recs] == ["aborted"] * 2
+    assert all("HTTP 400" in r["abort_reason"] and "unknown field" in r["abort_reason"] for r in recs)
+    assert all(not r["abort_transient"] for r in recs)
+
+    capsys.readouterr()
+    with ChatServer(responder=scripted_models) as server:
+        assert main(command(server)) == 0
+        assert server.chat_requests == []  # nothing to redo
+    assert "retrying" not in capsys.readouterr().err

@@ -1,4 +1,5 @@
-"""Retrying one JSON POST to a model server: which failures are worth another try, and how long to wait.
+"""Retrying one JSON POST to a model server: which failures are worth another try, how long to wait,
+and how long and how large one try may be.
 
 Why a module of its own: the retry policy is the part of a server backend that decides whether a run
 survives a busy or flaky server, so it is written once, tested directly (no server needed), and kept
@@ -7,17 +8,35 @@ free of the HTTP client -- ``httpx`` is imported only inside :func:`post_json`, 
 
 Policy (what vLLM, SGLang, Ollama and OpenAI need in practice):
 
-- retry on HTTP 429 and 5xx, on timeouts and on transport errors (refused or dropped connections, a
-  truncated body);
-- never retry any other 4xx: a bad request stays bad, so the caller gets the status and the server's
-  reason at once;
+- retry on HTTP 408, 429 and 5xx, on timeouts and on transport errors (refused or dropped connections,
+  a truncated body): the server is busy, flaky or away now and may be fine later -- such a failure is
+  *transient* (``outcome.transient``: a resumed run tries the episode again);
+- a 2xx whose body is not JSON or cannot be decoded is not retried now (the server answered, badly)
+  but stays transient;
+- never retry any other 4xx (or a 3xx: redirects are not followed): a bad request stays bad, so the
+  caller gets the status and the server's reason at once, marked not transient;
 - wait ``backoff * 2**k`` (k = 0, 1, ...), capped, times a jitter in [0.5, 1] so that many concurrent
   requests that failed together do not come back together; a ``Retry-After`` / ``retry-after-ms``
   header raises the wait to what the server asked for (itself capped, so one header cannot stall a run).
 
+Limits of one try:
+
+- ``deadline_s``: the whole try -- connect, send, and the read of the entire answer -- ends by then,
+  however the server paces its bytes (see :mod:`.http_deadline`); it counts as a timeout;
+- ``max_bytes`` (default :data:`MAX_RESPONSE_BYTES`, 4 MiB): the body is streamed and reading stops at
+  the cap (a ``Content-Length`` above it is refused before reading), so a 1 GB answer never lands in
+  memory. Decompression happens per network read, so at most one read's worth of inflated data (64 KiB
+  times the compression ratio) comes on top. An answer over the cap is an error, not retried and not
+  transient: the same request would get the same answer. A chat completion is a few KiB; only many
+  logprobs (``top_logprobs=20`` over thousands of tokens, which we never ask for) come near 4 MiB.
+  Error bodies are read up to 64 KiB: only a 200-character reason is kept from them.
+
+A failure the HTTP exchange cannot explain -- a ``TypeError`` building the request, say -- is a bug,
+not a server's fault: it propagates.
+
     policy = RetryPolicy(max_retries=4, backoff_s=0.5)
-    outcome = post_json(client, "http://127.0.0.1:8000/v1/chat/completions", body, policy)
-    outcome.ok, outcome.status, outcome.tries, outcome.payload, outcome.error
+    outcome = post_json(client, "http://127.0.0.1:8000/v1/chat/completions", body, policy, deadline_s=120)
+    outcome.ok, outcome.status, outcome.tries, outcome.payload, outcome.error, outcome.transient
 """
 
 from __future__ import annotations
@@ -26,8 +45,11 @@ import email.utils
 import json
 import random
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
+
+from taravln_local.backends.http_deadline import Budget, deadline
 
 
 @dataclass(frozen=True)
@@ -59,7 +81,8 @@ class RetryPolicy:
 
 
 def is_retryable_status(status: int) -> bool:
-    return status == 429 or 500 <= status <= 599
+    """408 (the server timed the request out), 429 (too many requests) and 5xx: worth another try."""
+    return status in (408, 429) or 500 <= status <= 599
 
 
 def parse_retry_after(headers: Any, now: float | None = None) -> float | None:
@@ -87,10 +110,17 @@ def parse_retry_after(headers: Any, now: float | None = None) -> float | None:
     return max(0.0, when.timestamp() - (time.time() if now is None else now))
 
 
+#: Largest response body read; a larger one is refused (see the module docstring).
+MAX_RESPONSE_BYTES = 4 * 1024 * 1024
+#: Largest error body read: only a short reason is kept from it.
+MAX_ERROR_BYTES = 64 * 1024
+
+
 @dataclass
 class PostOutcome:
-    """What one logical request came to. ``error`` is one line without any credential; ``payload`` is
-    the decoded JSON of a 2xx answer (or None when the body was not JSON -- see ``error``)."""
+    """What one logical request came to. ``error`` is one line (the caller redacts credentials);
+    ``payload`` is the decoded JSON of a 2xx answer (or None when the body was not JSON -- see
+    ``error``); ``transient`` says whether the same request may succeed later (see the module docstring)."""
 
     ok: bool
     tries: int
@@ -100,11 +130,45 @@ class PostOutcome:
     last_try_s: float = 0.0
     total_s: float = 0.0
     retry_reasons: list[str] = field(default_factory=list)
+    transient: bool = True
 
 
 def _short(text: str, limit: int = 200) -> str:
     text = " ".join(text.split())
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:g} MiB"
+
+
+def read_capped(response: Any, limit: int, budget: Budget | None = None) -> tuple[bytes, bool]:
+    """The (decoded) body of a streamed ``httpx`` response, up to ``limit`` bytes; True if it was longer
+    (then reading stopped there, or did not start when ``Content-Length`` already said so).
+
+    ``budget`` is checked between reads as well: :func:`.http_deadline.install` bounds each read, but
+    when it could not (an httpx laid out differently) this still stops a body dripped past the deadline."""
+    import httpx
+
+    declared = response.headers.get("content-length")
+    if declared is not None and declared.strip().isdigit() and int(declared) > limit:
+        return b"", True
+    data = bytearray()
+    for chunk in response.iter_bytes():
+        data += chunk
+        if len(data) > limit:
+            return bytes(data[:limit]), True
+        if budget is not None and budget.left() <= 0:
+            budget.expired = True
+            raise httpx.ReadTimeout(f"the request's {budget.seconds:g} s deadline passed")
+    return bytes(data), False
+
+
+def _text(data: bytes, response: Any) -> str:
+    try:
+        return data.decode(response.charset_encoding or "utf-8", errors="replace")
+    except LookupError:  # a charset Python does not know: JSON is UTF-8 anyway
+        return data.decode("utf-8", errors="replace")
 
 
 def post_json(
@@ -114,31 +178,53 @@ def post_json(
     policy: RetryPolicy,
     sleep: Callable[[float], None] = time.sleep,
     rng: Callable[[], float] = random.random,
+    deadline_s: float | None = None,
+    max_bytes: int = MAX_RESPONSE_BYTES,
 ) -> PostOutcome:
     """POST ``body`` as JSON with ``client`` (an ``httpx.Client``) until it succeeds, fails for good, or
-    the budget is spent. Never raises for a failed request; the caller decides what an error means."""
+    the budget is spent; each try ends within ``deadline_s`` (None: httpx's per-operation timeouts only).
+    Never raises for a failed request (the caller decides what an error means); raises what is not one."""
     import httpx  # lazy: see the module docstring
 
     t_start = time.perf_counter()
     reasons: list[str] = []
     status: int | None = None
+    t_try = t_start
     for attempt in range(policy.max_tries):
         t_try = time.perf_counter()
         retry_after: float | None = None
+        budget: Budget | None = None
         try:
-            response = client.post(url, json=body)
-            status = response.status_code
-            text = response.text
+            with _try_deadline(deadline_s) as budget:
+                with client.stream("POST", url, json=body) as response:
+                    status = response.status_code
+                    ok = 200 <= status < 300
+                    data, over = read_capped(response, max_bytes if ok else MAX_ERROR_BYTES, budget)
+                    headers = response.headers
         except httpx.TimeoutException as exc:
-            status, reason = None, f"timeout ({type(exc).__name__})"
+            status = None
+            if budget is not None and (budget.expired or budget.left() <= 1e-3):
+                reason = f"timeout ({type(exc).__name__}: the request's {deadline_s:g} s deadline passed)"
+            else:
+                reason = f"timeout ({type(exc).__name__}: {_short(str(exc)) or 'timed out'})"
         except httpx.TransportError as exc:  # refused, reset, dropped mid-body, ...
             status, reason = None, f"{type(exc).__name__}: {_short(str(exc)) or 'connection error'}"
+        except httpx.DecodingError as exc:  # a Content-Encoding the body does not match: a broken answer
+            return PostOutcome(False, attempt + 1, status, None,
+                               f"malformed response (HTTP {status}, body cannot be decoded: {_short(str(exc), 120)})",
+                               time.perf_counter() - t_try, time.perf_counter() - t_start, reasons)
         else:
             last_try_s = time.perf_counter() - t_try
-            if 200 <= status < 300:
+            text = _text(data, response)
+            if ok and over:
+                return PostOutcome(False, attempt + 1, status, None,
+                                   f"response too large (HTTP {status}, body over the {_mib(max_bytes)} cap; "
+                                   f"not read further)", last_try_s, time.perf_counter() - t_start, reasons,
+                                   transient=False)
+            if ok:
                 try:
                     payload = json.loads(text)
-                except ValueError:
+                except (ValueError, RecursionError):  # not JSON, or nested deeper than Python's stack
                     return PostOutcome(False, attempt + 1, status, None,
                                        f"malformed response (HTTP {status}, body is not JSON: {_short(text, 120)!r})",
                                        last_try_s, time.perf_counter() - t_start, reasons)
@@ -147,10 +233,19 @@ def post_json(
             reason = f"HTTP {status}" + (f" ({_short(text)})" if text.strip() else "")
             if not is_retryable_status(status):
                 return PostOutcome(False, attempt + 1, status, None, reason, last_try_s,
-                                   time.perf_counter() - t_start, reasons)
-            retry_after = parse_retry_after(response.headers)
+                                   time.perf_counter() - t_start, reasons, transient=False)
+            retry_after = parse_retry_after(headers)
         reasons.append(reason)
         if attempt + 1 < policy.max_tries:
             sleep(policy.delay(attempt, retry_after, rng))
     return PostOutcome(False, policy.max_tries, status, None, reasons[-1], time.perf_counter() - t_try,
                        time.perf_counter() - t_start, reasons)
+
+
+@contextmanager
+def _try_deadline(seconds: float | None) -> Iterator[Budget | None]:
+    if seconds is None:
+        yield None
+    else:
+        with deadline(seconds) as budget:
+            yield budget

@@ -5,7 +5,18 @@ Why it looks like this: a server batches concurrent requests itself (vLLM's cont
 runner's step batch becomes ``concurrency`` requests in flight from a thread pool over one shared
 ``httpx.Client`` (keep-alive connections reused). One failed request never raises: after the retry budget
 (see :mod:`taravln_local.backends.http_retry`) it comes back as ``Generation(text="", error=...)`` and the
-runner aborts only that episode. Only unusable ``model_args`` raise :class:`BackendError`.
+runner aborts only that episode. Unusable ``model_args`` raise :class:`BackendError`.
+
+Three kinds of failure are kept apart:
+
+- the server is busy, flaky or away (connect errors, timeouts, HTTP 408/429/5xx, a broken body):
+  retried within the budget, then an error Generation with ``error_transient=True`` -- a resumed run
+  tries the episode again;
+- the request or its answer is wrong and would be again (any other 4xx, an answer over the size cap,
+  an unreadable frame): an error Generation at once, ``error_transient=False`` -- no resume repeats it;
+- our code failed (a ``TypeError`` building a request, say): the exception propagates out of
+  :meth:`~OpenAIChatBackend.chat` (the thread pool re-raises it in the caller), so the runner counts
+  it as a bug rather than recording an episode the model never saw.
 
     python -m taravln_local.eval run --dataset demo --output_path out/vllm --model openai \\
         --model_args base_url=http://127.0.0.1:8000/v1,llm=Qwen/Qwen2.5-7B-Instruct,vlm=Qwen/Qwen2.5-VL-7B-Instruct,concurrency=16
@@ -14,13 +25,22 @@ runner aborts only that episode. Only unusable ``model_args`` raise :class:`Back
     [gen] = backend.chat([conversation], GenerationConfig(max_new_tokens=64))
 
 ``model_args``: ``base_url`` (default ``http://127.0.0.1:8000/v1``), ``llm`` (translator + STL), ``vlm``
-(navigator), ``model`` (fallback for both), ``concurrency`` (8), ``timeout`` (seconds per try, 120),
-``max_retries`` (4, i.e. up to 5 tries), ``backoff`` (0.5 s base), ``api_key_env`` (``OPENAI_API_KEY``;
+(navigator), ``model`` (fallback for both), ``concurrency`` (8), ``timeout`` (120 s: the deadline of each
+HTTP request as a whole -- connect, send and the read of the entire answer, however the server paces its
+bytes; see :mod:`.http_deadline`), ``max_retries`` (4, i.e. up to 5 tries, so a conversation takes at
+most ``5 * timeout`` plus the capped back-off waits), ``backoff`` (0.5 s base), ``max_response_mb``
+(4: a larger answer body is not read, see :mod:`.http_retry`), ``api_key_env`` (``OPENAI_API_KEY``;
 unset variable -> no ``Authorization`` header), ``extra_body`` (a JSON object merged into every request, or
 ``@file.json`` -- model_args values cannot hold commas), ``server`` (``vllm|sglang|llamacpp|openai``: which
 request field carries the answer grammar with ``--guided on``, see :mod:`.openai_guidance`; asked of the
-server when absent). The key is read once and appears in no log, ``describe()`` or error text.
-``<think>...</think>`` is stripped from answers (raw text kept in ``extra``).
+server when absent). ``<think>...</think>`` is stripped from answers (raw text kept in ``extra``).
+
+The key comes from the environment only (see :mod:`.credentials`): a secret-looking model_arg
+(``api_key=``, ``token=`` ...), ``extra_body`` field or ``base_url`` part (``user:pass@``, ``?key=``) is
+refused with one line, so it can never reach ``run_config.json``. The key is read once and appears in no
+log, ``describe()`` or error text; where a server echoes it (in an answer, its reasoning or an error body)
+it is replaced by ``[REDACTED]`` before the Generation leaves the backend (``extra["redacted_secrets"]``
+counts them). A key sent over plain ``http://`` to a host that is not loopback is warned about once.
 
 ``Generation.latency_s`` is the time of the try that answered (the model's speed, for tokens/s);
 ``extra["wall_s"]`` adds the failed tries and back-off waits, ``extra["tries"]`` counts the tries.
@@ -31,6 +51,7 @@ Importing this module does not import httpx; :func:`create` does.
 from __future__ import annotations
 
 import json
+import logging
 import os
 import threading
 import urllib.parse
@@ -39,8 +60,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from taravln_local.backends import http_deadline
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
-from taravln_local.backends.http_retry import RetryPolicy, post_json
+from taravln_local.backends.credentials import (
+    Redactor,
+    check_env_name,
+    check_key_value,
+    is_loopback,
+    refuse_secret_args,
+    refuse_url_credentials,
+    secret_fields,
+    warn_if_plain_http,
+)
+from taravln_local.backends.http_retry import MAX_RESPONSE_BYTES, RetryPolicy, post_json, read_capped
 from taravln_local.backends.openai_guidance import (
     FIELD_NAMES,
     SERVERS,
@@ -55,11 +87,17 @@ from taravln_local.stages import LANGUAGE_STAGES, STAGES
 NAME = "openai"
 DEFAULT_BASE_URL = "http://127.0.0.1:8000/v1"
 KNOWN_ARGS = ("base_url", "llm", "vlm", "model", "concurrency", "timeout", "max_retries", "backoff",
-              "api_key_env", "extra_body", "server")
+              "max_response_mb", "api_key_env", "extra_body", "server")
 # extra_body may tune decoding (chat_template_kwargs, top_k, ...) but not what the backend itself owns.
 RESERVED_BODY_KEYS = ("model", "messages", "stream", "n", "structured_outputs", "regex", "grammar", "response_format")
 # where the server is and how patiently we talk to it: a new port or timeout is the same run
-LOCATION_ARGS = ("base_url", "concurrency", "timeout", "max_retries", "backoff", "api_key_env", "server")
+LOCATION_ARGS = ("base_url", "concurrency", "timeout", "max_retries", "backoff", "max_response_mb", "api_key_env",
+                 "server")
+
+# a /models listing of hundreds of models is some 50 KiB; a larger one is not worth reading to guess the engine
+MAX_MODELS_BYTES = 1024 * 1024
+
+log = logging.getLogger(__name__)
 
 
 # ------------------------------------------------------------------------------------------ settings
@@ -72,12 +110,14 @@ class OpenAISettings:
     concurrency: int = 8
     timeout_s: float = 120.0
     retry: RetryPolicy = field(default_factory=RetryPolicy)
+    max_response_bytes: int = MAX_RESPONSE_BYTES
     api_key_env: str = "OPENAI_API_KEY"
     extra_body: dict[str, Any] = field(default_factory=dict)
     server: str | None = None  # vllm | sglang | llamacpp | openai; None: ask the server when guided
 
     @classmethod
     def from_args(cls, args: dict[str, str], stages: frozenset[str]) -> "OpenAISettings":
+        refuse_secret_args(NAME, args, KNOWN_ARGS)
         unknown = sorted(set(args) - set(KNOWN_ARGS))
         if unknown:
             raise BackendError(f"openai: unknown model_args {unknown}; known: {', '.join(KNOWN_ARGS)}")
@@ -87,6 +127,7 @@ class OpenAISettings:
 
         base_url = args.get("base_url", DEFAULT_BASE_URL).rstrip("/")
         parsed = urllib.parse.urlsplit(base_url)
+        refuse_url_credentials(NAME, base_url)
         if parsed.scheme not in ("http", "https") or not parsed.netloc:
             raise BackendError(f"openai: base_url {redact_url(base_url)!r} is not an http(s) URL")
 
@@ -103,9 +144,11 @@ class OpenAISettings:
             raise BackendError(f"openai: server={server!r}; expected one of {', '.join(SERVERS)}")
         retry = RetryPolicy(max_retries=_int(args, "max_retries", 4, minimum=0),
                             backoff_s=_float(args, "backoff", 0.5, minimum=0.0))
+        max_mb = _float(args, "max_response_mb", MAX_RESPONSE_BYTES / 2**20, minimum=1 / 1024)
         return cls(base_url=base_url, models=models, concurrency=_int(args, "concurrency", 8, minimum=1),
                    timeout_s=_float(args, "timeout", 120.0, minimum=1e-3), retry=retry,
-                   api_key_env=args.get("api_key_env", "OPENAI_API_KEY"),
+                   max_response_bytes=int(max_mb * 2**20),
+                   api_key_env=check_env_name(NAME, args.get("api_key_env", "OPENAI_API_KEY")),
                    extra_body=_extra_body(args.get("extra_body")), server=server)
 
 
@@ -148,20 +191,20 @@ def _extra_body(text: str | None) -> dict[str, Any]:
     clash = sorted(set(body) & set(RESERVED_BODY_KEYS))
     if clash:
         raise BackendError(f"openai: extra_body may not set {clash}")
+    secret = secret_fields(body)
+    if secret:
+        raise BackendError(f"openai: extra_body may not carry credentials ({', '.join(secret)}); "
+                           f"give the key through api_key_env=NAME (an environment variable)")
     return body
 
 
 def redact_url(url: str) -> str:
-    """Drop ``user:password@`` from a URL so that it can be logged and put in results."""
+    """Drop ``user:password@`` from a URL so that it can be logged and put in results (such a base_url
+    is refused anyway; this keeps the refusal itself and any other URL we print clean)."""
     parts = urllib.parse.urlsplit(url)
     if "@" not in parts.netloc:
         return url
     return urllib.parse.urlunsplit(parts._replace(netloc="***@" + parts.netloc.rsplit("@", 1)[1]))
-
-
-def is_loopback(url: str) -> bool:
-    host = (urllib.parse.urlsplit(url).hostname or "").lower()
-    return host in ("localhost", "::1") or host.startswith("127.")
 
 
 # ----------------------------------------------------------------------------------- answer parsing
@@ -210,6 +253,11 @@ class OpenAIChatBackend:
 
         self.settings = settings
         self._api_key = api_key or None
+        if self._api_key:
+            check_key_value(NAME, settings.api_key_env, self._api_key)
+            warn_if_plain_http(NAME, settings.base_url, settings.api_key_env)
+        self._redact_answer = Redactor(self._api_key)  # a placeholder key (EMPTY) is left in answers
+        self._redact_error = Redactor(self._api_key, min_chars=1)  # our own text: always
         self._url = settings.base_url + "/chat/completions"
         headers = {"Authorization": f"Bearer {self._api_key}"} if self._api_key else {}
         n = settings.concurrency
@@ -220,6 +268,9 @@ class OpenAIChatBackend:
             # An HTTP(S)_PROXY from the environment is right for a remote API, wrong for a local server.
             trust_env=not is_loopback(settings.base_url),
         )
+        if not http_deadline.install(self._client):
+            log.warning("openai: httpx %s is laid out differently than expected: the %g s request deadline is "
+                        "checked between reads only", httpx.__version__, settings.timeout_s)
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="openai-chat")
         self._server: str | None = None
         self._server_lock = threading.Lock()
@@ -237,8 +288,8 @@ class OpenAIChatBackend:
         s = self.settings
         return {"backend": NAME, "base_url": redact_url(s.base_url), "models": dict(s.models),
                 "concurrency": s.concurrency, "timeout_s": s.timeout_s, "max_retries": s.retry.max_retries,
-                "backoff_s": s.retry.backoff_s, "extra_body": dict(s.extra_body),
-                "server": self._server or s.server}
+                "backoff_s": s.retry.backoff_s, "max_response_bytes": s.max_response_bytes,
+                "extra_body": dict(s.extra_body), "server": self._server or s.server}
 
     def close(self) -> None:
         self._pool.shutdown(wait=True)
@@ -273,12 +324,17 @@ class OpenAIChatBackend:
             return self._server or self._detect_server()
 
     def _detect_server(self) -> str:
+        import httpx
+
         kind = self.settings.server
         if kind is None:
             try:
-                response = self._client.get(self.settings.base_url + "/models")
-                kind = server_from_models(response.json()) if response.status_code == 200 else None
-            except Exception:  # no /models, not JSON, connection trouble: fall back to vLLM's field
+                with http_deadline.deadline(self.settings.timeout_s) as budget:
+                    with self._client.stream("GET", self.settings.base_url + "/models") as response:
+                        data, over = read_capped(response, MAX_MODELS_BYTES, budget)
+                ok = response.status_code == 200 and not over
+                kind = server_from_models(json.loads(data)) if ok else None
+            except (httpx.HTTPError, ValueError, RecursionError):  # no /models, not JSON, ...: vLLM's field
                 kind = None
         self._server = kind or "vllm"
         return self._server
@@ -294,41 +350,55 @@ class OpenAIChatBackend:
                 f"{redact_url(self.settings.base_url)}, or run with --guided off")
 
     def _one(self, conv: Conversation, generation: GenerationConfig) -> Generation:
+        """One conversation's answer. Only failures of the exchange become error Generations; anything
+        else (a bug) propagates -- see the module docstring."""
         try:
-            gen = self._request(self._body(conv, generation))
-            if generation.answer_format is not None:
-                self._check_guided(gen)
-                gen.extra["guided"] = True
-                gen.text = tagged_answer(self.server_kind(), generation.answer_format, gen.text)
-            return gen
-        except BackendError:
-            raise
-        except Exception as exc:  # an unreadable frame, a bad gzip body, ...: that episode, not the batch
-            return Generation(text="", error=self._redact(
-                f"openai: unexpected {type(exc).__name__}: {exc} at {redact_url(self._url)}"))
+            body = self._body(conv, generation)
+        except OSError as exc:  # an unreadable frame fails its conversation, not the batch; it will again
+            return self._redacted(Generation(text="", error=f"openai: cannot read image: {type(exc).__name__}: {exc}",
+                                             error_transient=False))
+        gen = self._redacted(self._request(body))
+        if generation.answer_format is not None:
+            self._check_guided(gen)
+            gen.extra["guided"] = True
+            gen.text = tagged_answer(self.server_kind(), generation.answer_format, gen.text)
+        return gen
 
     def _request(self, body: dict[str, Any]) -> Generation:
-        outcome = post_json(self._client, self._url, body, self.settings.retry)
+        s = self.settings
+        outcome = post_json(self._client, self._url, body, s.retry, deadline_s=s.timeout_s,
+                            max_bytes=s.max_response_bytes)
         extra: dict[str, Any] = {"tries": outcome.tries, "wall_s": outcome.total_s, "status": outcome.status}
         if outcome.retry_reasons:
-            extra["retry_reasons"] = [self._redact(r) for r in outcome.retry_reasons]
+            extra["retry_reasons"] = list(outcome.retry_reasons)
         where = redact_url(self._url)
         if not outcome.ok:
             tries = f"{outcome.tries} {'try' if outcome.tries == 1 else 'tries'}"
-            return Generation(text="", latency_s=outcome.last_try_s, extra=extra,
-                              error=self._redact(f"openai: {outcome.error} after {tries} at {where}"))
+            return Generation(text="", latency_s=outcome.last_try_s, extra=extra, error_transient=outcome.transient,
+                              error=f"openai: {outcome.error} after {tries} at {where}")
         parsed = parse_completion(outcome.payload)
         if isinstance(parsed, str):
-            return Generation(text="", latency_s=outcome.last_try_s, extra=extra,
-                              error=self._redact(f"openai: {parsed} at {where}"))
+            return Generation(text="", latency_s=outcome.last_try_s, extra=extra, error=f"openai: {parsed} at {where}")
         text, prompt_tokens, completion_tokens, more = parsed
         extra.update(more)
         return Generation(text=text, prompt_tokens=prompt_tokens, completion_tokens=completion_tokens,
                           latency_s=outcome.last_try_s, extra=extra)
 
-    def _redact(self, text: str) -> str:
-        # A server may echo request headers in an error body; the key must not travel into results.
-        return text.replace(self._api_key, "***") if self._api_key else text
+    def _redacted(self, gen: Generation) -> Generation:
+        """The key's value out of everything a server sent back (answer, reasoning, error bodies)."""
+        gen.text, n = self._redact_answer.text(gen.text)
+        reasons = gen.extra.pop("retry_reasons", None)
+        gen.extra, n_extra = self._redact_answer.value(gen.extra)
+        n += n_extra
+        if reasons is not None:
+            gen.extra["retry_reasons"], n_reasons = self._redact_error.value(reasons)
+            n += n_reasons
+        if gen.error is not None:
+            gen.error, n_error = self._redact_error.text(gen.error)
+            n += n_error
+        if n:
+            gen.extra["redacted_secrets"] = n
+        return gen
 
 
 def create(args: dict[str, str], stages: frozenset[str]) -> OpenAIChatBackend:

@@ -42,14 +42,20 @@ def guided_fields(server: str, answer_format: Any) -> dict[str, Any]:
 
 def tagged_answer(server: str, answer_format: Any, text: str) -> str:
     """The answer as the parsers read it: unchanged, except OpenAI's JSON object written back as tags
-    (an answer that is not the expected object is returned as it came, and fails parsing visibly)."""
+    (an answer that is not the expected object -- not JSON, or JSON of another shape -- is returned as it
+    came, and fails parsing visibly: a server's odd answer is the episode's outcome, never an exception)."""
     if server != "openai" or answer_format is None:
         return text
     try:
         answer = json.loads(text)
-    except json.JSONDecodeError:
+    except (json.JSONDecodeError, RecursionError):
         return text
-    return answer_format.from_json(answer) if isinstance(answer, dict) else text
+    if not isinstance(answer, dict):
+        return text
+    try:
+        return answer_format.from_json(answer)
+    except (AttributeError, TypeError, ValueError, RecursionError):  # {"subtask_list": "x"}, items not objects, ...
+        return text
 
 
 def server_from_models(payload: Any) -> str | None:

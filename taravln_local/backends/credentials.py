@@ -1,0 +1,153 @@
+"""API keys for server backends: where they may come from, and keeping them out of everything we store.
+
+Why: ``model_args`` are written to ``run_config.json`` and ``results.json``, answers and errors to
+``samples_a2a.jsonl`` -- files that are shared, committed and uploaded. So a key comes from the
+environment only (the variable named by ``api_key_env``), never from ``model_args``, a URL or
+``extra_body``; and a server that echoes the key back (in an answer, a reasoning field or an error
+body) does not get it written down.
+
+- :func:`looks_secret` -- is a model_arg / JSON field / query parameter name one that carries a secret?
+  (``api_key``, ``token``, ``Authorization``, ``password``, ``x-api-key`` ...; not ``max_tokens``).
+- :func:`refuse_url_credentials` -- a ``base_url`` with ``user:password@`` or ``?api_key=...`` is refused:
+  stripping it silently would only turn into 401s, and a refused URL is never stored.
+- :class:`Redactor` -- replaces the key's value by ``[REDACTED]`` in any text, counting replacements.
+  In a model's answer, a value shorter than :data:`MIN_SECRET_CHARS` is taken for a placeholder, not a
+  secret (vLLM's convention is ``OPENAI_API_KEY=EMPTY``): replacing ``EMPTY`` in answers would alter
+  honest text for nothing. Our own error text is redacted whatever the key's length.
+- :func:`warn_if_plain_http` -- a key about to travel unencrypted to another machine is logged once.
+
+    looks_secret("api_key"), looks_secret("max_tokens")          # True, False
+    redactor = Redactor("sk-live-0123456789")
+    redactor.text("echo sk-live-0123456789")                     # ("echo [REDACTED]", 1)
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import re
+import threading
+import urllib.parse
+from typing import Any
+
+from taravln_local.backends.base import BackendError
+
+log = logging.getLogger(__name__)
+
+REDACTED = "[REDACTED]"
+#: Shorter key values are placeholders (``EMPTY``), not redacted.
+MIN_SECRET_CHARS = 8
+# whole words of a name, split at _ - . and case changes
+_SECRET_WORDS = {"key", "apikey", "token", "secret", "password", "passwd", "pwd", "authorization", "auth",
+                 "bearer", "credential", "credentials", "cookie"}
+_WORD = re.compile(r"[A-Z]?[a-z0-9]+|[A-Z]+(?![a-z])")
+_ENV_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+
+def looks_secret(name: str) -> bool:
+    """True for names that carry credentials: any word of it is key/token/secret/password/auth/..."""
+    return any(word.lower() in _SECRET_WORDS for word in _WORD.findall(name))
+
+
+def secret_fields(data: Any, path: str = "") -> list[str]:
+    """Dotted paths of every secret-looking key in a JSON value (``extra_body``), at any depth."""
+    found: list[str] = []
+    if isinstance(data, dict):
+        for key, value in data.items():
+            here = f"{path}.{key}" if path else str(key)
+            if looks_secret(str(key)):
+                found.append(here)
+            found += secret_fields(value, here)
+    elif isinstance(data, list):
+        for i, value in enumerate(data):
+            found += secret_fields(value, f"{path}[{i}]")
+    return found
+
+
+def refuse_secret_args(backend: str, args: dict[str, str], allowed: tuple[str, ...]) -> None:
+    """BackendError naming (not showing) every ``model_args`` key that looks like it holds a credential."""
+    bad = sorted(k for k in args if k not in allowed and looks_secret(k))
+    if bad:
+        raise BackendError(f"{backend}: model_args may not carry credentials ({', '.join(bad)}); put the key in "
+                           f"an environment variable and pass its name: api_key_env=NAME (default OPENAI_API_KEY)")
+
+
+def check_env_name(backend: str, name: str) -> str:
+    """``api_key_env`` names a variable; a value that is not a variable name is most likely the key itself."""
+    if not _ENV_NAME.match(name):
+        raise BackendError(f"{backend}: api_key_env must name an environment variable (e.g. OPENAI_API_KEY), "
+                           f"not hold the key; got a value of {len(name)} characters that is not a variable name")
+    return name
+
+
+def refuse_url_credentials(backend: str, url: str) -> None:
+    """BackendError for ``user:password@`` or a secret-looking query parameter in ``url`` (not echoed)."""
+    parts = urllib.parse.urlsplit(url)
+    if "@" in parts.netloc:
+        raise BackendError(f"{backend}: base_url may not carry credentials (user:password@host); give the host "
+                           f"alone and the key through api_key_env=NAME (an environment variable)")
+    names = [k for k, _ in urllib.parse.parse_qsl(parts.query, keep_blank_values=True) if looks_secret(k)]
+    if names:
+        raise BackendError(f"{backend}: base_url may not carry credentials (query {', '.join(sorted(set(names)))}=...); "
+                           f"give the key through api_key_env=NAME (an environment variable)")
+
+
+def check_key_value(backend: str, env_name: str, key: str) -> None:
+    """A key with whitespace or control characters cannot be a header value; httpx's error would show it."""
+    if any(c.isspace() or ord(c) < 32 or ord(c) == 127 for c in key):
+        raise BackendError(f"{backend}: the key in ${env_name} contains whitespace or control characters "
+                           f"(a trailing newline?); its value is not shown")
+
+
+class Redactor:
+    """Replaces one secret value in text; a no-op for an absent key, or one shorter than ``min_chars``."""
+
+    def __init__(self, secret: str | None, min_chars: int = MIN_SECRET_CHARS):
+        self._secret = secret if secret and len(secret) >= min_chars else None
+
+    def text(self, text: str) -> tuple[str, int]:
+        if not self._secret or not isinstance(text, str) or self._secret not in text:
+            return text, 0
+        return text.replace(self._secret, REDACTED), text.count(self._secret)
+
+    def value(self, value: Any) -> tuple[Any, int]:
+        """Strings, and strings inside lists and dicts (``Generation.extra``), redacted."""
+        if isinstance(value, str):
+            return self.text(value)
+        if isinstance(value, list):
+            pairs = [self.value(v) for v in value]
+            return [v for v, _ in pairs], sum(n for _, n in pairs)
+        if isinstance(value, dict):
+            pairs = {k: self.value(v) for k, v in value.items()}
+            return {k: v for k, (v, _) in pairs.items()}, sum(n for _, n in pairs.values())
+        return value, 0
+
+
+def is_loopback(url: str) -> bool:
+    """The URL's host is this machine (127.0.0.0/8, ::1, localhost): nothing sent there crosses a network."""
+    host = (urllib.parse.urlsplit(url).hostname or "").lower().rstrip(".")
+    if host == "localhost" or host.endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+_warned: set[str] = set()
+_warned_lock = threading.Lock()
+
+
+def warn_if_plain_http(backend: str, url: str, env_name: str) -> bool:
+    """Log once per host and process when a key would go over ``http://`` to another machine. True if logged."""
+    parts = urllib.parse.urlsplit(url)
+    if parts.scheme != "http" or is_loopback(url):
+        return False
+    host = parts.hostname or ""
+    with _warned_lock:
+        if host in _warned:
+            return False
+        _warned.add(host)
+    log.warning("%s: the API key from $%s is sent unencrypted (http://) to %s; use https:// or a tunnel",
+                backend, env_name, host)
+    return True
