@@ -4,7 +4,8 @@
 as ``api_key=sk-...`` (or a ``base_url`` with ``user:pass@``) would be written to disk and shared with
 the results. Keys come from the environment only: the ``openai`` backend reads the variable named by
 ``api_key_env`` (default ``OPENAI_API_KEY``). The check runs while the config is validated, before any
-file is written.
+file is written. What counts as a secret-looking name is :func:`taravln_local.backends.credentials.looks_secret`'s
+call (the openai backend refuses the same names again, for callers that build backends directly).
 
     refuse_secrets("model_args", "base_url=http://127.0.0.1:8000/v1,api_key_env=MY_KEY")   # fine
     refuse_secrets("model_args", "api_key=sk-abc")     # UsageError naming api_key and api_key_env
@@ -15,11 +16,9 @@ from __future__ import annotations
 import re
 import urllib.parse
 
+from taravln_local.backends.credentials import looks_secret
 from taravln_local.errors import UsageError
 
-# keys that name a secret (``api_key_env`` names a variable, so ``*_env`` keys are fine)
-_SECRET_KEY = re.compile(r"(api[_-]?key|token|secret|passw(or)?d|authorization|bearer|credential|cookie)",
-                         re.IGNORECASE)
 # values shaped like a provider key, whatever the key is called
 _SECRET_VALUE = re.compile(r"^(sk-|hf_|ghp_|gho_|xox[bp]-|Bearer\s)\S{8,}")
 
@@ -28,7 +27,7 @@ def secret_problems(items: dict[str, str]) -> list[str]:
     """One phrase per model_arg that looks like it carries a credential."""
     problems = []
     for key, value in items.items():
-        if _SECRET_KEY.search(key) and not key.lower().endswith("_env"):
+        if looks_secret(key) and not key.lower().endswith("_env"):  # api_key_env names a variable
             problems.append(f"{key}= names a secret")
         elif _SECRET_VALUE.match(value.strip()):
             problems.append(f"{key}= holds what looks like a key")
