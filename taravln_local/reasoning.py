@@ -14,16 +14,28 @@ from __future__ import annotations
 
 import re
 
-_THINK_BLOCK = re.compile(r"<think>.*?</think>", re.DOTALL | re.IGNORECASE)
 _THINK_CLOSE = re.compile(r"</think>", re.IGNORECASE)
 _THINK_OPEN = re.compile(r"<think>", re.IGNORECASE)
+
+
+def _without_blocks(text: str) -> str:
+    """``re.sub(r"<think>.*?</think>", "", text, flags=re.DOTALL | re.IGNORECASE)`` in linear time. The
+    pattern rescans to the end from every unclosed ``<think>`` (quadratic: 0.5 s for 32,000 characters of
+    them); but once the first remaining ``<think>`` has no ``</think>`` after it, no later one has, so the
+    scan can stop there. A test compares the two on random text."""
+    kept, at = [], 0
+    while (opened := _THINK_OPEN.search(text, at)) and (closed := _THINK_CLOSE.search(text, opened.end())):
+        kept.append(text[at:opened.start()])
+        at = closed.end()
+    kept.append(text[at:])
+    return "".join(kept)
 
 
 def strip_think(text: str) -> str:
     """Remove every ``<think>...</think>``; everything up to an orphan ``</think>`` (templates that open
     the block inside the prompt); and an unclosed ``<think>`` to the end (reasoning cut off by the
     token limit is not an answer)."""
-    text = _THINK_BLOCK.sub("", text)
+    text = _without_blocks(text)
     closes = list(_THINK_CLOSE.finditer(text))
     if closes:
         text = text[closes[-1].end():]

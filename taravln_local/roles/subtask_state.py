@@ -19,8 +19,16 @@ with a ``<state>`` line that keeps or changes one of them. :class:`SubtaskTracke
 
 ``corrected``: a missing or unrecognised state keeps; tags and words are case-insensitive; ``No.1``,
 ``NO. 1`` and quoted states are read; step ids compare as ints; a change is applied only if it is
-``pending -> doing`` or ``doing -> done`` from the current state (several change phrases in one answer
-are applied in order); everything else keeps and is recorded in ``rejections``.
+``pending -> doing`` or ``doing -> done`` from the current state (up to :data:`MAX_CHANGES` change
+phrases in one answer are applied in order, the rest ignored with one rejection); everything else keeps
+and is recorded in ``rejections`` (the state text cut to :data:`REJECTED_TEXT_CHARS` characters: it is
+whole in the step's record, and 36,000 full copies from one hostile episode made a 1.2 GB record).
+
+Model text never raises anything but :class:`EpisodeAborted`: a subtask whose ``step`` cannot be a dict
+key (a list or object) aborts as the authors' ``merge_stl_and_state`` crashes (``TypeError``); a
+``NO.n`` of more than 4,300 digits aborts as their ``int()`` crashes (``ValueError``, faithful) or is no
+such subtask (corrected). A ``NaN`` step never matches its state (``"unknown"``), as in the authors' code,
+which reads both files back from JSON at each step and so compares two distinct NaN objects.
 
     tracker = SubtaskTracker(stl)                     # log = [{"time": "0'0", "subtask_list": [... pending]}]
     merged = tracker.merged("0'0")                    # -> Navigator.conversation(...)
@@ -39,6 +47,10 @@ from taravln_local.roles.tags import check_mode
 from taravln_local.timecode import to_seconds
 
 STATES = ("pending", "doing", "done")
+#: Change phrases read from one corrected-mode answer (an honest one has one or two).
+MAX_CHANGES = 8
+#: Characters of the state text kept in each rejection.
+REJECTED_TEXT_CHARS = 200
 _ALLOWED = {("pending", "doing"), ("doing", "done")}
 
 _FAITHFUL_CHANGE = re.compile(r"NO\.(\d+)\s+changes from (\w+)\s+to (\w+)")
@@ -56,8 +68,17 @@ def _as_int(value: Any) -> int | None:
         return value
     try:
         return int(str(value).strip())
-    except ValueError:
+    except ValueError:  # not a number, or more digits than Python converts
         return None
+
+
+def _brief(value: Any, limit: int = 120) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _is_nan(value: Any) -> bool:
+    return isinstance(value, float) and value != value
 
 
 class SubtaskTracker:
@@ -79,9 +100,15 @@ class SubtaskTracker:
         self._prefix = f"{episode_id}: " if episode_id else ""
         for item in stl:
             if not isinstance(item, dict):
-                raise EpisodeAborted(f"{self._prefix}STL item is not an object: {item!r}", upstream_exception="TypeError")
+                raise EpisodeAborted(f"{self._prefix}STL item is not an object: {_brief(item)}", upstream_exception="TypeError")
             if "step" not in item:
-                raise EpisodeAborted(f"{self._prefix}STL item has no 'step': {item!r}", upstream_exception="KeyError")
+                raise EpisodeAborted(f"{self._prefix}STL item has no 'step': {_brief(item)}", upstream_exception="KeyError")
+            try:
+                hash(item["step"])
+            except TypeError:  # the authors' merge builds {step: state}: unhashable type
+                raise EpisodeAborted(
+                    f"{self._prefix}STL step is not a number or string: {_brief(item['step'])}", upstream_exception="TypeError"
+                ) from None
         self.stl = stl
         self.log: list[dict[str, Any]] = (
             copy.deepcopy(log)
@@ -108,7 +135,7 @@ class SubtaskTracker:
         out = []
         for item in self.stl:
             merged = dict(item)
-            merged["state"] = states.get(item["step"], "unknown")
+            merged["state"] = "unknown" if _is_nan(item["step"]) else states.get(item["step"], "unknown")
             out.append(merged)
         return out
 
@@ -135,7 +162,14 @@ class SubtaskTracker:
         if "change" in state:
             match = _FAITHFUL_CHANGE.search(state)
             if match:
-                step, old, to = int(match.group(1)), match.group(2), match.group(3)
+                try:
+                    step = int(match.group(1))
+                except ValueError:  # more digits than Python converts: the authors' extract_state crashes
+                    raise EpisodeAborted(
+                        f"{self._prefix}state at {time_str}: NO. followed by {len(match.group(1))} digits",
+                        upstream_exception="ValueError",
+                    ) from None
+                old, to = match.group(2), match.group(3)
                 for item in current:
                     if item["step"] == step:  # int compare: "1" never matches
                         if item["state"] == old:
@@ -159,11 +193,16 @@ class SubtaskTracker:
                 self._reject(time_str, state, "state text neither keeps nor changes; kept")
             return current
         by_step = {_as_int(item["step"]): item for item in current}
+        if len(changes) > MAX_CHANGES:
+            self._reject(time_str, state, f"{len(changes) - MAX_CHANGES} change phrases after the first {MAX_CHANGES} ignored")
+            changes = changes[:MAX_CHANGES]
         for match in changes:
-            step, old, to = int(match.group(1)), match.group(2).lower(), match.group(3).lower()
-            item = by_step.get(step)
+            step, old, to = _as_int(match.group(1)), match.group(2).lower(), match.group(3).lower()
+            item = by_step.get(step) if step is not None else None
             if item is None:
-                self._reject(time_str, state, f"no subtask NO.{step}")
+                digits = match.group(1)
+                shown = step if len(digits) <= 12 else f"{digits[:9]}... ({len(digits)} digits)"
+                self._reject(time_str, state, f"no subtask NO.{shown}")
             elif old not in STATES or to not in STATES:
                 self._reject(time_str, state, f"unknown state in {old!r} -> {to!r}")
             elif str(item["state"]).lower() != old:
@@ -175,4 +214,6 @@ class SubtaskTracker:
         return current
 
     def _reject(self, time_str: str, state: str | None, reason: str) -> None:
+        if state is not None and len(state) > REJECTED_TEXT_CHARS:
+            state = state[: REJECTED_TEXT_CHARS - 3] + "..."
         self.rejections.append({"time": time_str, "state": state, "reason": reason})

@@ -41,10 +41,23 @@ class Translation:
     raw: str
 
 
+_SPACE_RUN = re.compile(r"\s+")
+
+
+def join_lines(s: str) -> str:
+    """``re.sub(r"\\s*\\n\\s*", " ", s)`` in linear time: every whitespace run that holds a newline becomes
+    one space. (The pattern itself retries from every character of a run without a newline: quadratic,
+    1.0 s for 32,000 spaces.) Equal because a match needs a newline inside a whitespace run, so none
+    starts in a run without one, and one that starts at a run's first character covers it to its end
+    (greedy ``\\s*``, back to the run's last newline, ``\\s*`` again). A test compares the two on random text.
+    """
+    return _SPACE_RUN.sub(lambda run: " " if "\n" in run.group() else run.group(), s)
+
+
 def clean_faithful(s: str) -> str:
     """The authors' ``clean()``, step for step (docs/evaluator.md §3.1)."""
     s = s.strip()
-    s = re.sub(r"\s*\n\s*", " ", s)
+    s = join_lines(s)
     s = re.sub(r"^[^a-zA-Z]+", "", s)
     if not re.match(r".*[\.\!\?]$", s):
         s += "."
@@ -58,10 +71,16 @@ _ENDS_SENTENCE = re.compile(r"[.!?][\"'”’)\]]*$")
 
 def clean_corrected(s: str) -> str:
     """``clean()`` without its artefacts: keeps leading numbers, unwraps quotes, '' stays ''."""
-    s = re.sub(r"\s*\n\s*", " ", s.strip())
+    s = join_lines(s.strip())
     s = _LIST_MARKER.sub("", s)
-    while len(s) >= 2 and _QUOTE_PAIRS.get(s[0]) == s[-1]:
-        s = s[1:-1].strip()
+    start, end = 0, len(s)  # unwrap quotes by moving two ends: slicing each time was quadratic
+    while end - start >= 2 and _QUOTE_PAIRS.get(s[start]) == s[end - 1]:
+        start, end = start + 1, end - 1
+        while start < end and s[start].isspace():  # what str.strip() removes
+            start += 1
+        while end > start and s[end - 1].isspace():
+            end -= 1
+    s = s[start:end]
     if s and not _ENDS_SENTENCE.search(s):
         s += "."
     return s
