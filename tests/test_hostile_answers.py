@@ -110,15 +110,18 @@ def test_subtask_count(prompts):
     assert len(SubtaskListBuilder(prompts, "corrected").parse(tagged(f"[{fits}]"))) == MAX_SUBTASKS
 
 
-def test_a_run_records_the_abort_and_goes_on(tmp_path):
-    """End to end: the episode with the hostile list is aborted with the authors' exception, the other is scored."""
+@pytest.mark.parametrize("depth", [3000, 985])
+def test_a_run_records_the_abort_and_goes_on(tmp_path, depth):
+    """End to end: the episode with the hostile list is aborted, the other is scored. Was: a traceback -- at
+    3,000 levels from json.loads, at 985 (which json.loads still decodes) from json.dumps writing it later."""
     ds = tmp_path / "ds"
     labels = [(0, 5.0, "[FORWARD]"), (5.0, 999, "[STOP]")]
     good = '<subtask_list>[{"step": 1, "subtask": "a", "start_condition": "always", "end_condition": "b"}]</subtask_list>'
     decide = {f"{k // 5}'{k % 5 * 2}": "<action>[FORWARD]</action><state>Subtask NO.1 keeps state of pending</state>"
               for k in range(30)}
     answers = {}
-    for eid, stl in (("farm_1", tagged("[" * 3000 + "]" * 3000)), ("farm_2", good)):
+    field = "[" * depth + "]" * depth
+    for eid, stl in (("farm_1", tagged(f'[{{"step": 1, "subtask": {field}}}]')), ("farm_2", good)):
         write_episode(ds, eid, labels, instruction="walk to the barrel")
         answers[eid] = {"translator": "<after_instruction>Go.</after_instruction>", "stl": stl, "decide": decide}
     responses = tmp_path / "r.json"
@@ -127,7 +130,9 @@ def test_a_run_records_the_abort_and_goes_on(tmp_path):
     assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "replay",
                  "--model_args", f"responses={responses}", "--bertscore", "off"]) == 0
     records = {r["episode_id"]: r for r in map(json.loads, (out / "samples_a2a.jsonl").read_text().splitlines())}
-    assert records["farm_1"]["status"] == "aborted" and records["farm_1"]["upstream_exception"] == "RecursionError"
+    assert records["farm_1"]["status"] == "aborted" and "nest" in records["farm_1"]["abort_reason"]
+    if depth == 3000:
+        assert records["farm_1"]["upstream_exception"] == "RecursionError"  # where the authors' json.loads dies too
     assert records["farm_2"]["status"] == "ok"
 
 
@@ -330,13 +335,31 @@ def _deepest_from(text: str, start: int) -> int:
     return deepest
 
 
+def _depth(value: Any) -> int:
+    if isinstance(value, list):
+        return 1 + max(map(_depth, value), default=0)
+    if isinstance(value, dict):
+        return 1 + max(map(_depth, value.values()), default=0)
+    return 0
+
+
 def test_the_depth_scan_is_the_brute_force_one_for_every_start():
-    pieces = ["[", "]", "{", "}", '"', "\\", "x", "[[", "]]", '"["', '"]"', '\\"']
+    """Exact for each start, and a start it does not name never decodes deeper than the limit."""
+    pieces = ["[", "]", "{", "}", '"', "\\", "x", "[[", "]]", '"["', '"]"', '\\"', '"a":', ",", "1", "[]", "{}"]
+    decoded = 0
     for limit in (1, 2, 3):
         for text in _random_texts(pieces, 3000, seed=limit, most=16):
             starts = [i for i, c in enumerate(text) if c in "[{"]
-            expected = {s for s in starts if _deepest_from(text, s) > limit}
-            assert too_deep(text, starts, limit) == expected, (text, limit)
+            flagged = too_deep(text, starts, limit)
+            assert flagged == {s for s in starts if _deepest_from(text, s) > limit}, (text, limit)
+            for start in set(starts) - flagged:
+                try:
+                    value = json.JSONDecoder().raw_decode(text[start:])[0]
+                except json.JSONDecodeError:
+                    continue
+                assert _depth(value) <= limit, (text, start)
+                decoded += 1
+    assert decoded > 3000
 
 
 def test_join_lines_is_the_authors_substitution():

@@ -33,8 +33,10 @@ from typing import Any, Iterable
 from taravln_local.text_safety import sanitize
 
 #: Deepest nesting of lists and objects kept from an answer. An honest subtask list nests two levels
-#: (a list of objects), a few more with structured fields; Python's decoder crashes near 1,000, and a
-#: deep value also crashes later code that recurses (``copy.deepcopy`` near 500, ``json.dumps``).
+#: (a list of objects), a few more with structured fields. Python's decoder gives up near 1,000 levels
+#: (where exactly depends on the caller's stack), and a value it did decode can still crash later code
+#: that recurses over it from a deeper stack: a list decoded 985 levels deep crashed a run while
+#: ``json.dumps`` wrote it. The corrected search also costs time proportional to this limit.
 MAX_JSON_DEPTH = 32
 
 

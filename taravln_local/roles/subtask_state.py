@@ -178,7 +178,7 @@ class SubtaskTracker:
             new = current
         if new is None:  # neither substring on the very first step: `new_STL` was never bound
             raise EpisodeAborted(
-                f"{self._prefix}state {state!r} at {time_str} neither keeps nor changes (first step)",
+                f"{self._prefix}state {_brief(state)} at {time_str} neither keeps nor changes (first step)",
                 upstream_exception="UnboundLocalError",
             )
         return new
@@ -204,9 +204,9 @@ class SubtaskTracker:
                 shown = step if len(digits) <= 12 else f"{digits[:9]}... ({len(digits)} digits)"
                 self._reject(time_str, state, f"no subtask NO.{shown}")
             elif old not in STATES or to not in STATES:
-                self._reject(time_str, state, f"unknown state in {old!r} -> {to!r}")
+                self._reject(time_str, state, f"unknown state in {_brief(old, 40)} -> {_brief(to, 40)}")
             elif str(item["state"]).lower() != old:
-                self._reject(time_str, state, f"subtask NO.{step} is {item['state']!r}, not {old!r}")
+                self._reject(time_str, state, f"subtask NO.{step} is {_brief(item['state'], 40)}, not {_brief(old, 40)}")
             elif (old, to) not in _ALLOWED:
                 self._reject(time_str, state, f"transition {old} -> {to} not allowed")
             else:

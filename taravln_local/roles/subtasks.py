@@ -22,8 +22,9 @@ cap) in milliseconds:
 * faithful: a ``json.loads`` failure the authors' ``except json.JSONDecodeError`` does not catch crashes
   their process, so it is named: ``RecursionError`` (brackets nested ~1,000 deep) and ``ValueError`` (an
   integer of more than 4,300 digits). A list nested more than :data:`MAX_JSON_DEPTH` levels, which their
-  code would still run, aborts with no upstream exception (docs/evaluator.md Q32): such depth crashes
-  later recursive code of ours. No subtask count limit: the answer cap bounds it (~2,900 subtasks).
+  code would still run up to ~980 levels, aborts with no upstream exception (docs/evaluator.md Q32):
+  kept, one decoded 985 levels deep crashed our run later, when ``json.dumps`` wrote it. No subtask count
+  limit: the answer cap bounds it (~2,900 subtasks).
 * corrected: those integers decode as ``None`` (the step then takes its position); candidates nested
   deeper than :data:`MAX_JSON_DEPTH` are skipped (and counted in the reason if nothing else is found);
   more than :data:`MAX_SUBTASKS` subtasks abort -- no instruction needs that many, and each one is sent
