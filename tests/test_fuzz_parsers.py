@@ -1,0 +1,270 @@
+"""Fuzzing every parser of model text (issue 7, item 4): whatever a model or a server sends, each parser returns
+its declared type -- or raises EpisodeAborted -- within a time bound, in both modes, and what it returns can be
+sent to a server and stored (UTF-8, JSON).
+
+Answers are drawn from: arbitrary Unicode (lone surrogates, NUL, astral characters included); near misses
+assembled from the real tag names, action spellings, state phrases and JSON fragments; nested, repeated and
+unclosed tags and brackets; huge answers up to the runner's 32,000-character cap; and bytes a server could
+send, decoded as a client would (``errors="replace"`` / ``"surrogateescape"``). The rewritten linear scans are
+also checked against the patterns they replace on short answers.
+
+The "ci" profile (tests/conftest.py, the default) runs 200 derandomized examples per test;
+``HYPOTHESIS_PROFILE=long`` runs 20,000. ``FUZZ_REPORT=file.json`` writes the examples run and the slowest
+call per parser there.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any, Callable
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from taravln_local.actions import ACTIONS
+from taravln_local.errors import EpisodeAborted
+from taravln_local.reasoning import strip_think
+from taravln_local.roles import Navigator, PromptSet, SubtaskListBuilder, SubtaskTracker, Translator
+from taravln_local.roles.navigator import Decision, normalize_action, user_text
+from taravln_local.roles.subtasks import MAX_SUBTASKS, authors_subtask_list
+from taravln_local.roles.tags import first_tag
+from taravln_local.roles.translator import Translation, join_lines
+from taravln_local.text_safety import MAX_ANSWER_CHARS, dumps
+
+MODES = ("faithful", "corrected")
+PER_CALL_S = 1.0  # generous: every parser reads a 32,000-character answer in milliseconds
+PROMPTS = PromptSet()
+
+# ----------------------------------------------------------------------------- answers
+
+TAGS = ["thought", "after_instruction", "subtask_list", "action", "state", "think"]
+STATE_PHRASES = ["Subtask NO.1 changes from pending to doing", "NO.2 changes from doing to done", "keeps state of doing",
+                 "No. 1 change from 'pending' to “doing”", "NO.99999 changes from a to b", "keep", "change", "NO."]
+PIECES = (
+    [f"<{t}>" for t in TAGS] + [f"</{t}>" for t in TAGS]
+    + ["<ACTION>", "</Action>", "<Think>", "<SUBTASK_LIST>", "<action", "</subtask_list", "<", ">", "</", "/>"]
+    + ["[FORWARD]", "[LEFT ROTATE]", "[RIGHT ROTATE]", "[STOP]", "forward", "LEFT_ROTATE", "[Forward].", "halt"]
+    + STATE_PHRASES
+    + ["[", "]", "{", "}", ",", ":", ",]", ",}", '"', '\\"', "\\", '"step": 1', '"step": "2"', '"subtask": "go"',
+       '{"step": 1, "subtask": "a", "start_condition": "always", "end_condition": "b"}', "[{", "}]",
+       '{"subtask_list": [', "NaN", "-Infinity", "1e999", "true", "null", '"\\ud800"', '"\\u00e9"', "```json", "```"]
+    + [" ", "  ", "\n", "\t", "\r\n", "\u00a0", "\u2028", "\x00", "\x1c", "\ufeff", "🚜", "\ud800", "\udcff", "1. ", "'"]
+)
+CHARS = st.characters(exclude_categories=()) | st.characters(categories=["Cs"]) | st.sampled_from("\x00\n <>[]{}\"\\")
+
+arbitrary = st.text(CHARS, max_size=400)
+near_miss = st.lists(st.sampled_from(PIECES) | st.text(CHARS, max_size=8), max_size=60).map("".join)
+
+
+@st.composite
+def nested(draw: Callable) -> str:
+    """Tags or brackets nested, repeated or left open, up to thousands deep."""
+    opening, closing = draw(st.sampled_from(
+        [(f"<{t}>", f"</{t}>") for t in TAGS] + [("[", "]"), ("{", "}"), ('[{"a":', "}]"), ('{"step": [', "]}")]))
+    depth = draw(st.sampled_from([2, 40, 1200, 4000]) | st.integers(0, 4000))
+    closed = draw(st.integers(0, depth))
+    inner = draw(near_miss)
+    return (opening * depth + inner + closing * closed)[:MAX_ANSWER_CHARS]
+
+
+@st.composite
+def huge(draw: Callable) -> str:
+    """Up to the cap: a short unit repeated, with a real answer before, inside or after it."""
+    unit = draw(near_miss.filter(bool) | st.sampled_from(PIECES))
+    size = draw(st.sampled_from([2_000, 16_000, MAX_ANSWER_CHARS]) | st.integers(1, MAX_ANSWER_CHARS))
+    body = unit * (size // len(unit) + 1)
+    answer = draw(near_miss)
+    at = draw(st.integers(0, len(body)))
+    return (body[:at] + answer + body[at:])[:MAX_ANSWER_CHARS]
+
+
+server_bytes = st.builds(lambda data, errors: data.decode("utf-8", errors=errors),
+                         st.binary(max_size=600), st.sampled_from(["replace", "surrogateescape"]))
+
+answers = st.one_of(arbitrary, near_miss, nested(), huge(), server_bytes)
+modes = st.sampled_from(MODES)
+
+# ----------------------------------------------------------------------------- bookkeeping
+
+EXAMPLES: Counter[str] = Counter()
+SLOWEST: dict[str, tuple[float, Any]] = {}
+
+
+def timed(parser: str, call: Callable[[], Any], example: Any = None) -> Any:
+    """``call()``'s result, or the EpisodeAborted it raised; counted per parser and held to PER_CALL_S."""
+    started = time.perf_counter()
+    try:
+        result = call()
+    except EpisodeAborted as exc:
+        result = exc
+    elapsed = time.perf_counter() - started
+    EXAMPLES[parser] += 1
+    if elapsed > SLOWEST.get(parser, (0.0, None))[0]:
+        SLOWEST[parser] = (elapsed, example)
+    assert elapsed < PER_CALL_S, f"{parser} took {elapsed:.2f} s"
+    return result
+
+
+@pytest.fixture(scope="module", autouse=True)
+def report():
+    yield
+    path = os.environ.get("FUZZ_REPORT")
+    if path:
+        Path(path).write_text(json.dumps({p: {"examples": n, "slowest_ms": round(SLOWEST[p][0] * 1000, 1),
+                                              "slowest_input": SLOWEST[p][1]}
+                                          for p, n in sorted(EXAMPLES.items())}, indent=2, ensure_ascii=True))
+
+
+def sendable(value: Any) -> None:
+    """A parsed subtask list goes into every navigator prompt: JSON text that encodes as UTF-8 (no surrogates)."""
+    json.dumps(value, ensure_ascii=False).encode("utf-8")
+
+
+def storable(value: Any) -> None:
+    """Tracker state goes into the episode's record, written as text_safety.dumps writes it."""
+    assert json.loads(dumps(value).encode("utf-8")) is not None
+
+
+def aborted_well(exc: EpisodeAborted) -> None:
+    assert exc.reason and "\n" not in exc.reason and len(exc.reason) < 1000
+
+
+# ----------------------------------------------------------------------------- the roles
+
+
+@given(answers, modes)
+def test_translator(text, mode):
+    result = timed("Translator.parse", lambda: Translator(PROMPTS, ["IR", "ER"], mode).parse(text), text)
+    assert isinstance(result, Translation)
+    assert isinstance(result.after_instruction, str) and isinstance(result.thought, str)
+    assert isinstance(result.parsed, bool) and result.raw is text
+    if mode == "faithful":
+        assert result.after_instruction  # the authors' clean() never gives '' (Q24)
+
+
+@given(answers, modes)
+def test_subtask_list(text, mode):
+    result = timed("SubtaskListBuilder.parse", lambda: SubtaskListBuilder(PROMPTS, mode).parse(text, "farm_1"), text)
+    if isinstance(result, EpisodeAborted):
+        aborted_well(result)
+        assert result.reason.startswith("farm_1: STL parse failed: ")
+        if mode == "corrected":
+            assert result.upstream_exception is None
+        else:  # what the authors' code raises; none only where it would have run the list (Q32)
+            assert result.upstream_exception in {"FileNotFoundError", "RecursionError", "ValueError"} or (
+                result.upstream_exception is None and "nested more than" in result.reason)
+        return
+    assert isinstance(result, list)
+    sendable(result)
+    if mode == "corrected":
+        assert 1 <= len(result) <= MAX_SUBTASKS
+        assert all(isinstance(item, dict) and type(item["step"]) is int for item in result)
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(CHARS, max_size=20),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(CHARS, max_size=6), inner, max_size=4),
+    max_leaves=20,
+)
+subtask = st.fixed_dictionaries({"step": st.integers(-1, 9) | json_values},
+                                 optional={"subtask": st.text(CHARS, max_size=12), "x": json_values})
+subtask_lists = st.lists(st.one_of(subtask, subtask, subtask, json_values), max_size=6)
+state_texts = st.one_of(st.none(), st.sampled_from(STATE_PHRASES), near_miss, answers)
+given_list = subtask_lists.map(lambda stl: ("list", stl))  # what the tracker may be handed (faithful: anything)
+answered_list = st.builds(lambda before, stl, after: ("answer", f"{before}<subtask_list>{json.dumps(stl)}</subtask_list>{after}"),
+                          near_miss, subtask_lists, near_miss)
+hostile_list = answers.map(lambda text: ("answer", text))
+sources = st.sampled_from([given_list, answered_list, hostile_list]).flatmap(lambda kind: kind)  # a third each
+
+
+@given(sources, st.lists(state_texts, min_size=1, max_size=6), modes)
+def test_subtask_tracker(source, states, mode):
+    """From a parsed answer or any JSON list, through several steps: states move, the log grows, or the
+    episode aborts -- nothing else."""
+    kind, value = source
+    if kind == "answer":
+        try:
+            stl = SubtaskListBuilder(PROMPTS, mode).parse(value)
+        except EpisodeAborted:
+            return
+    else:
+        stl = value
+    tracker = timed("SubtaskTracker()", lambda: SubtaskTracker(stl, mode), repr(stl)[:2000])
+    if isinstance(tracker, EpisodeAborted):
+        aborted_well(tracker)
+        return
+    times = [f"{k // 5}'{k % 5 * 2}" for k in range(len(states) + 1)]
+    for state, now, nxt in zip(states, times, times[1:]):
+        merged = tracker.merged(now)
+        assert len(merged) == len(stl) and all(isinstance(item["state"], str) for item in merged)
+        prompt = user_text(merged)
+        if kind == "answer":
+            prompt.encode("utf-8")  # a parsed list always makes a prompt a server can be sent
+        outcome = timed("SubtaskTracker.apply", lambda: tracker.apply(state, now, nxt), state)
+        if isinstance(outcome, EpisodeAborted):
+            aborted_well(outcome)
+            assert mode == "faithful" and outcome.upstream_exception
+            return
+        assert tracker.log[-1]["time"] == nxt
+    storable(tracker.log)
+    storable(tracker.rejections)
+
+
+@given(answers, modes)
+def test_navigator(text, mode):
+    result = timed("Navigator.parse", lambda: Navigator(PROMPTS, mode).parse(text), text)
+    assert isinstance(result, Decision) and result.raw is text
+    for field in (result.action, result.state, result.thought):
+        assert field is None or isinstance(field, str)
+    if result.action is not None:
+        assert result.action == result.action.strip()
+
+
+@given(answers)
+def test_normalize_action(text):
+    result = timed("normalize_action", lambda: normalize_action(text), text)
+    assert isinstance(result, str)
+    assert result in ACTIONS or result == text.strip()
+
+
+@given(answers)
+def test_strip_think(text):
+    result = timed("strip_think", lambda: strip_think(text), text)
+    assert isinstance(result, str)
+    assert re.search("</?think>", result, re.IGNORECASE) is None
+
+
+@given(answers, st.sampled_from(TAGS), st.booleans(), st.booleans())
+def test_first_tag(text, name, padded, ignore_case):
+    result = timed("first_tag", lambda: first_tag(text, name, padded=padded, ignore_case=ignore_case), text)
+    assert result is None or isinstance(result, str)
+
+
+# ----------------------------------------------------------------------------- the linear scans, against the patterns
+
+short = st.one_of(arbitrary.map(lambda t: t[:120]), near_miss.map(lambda t: t[:300]))
+
+
+@given(short, st.sampled_from(TAGS), st.booleans(), st.booleans())
+def test_first_tag_is_the_authors_pattern(text, name, padded, ignore_case):
+    pad = r"\s*" if padded else ""
+    match = re.search(f"<{name}>{pad}(.*?){pad}</{name}>", text, re.DOTALL | (re.IGNORECASE if ignore_case else 0))
+    expected = None if match is None else match.group(1)
+    assert first_tag(text, name, padded=padded, ignore_case=ignore_case) == expected
+
+
+@given(short)
+def test_the_faithful_list_scan_is_the_authors_pattern(text):
+    match = re.search(r"<subtask_list>\s*(\[.*?\])\s*</subtask_list>", text, re.DOTALL)
+    assert authors_subtask_list(text) == (match.group(1) if match else None)
+
+
+@given(short)
+def test_join_lines_is_the_authors_substitution(text):
+    assert join_lines(text) == re.sub(r"\s*\n\s*", " ", text)
