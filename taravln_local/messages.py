@@ -21,6 +21,7 @@ from typing import Any, Union
 
 from taravln_local.data.frame_image import MAX_FRAME_BYTES
 from taravln_local.data.safe_files import read_regular
+from taravln_local.text_safety import sanitize
 
 
 @dataclass(frozen=True)
@@ -50,11 +51,22 @@ class Conversation:
     ``user`` is a plain string (text only) or a list of parts; ``meta`` carries the role name
     (``translator`` / ``stl`` / ``decide``), the episode id and the step time so that replay and
     seeded policies can answer without parsing the prompt.
+
+    Text that UTF-8 cannot hold (a lone surrogate in a dataset's instruction) is replaced by U+FFFD as the
+    conversation is made: no tokenizer or HTTP body can carry it, and one such instruction would otherwise
+    fail every request of its episode. The record keeps the dataset's text as it was.
     """
 
     system: str
     user: str | list[Part]
     meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.system = sanitize(self.system)[0]
+        if isinstance(self.user, str):
+            self.user = sanitize(self.user)[0]
+        else:
+            self.user = [TextPart(sanitize(p.text)[0]) if isinstance(p, TextPart) else p for p in self.user]
 
     @property
     def user_parts(self) -> list[Part]:

@@ -100,3 +100,22 @@ def test_a_huge_answer_is_cut_and_the_cut_recorded(tmp_path):
     assert len(first["raw"]) == MAX_ANSWER_CHARS
     assert "truncated_chars" not in rec["steps"][1]["generation"]
     assert len(line) < 3 * MAX_ANSWER_CHARS
+
+
+def test_a_dataset_instruction_with_a_lone_surrogate_reaches_a_server(tmp_path):
+    """No HTTP body (or tokenizer) can carry a lone surrogate: the conversation replaces it as it is made, so the
+    episode is scored instead of failing every request as an internal error; the record keeps the dataset's text."""
+    from chat_server import ChatServer
+    from test_resume_after_kill import scripted_models
+
+    from taravln_local.messages import Conversation, TextPart
+
+    conv = Conversation(system="s\ud800", user=[TextPart("a\udc80b")])
+    assert conv.system == "s\ufffd" and conv.user == [TextPart("a\ufffdb")]
+    write_episode(tmp_path / "ds", "farm_1", LABELS, instruction="walk \udc80 to the barrel")
+    out = tmp_path / "o"
+    with ChatServer(responder=scripted_models) as server:
+        assert main(["run", "--dataset", str(tmp_path / "ds"), "--output_path", str(out), "--model", "openai",
+                     "--model_args", f"base_url={server.base_url},model=m", "--bertscore", "off"]) == 0
+    [rec] = [json.loads(line) for line in (out / "samples_a2a.jsonl").read_text(encoding="utf-8").splitlines()]
+    assert rec["status"] == "ok" and rec["before_instruction"] == "walk \udc80 to the barrel"
