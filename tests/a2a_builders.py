@@ -30,3 +30,14 @@ def write_episode(root: Path, episode_id: str, labels: list[tuple[float, float, 
         for t in horizon_tara(stop):
             img.save(d / "frames" / f"frame_{t}.jpg", quality=70)
     return d
+
+
+#: A short episode: wait, walk 2.6 s, stop -- the STOP is labelled from 3.0 s.
+SHORT_LABELS = [(0, 0.4, "[WAIT]"), (0.4, 3.0, "[FORWARD]"), (3.0, 999, "[STOP]")]
+
+
+def write_farm_episodes(root: Path, n: int) -> Path:
+    """``farm_1`` ... ``farm_n``, each :data:`SHORT_LABELS` with one labelled subtask; returns ``root``."""
+    for k in range(n):
+        write_episode(root, f"farm_{k + 1}", SHORT_LABELS, subtask_count=1)
+    return Path(root)

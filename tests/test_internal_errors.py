@@ -13,20 +13,14 @@ import json
 
 import pytest
 
-from a2a_builders import write_episode
+from a2a_builders import SHORT_LABELS, write_episode, write_farm_episodes
 from taravln_local.backends.baselines import _Policy
 from taravln_local.eval.cli import main
 from taravln_local.runner.active import ActiveEpisode
 
-LABELS = [(0, 0.4, "[WAIT]"), (0.4, 3.0, "[FORWARD]"), (3.0, 999, "[STOP]")]
-
-
 @pytest.fixture
 def ds(tmp_path):
-    root = tmp_path / "ds"
-    for k in range(3):
-        write_episode(root, f"farm_{k + 1}", LABELS, subtask_count=1)
-    return root
+    return write_farm_episodes(tmp_path / "ds", 3)
 
 
 def _run(ds, out, *extra):
@@ -79,9 +73,7 @@ def test_fail_fast_raises_the_bug_after_writing_its_record(ds, tmp_path, monkeyp
 
 
 def test_a_backend_that_raises_aborts_its_batch_as_internal_and_the_run_goes_on(tmp_path, monkeypatch, capsys):
-    root = tmp_path / "ds"
-    for k in range(6):
-        write_episode(root, f"farm_{k + 1}", LABELS, subtask_count=1)
+    root = write_farm_episodes(tmp_path / "ds", 6)
     real, calls = _Policy.chat, []
 
     def chat(self, conversations, generation):
@@ -104,7 +96,7 @@ def test_a_backend_that_raises_aborts_its_batch_as_internal_and_the_run_goes_on(
 
 def test_an_ordinary_abort_is_not_a_bug(tmp_path, capsys):
     root = tmp_path / "ds"
-    write_episode(root, "farm_1", LABELS)
+    write_episode(root, "farm_1", SHORT_LABELS)
     (root / "farm_1" / "label.json").write_text("[]")  # a dataset problem: the outcome, exit 0
     assert main(["run", "--dataset", str(root), "--output_path", str(tmp_path / "o"), "--model", "random"]) == 0
     rec = _records(tmp_path / "o")["farm_1"]

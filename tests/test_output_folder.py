@@ -19,18 +19,12 @@ from pathlib import Path
 
 import pytest
 
-from a2a_builders import write_episode
+from a2a_builders import write_farm_episodes
 from taravln_local.eval.cli import main
-
-LABELS = [(0, 0.4, "[WAIT]"), (0.4, 3.0, "[FORWARD]"), (3.0, 999, "[STOP]")]
-
 
 @pytest.fixture
 def ds(tmp_path):
-    root = tmp_path / "ds"
-    for k in range(3):
-        write_episode(root, f"farm_{k + 1}", LABELS, subtask_count=1)
-    return root
+    return write_farm_episodes(tmp_path / "ds", 3)
 
 
 def _run(ds: Path, out: Path, *extra: str) -> int:
