@@ -30,7 +30,8 @@ from taravln_local.secret_args import refuse_secrets
 
 def _opt(default: Any, help: str, choices: tuple[str, ...] | None = None, takes: str | None = None) -> Any:
     """A config field. ``takes="list"``: a comma-separated flag, also written as a list in a config file;
-    ``takes="table"``: ``k=v,k=v`` options, also written as a table (TOML) or an object (JSON)."""
+    ``takes="table"``: ``k=v,k=v`` options, also written as a table (TOML) or an object (JSON);
+    ``takes="paths"``: one or more values after the flag (``--inputs A B``), kept as a list of strings."""
     return field(default=default, metadata={"help": help, "choices": choices, "takes": takes})
 
 
@@ -67,6 +68,11 @@ def coerce_value(f: Any, value: Any) -> Any:
             return None
         raise UsageError(f"{f.name}: a value is required (got null)")
     takes = f.metadata.get("takes")
+    if takes == "paths":
+        items = [value] if isinstance(value, str) else value
+        if not isinstance(items, (list, tuple)) or not items or not all(isinstance(v, str) and v for v in items):
+            raise UsageError(f"{f.name} must be one or more paths; got {value!r}")
+        return list(items)
     if takes == "list" and isinstance(value, (list, tuple)):
         if not all(isinstance(v, str) and "," not in v for v in value):
             raise UsageError(f"{f.name}: a list must hold strings without commas; got {value!r}")
@@ -200,6 +206,8 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type = RunConfig) -> Non
         kwargs: dict[str, Any] = {"help": f.metadata.get("help"), "default": argparse.SUPPRESS}
         if f.metadata.get("choices"):
             kwargs["choices"] = f.metadata["choices"]
+        if f.metadata.get("takes") == "paths":
+            kwargs["nargs"] = "+"
         if f.type in ("bool", bool):
             kwargs["action"] = "store_true"
         elif f.type in ("int", "int | None", int):
