@@ -1,7 +1,8 @@
-"""``python -m taravln_local.eval run | score``.
+"""``python -m taravln_local.eval run | score | report``.
 
     python -m taravln_local.eval run --dataset demo --output_path out/demo --model random
     python -m taravln_local.eval score --dataset DIR --runs runs/qualitative_experiment --output_path out/s
+    python -m taravln_local.eval report --inputs out/demo out/other --output_path out/report
 
 Exit codes: 0 when the command completed (aborted episodes included, and counted in results);
 2 with one line on stderr for unusable arguments, an unreadable dataset root, a busy output folder, or a
@@ -54,6 +55,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     score = sub.add_parser("score", help="score finished runs (the authors' layout or ours)")
     add_arguments(score, ScoreConfig)
+    from taravln_local.report.command import ReportConfig
+
+    report = sub.add_parser("report", help="tables, charts and episode timelines of finished output folders")
+    add_arguments(report, ReportConfig)
     return parser
 
 
@@ -66,6 +71,10 @@ def main(argv: list[str] | None = None) -> int:
             from taravln_local.pipeline import run_evaluation
 
             run_evaluation(config_from_args(ns, RunConfig))
+        elif ns.command == "report":
+            from taravln_local.report.command import ReportConfig, report_command
+
+            report_command(config_from_args(ns, ReportConfig))
         else:
             from taravln_local.score import ScoreConfig, score_runs
 

@@ -1,0 +1,161 @@
+"""``build_report``: every table, chart and timeline of a report, and the ``index.html`` that shows them.
+
+The one entry point both ``python -m taravln_local.eval report`` and ``sweep`` (at its end) call.
+It reads each input with :func:`~.inputs.read_input` (results.json checked against its records),
+refuses inputs under different protocols, protocol variants or datasets, names the runs, and writes:
+
+    table_comparison.{md,csv,tex}   Table 1 layout            per_scene.{md,csv}
+    table_ablation.{md,csv,tex}     Table 2 layout (*)        latency.{md,png}  (png: runs with a profile)
+    ablation.png                    Figure 3 layout (*)       episodes/<episode_id>.png  Figure 4 layout
+    index.html                      all of the above
+
+(*) only when the inputs hold an ablation (two principle sets, the translator off counting as one);
+otherwise ``index.html`` says it was skipped and why.
+
+    index = build_report([Path("out/random"), Path("out/agrivln"), Path("out/tara")], Path("out/report"))
+    index.name   # 'index.html'
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from datetime import datetime, timezone
+from pathlib import Path
+
+from taravln_local.errors import UsageError
+from taravln_local.report import charts, html, latex, tables
+from taravln_local.report.episode_pick import pick_episodes
+from taravln_local.report.inputs import RunInput, check_comparable, read_inputs
+from taravln_local.report.instruction_diff import diff_words
+from taravln_local.report.table_model import Table, to_csv, to_markdown
+from taravln_local.report.timeline import draw_timeline
+
+log = logging.getLogger(__name__)
+INDEX = "index.html"
+_SAFE = re.compile(r"[^A-Za-z0-9_.-]")
+
+
+def episode_file(episode_id: str) -> str:
+    """``episodes/<id>.png`` with an id that cannot leave the folder (records are data, not paths)."""
+    name = _SAFE.sub("_", episode_id).lstrip(".") or "episode"
+    return f"episodes/{name}.png"
+
+
+def _write(out: Path, name: str, text: str) -> str:
+    (out / name).write_text(text, encoding="utf-8")
+    return name
+
+
+def _table_files(out: Path, table: Table, tex_label: str | None, wide: bool = False) -> list[str]:
+    files = [_write(out, f"{table.name}.md", f"# {table.title}\n\n{to_markdown(table)}"),
+             _write(out, f"{table.name}.csv", to_csv(table))]
+    if tex_label:
+        files.append(_write(out, f"{table.name}.tex", latex.to_latex(table, tex_label, wide)))
+    return files
+
+
+def _check_output(out: Path, runs: list[RunInput]) -> None:
+    target = out.resolve()
+    for r in runs:
+        if r.path.resolve() == target:
+            raise UsageError(f"--output_path {out} is the input folder {r.path}: a report goes into a folder "
+                             f"of its own (e.g. {r.path / 'report'})")
+
+
+def build_report(inputs: list[Path], output_path: Path, episodes: list[str] | None = None) -> Path:
+    """Write the report of ``inputs`` into ``output_path``; returns the path of its ``index.html``."""
+    charts.require_matplotlib()
+    runs = read_inputs([Path(p) for p in inputs])
+    check_comparable(runs)
+    tables.assign_names(runs)
+    out = Path(output_path)
+    _check_output(out, runs)
+    out.mkdir(parents=True, exist_ok=True)
+    sections = []
+
+    comparison = tables.comparison_table(runs)
+    files = _table_files(out, comparison, "tab:comparison", wide=True)
+    sections.append(html.Section("comparison", "Table 1 -- comparison",
+                                 html.table_html(comparison) + html.files_html(files)))
+
+    ablation_rows = tables.ablation_runs(runs)
+    if ablation_rows:
+        ablation = tables.ablation_table(runs)
+        files = _table_files(out, ablation, "tab:ablation")
+        chart = charts.ablation_chart(ablation_rows, out / "ablation.png").name
+        body = html.table_html(ablation) + html.files_html(files) + html.image_html(chart, "ablation chart")
+    else:
+        body = ('<p class="skip">Skipped: Table 2 and its chart need runs with different principle sets (the '
+                "translator off counts as one), and these inputs hold only one.</p>")
+        log.info("no ablation among the inputs: table_ablation and ablation.png skipped")
+    sections.append(html.Section("ablation", "Table 2 / Figure 3 -- translation principles", body))
+
+    scenes = tables.per_scene_table(runs)
+    files = _table_files(out, scenes, None)
+    sections.append(html.Section("scenes", "Per scene", html.table_html(scenes) + html.files_html(files)))
+
+    latency = tables.latency_table(runs)
+    files = [_write(out, "latency.md", f"# {latency.title}\n\n{to_markdown(latency)}")]
+    chart_path = charts.latency_chart(runs, out / "latency.png")
+    body = html.table_html(latency) + html.files_html(files)
+    body += (html.image_html(chart_path.name, "latency chart") if chart_path is not None else
+             '<p class="skip">No chart: no input has a profile (folders written by <code>score</code>).</p>')
+    sections.append(html.Section("latency", "Latency", body))
+
+    sections.append(html.Section("episodes", "Episode timelines", _episodes(out, runs, episodes)))
+    intro = _intro(runs)
+    index = out / INDEX
+    index.write_text(html.render_page("T-araVLN report", intro, sections), encoding="utf-8")
+    return index
+
+
+def _episodes(out: Path, runs: list[RunInput], episodes: list[str] | None) -> str:
+    picks = pick_episodes(runs, episodes)
+    if not picks:
+        return '<p class="skip">No episode with decisions among the inputs.</p>'
+    how = ("as asked (--episodes)" if episodes else
+           "the episodes where two runs disagree most (SR, then NE, then actions)" if len(runs) > 1 else
+           "the run's worst episodes (lowest SR, then highest NE)")
+    parts = [f"<p>{html.esc(how[0].upper() + how[1:])}. A and B name the runs compared in each figure.</p>"]
+    for eid, pair in picks:
+        rel = episode_file(eid)
+        _, note = draw_timeline(eid, pair, out / rel)
+        who = "; ".join(f"{'AB'[i]}: {r.name}" for i, r in enumerate(pair))
+        parts.append(f"<h3>{html.esc(eid)}</h3><p>{html.esc(who)}</p>")
+        if note:
+            parts.append(f'<p class="note">{html.esc(note)}</p>')
+        parts.append(html.image_html(rel, eid))
+        parts.append(_instruction_html(eid, pair))
+    return "\n".join(parts)
+
+
+def _instruction_html(eid: str, pair: list[RunInput]) -> str:
+    records = [r.by_id[eid] for r in pair]
+    original = next((rec.before_instruction for rec in records if rec.before_instruction), None)
+    if not original:
+        return ""
+    rows = []
+    translated = [(i, rec.after_instruction) for i, rec in enumerate(records) if rec.after_instruction]
+    if not translated:
+        return f'<p class="instr"><b>Instruction:</b> {html.esc(original)} <i>(no translation)</i></p>'
+    for i, after in translated:
+        before_words, after_words = diff_words(original, after)
+        rows.append(f'<p class="instr"><b>Original</b> (vs {"AB"[i]}): {html.diff_html(before_words, "del")}</p>'
+                    f'<p class="instr"><b>{"AB"[i]} translated:</b> {html.diff_html(after_words, "ins")}</p>')
+    return "\n".join(rows)
+
+
+def _intro(runs: list[RunInput]) -> str:
+    when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    rows = "".join(
+        f"<tr><td class=\"text\">{html.esc(r.name)}</td><td class=\"text\"><code>{html.esc(r.path)}</code></td>"
+        f"<td class=\"text\"><code>{html.esc(r.config.get('hash'))}</code></td>"
+        f"<td>{html.esc((r.results.get('n-samples') or {}).get('effective'))}</td>"
+        f"<td>{html.esc((r.results.get('n-samples') or {}).get('aborted'))}</td></tr>" for r in runs)
+    protocol = tables.protocol_text(runs)
+    return (f"<p>{html.esc(tables.dataset_text(runs).capitalize())}; {html.esc(protocol)}. Every number was "
+            f"recomputed from each folder's <code>samples_a2a.jsonl</code> and equals its <code>results.json</code>. "
+            f"Written {html.esc(when)}.</p>"
+            "<table><tr><th class=\"text\">run</th><th class=\"text\">folder</th><th class=\"text\">config hash</th>"
+            f"<th>scored</th><th>aborted</th></tr>{rows}</table>")

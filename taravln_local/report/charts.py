@@ -1,0 +1,163 @@
+"""The report's bar charts: ``ablation.png`` (the paper's Figure 3) and ``latency.png``.
+
+Drawn with matplotlib's object API on the Agg canvas (``Figure`` + ``FigureCanvasAgg``): no pyplot
+state, no display, no backend switch, so a report can be built in any process, a test included.
+
+- :func:`ablation_chart`: two panels, SR↑ and NE↓, one bar per principle set, the value on every
+  bar, the translator-off baseline as a dashed line across each panel (Figure 3's "- - -").
+- :func:`latency_chart`: per-call p50 per stage and variant (a bar, the p95 as a whisker) on a log
+  axis with the paper's 0.8-2.5 s translation cost as a shaded band, and decisions per second.
+
+    ablation_chart(rows, labels, baseline, Path("report/ablation.png"))
+    latency_chart(runs, Path("report/latency.png"))   # None when no run has a profile
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from taravln_local.errors import UsageError
+from taravln_local.outputs.table import PAPER_TRANSLATION_S
+from taravln_local.report import names
+from taravln_local.report.inputs import RunInput
+from taravln_local.report.tables import decisions_per_s
+from taravln_local.stages import STAGES
+
+DPI = 110
+STAGE_COLORS = {"translate": "#4c72b0", "stl": "#55a868", "decide": "#c44e52"}
+BASELINE_COLOR, PRINCIPLE_COLOR, ALL_COLOR = "#9e9e9e", "#7fa7d9", "#1f4e9c"
+
+
+def require_matplotlib() -> None:
+    """One line instead of an ImportError traceback, checked before a report writes anything."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise UsageError("report draws its charts with matplotlib, which is not installed: "
+                         "pip install 'taravln_local[report]' (or pip install matplotlib)") from None
+
+
+def new_figure(width: float, height: float) -> Any:
+    """A figure on the Agg canvas (importing matplotlib here keeps ``report`` imports light)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save(fig: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI, facecolor="white")
+    return path
+
+
+def short_principle_label(config: dict[str, Any]) -> str:
+    """An x tick: ``Baseline``, ``+IR``, ``+IR+ER``, ``All five``."""
+    if not names.translates(config):
+        return "Baseline"
+    ps = names.principle_list(config)
+    if len(ps) == 5:
+        return "All five"
+    return "".join(f"+{p}" for p in ps) or "none"
+
+
+def ablation_chart(rows: list[RunInput], path: Path) -> Path:
+    """Figure 3: SR and NE per principle set; ``rows`` in table order (baseline first)."""
+    ticks = [short_principle_label(r.model_config) for r in rows]
+    ticks = [t if ticks.count(t) == 1 else f"{t}\n{r.name}" for t, r in zip(ticks, rows)]
+    baseline = next((r for r in rows if not names.translates(r.model_config)), None)
+    colors = [BASELINE_COLOR if not names.translates(r.model_config)
+              else ALL_COLOR if len(names.principle_list(r.model_config)) == 5 else PRINCIPLE_COLOR for r in rows]
+    fig = new_figure(max(7.5, 1.3 * len(rows) + 2.5), 3.8)
+    axes = fig.subplots(1, 2)
+    for ax, (key, title, ylabel) in zip(axes, (("SR", "Success Rate ↑", "SR"),
+                                               ("NE", "Navigation Error ↓", "NE (m)"))):
+        values = [(r.group("all") or {}).get(key) for r in rows]
+        heights = [v if v is not None else 0.0 for v in values]
+        bars = ax.bar(range(len(rows)), heights, color=colors, edgecolor="#333333", linewidth=0.6, width=0.7)
+        for bar, v in zip(bars, values):
+            ax.annotate("n/a" if v is None else f"{v:.2f}", (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+                        xytext=(0, 2), textcoords="offset points", ha="center", va="bottom", fontsize=8)
+        top = max(heights, default=0.0)
+        ax.set_ylim(0, max(1.0, top) * 1.15 if key == "SR" else (top * 1.2 if top > 0 else 1.0))
+        base = (baseline.group("all") or {}).get(key) if baseline is not None else None
+        if base is not None:
+            ax.axhline(base, color="#333333", linestyle="--", linewidth=1.0, zorder=3)
+        ax.set_xticks(range(len(rows)), ticks, fontsize=8, rotation=30 if len(rows) > 6 else 0,
+                      ha="right" if len(rows) > 6 else "center")
+        ax.set_title(title, fontsize=10)
+        ax.set_ylabel(ylabel, fontsize=9)
+        ax.tick_params(axis="y", labelsize=8)
+        ax.spines[["top", "right"]].set_visible(False)
+    if baseline is None:
+        fig.suptitle("no translator-off run among the inputs: no baseline line", fontsize=9)
+    else:
+        from matplotlib.lines import Line2D
+
+        fig.legend(handles=[Line2D([], [], color="#333333", linestyle="--", label="baseline (translator off)")],
+                   loc="outside lower center", fontsize=8, frameon=False)
+    return save(fig, path)
+
+
+def _latency_rows(runs: list[RunInput]) -> list[tuple[str, dict[str, Any]]]:
+    return [(r.name, r.results["profile"]) for r in runs if r.results.get("profile")]
+
+
+def latency_chart(runs: list[RunInput], path: Path) -> Path | None:
+    """Per-call latency per stage (log axis, the paper's band) and decisions/s; None without profiles."""
+    rows = _latency_rows(runs)
+    if not rows:
+        return None
+    height = max(3.0, 0.62 * len(rows) * len(STAGES) / 2 + 1.6)
+    fig = new_figure(11.0, height)
+    left, right = fig.subplots(1, 2, width_ratios=[2.2, 1], sharey=True)
+    bar_h = 0.8 / len(STAGES)
+    lo, hi = PAPER_TRANSLATION_S
+    left.axvspan(lo, hi, color="#f2c14e", alpha=0.35, label=f"paper: API translator {lo}-{hi} s")
+    smallest = []
+    for s_i, stage in enumerate(STAGES):
+        ys, p50s, p95s = [], [], []
+        for r_i, (_, prof) in enumerate(rows):
+            st = prof.get(stage) or {}
+            lat = st.get("latency_s") or {}
+            if st.get("calls") and lat.get("p50"):
+                ys.append(r_i + (s_i - (len(STAGES) - 1) / 2) * bar_h)
+                p50s.append(lat["p50"])
+                p95s.append(max(lat.get("p95") or lat["p50"], lat["p50"]))
+        for r_i, (_, prof) in enumerate(rows):
+            if not ((prof.get(stage) or {}).get("calls")):
+                left.annotate(f"no {stage} calls", (0, r_i + (s_i - (len(STAGES) - 1) / 2) * bar_h),
+                              xycoords=("axes fraction", "data"), xytext=(4, 0), textcoords="offset points",
+                              va="center", fontsize=7, color="#888888", style="italic")
+        if not ys:
+            continue
+        smallest += p50s
+        left.barh(ys, p50s, height=bar_h * 0.9, color=STAGE_COLORS[stage], label=f"{stage} p50 (whisker: p95)",
+                  xerr=[[0] * len(p50s), [b - a for a, b in zip(p50s, p95s)]],
+                  error_kw={"elinewidth": 0.8, "capsize": 2, "ecolor": "#333333"})
+    left.set_xscale("log")
+    if smallest:
+        left.set_xlim(min(smallest + [lo]) / 3, max(hi * 3, max(smallest) * 3))
+    left.set_xlabel("seconds per call (log scale)", fontsize=9)
+    left.set_yticks(range(len(rows)), [n for n, _ in rows], fontsize=8)
+    left.invert_yaxis()
+    fig.legend(*left.get_legend_handles_labels(), loc="outside upper center", ncols=4, fontsize=8, frameon=False)
+    left.set_title("Latency per call, by stage", fontsize=10)
+    rates = [decisions_per_s(prof) for _, prof in rows]
+    right.barh(range(len(rows)), [v or 0 for v in rates], height=0.5, color=STAGE_COLORS["decide"])
+    for y, v in enumerate(rates):
+        right.annotate("n/a" if v is None else f"{v:,.0f}" if v >= 100 else f"{v:.3g}", (v or 0, y), xytext=(3, 0), textcoords="offset points",
+                       va="center", fontsize=8)
+    if any(rates):
+        right.set_xscale("log")
+        positive = [v for v in rates if v]
+        right.set_xlim(min(positive) / 3, max(positive) * 8)
+    right.set_xlabel("decisions per second (log scale)", fontsize=9)
+    right.set_title("Navigator throughput", fontsize=10)
+    for ax in (left, right):
+        ax.tick_params(axis="x", labelsize=8)
+        ax.spines[["top", "right"]].set_visible(False)
+    return save(fig, path)

@@ -1,0 +1,106 @@
+"""``index.html``: the whole report on one static page -- tables, charts, episode timelines.
+
+The page is a single file with its CSS inline; images and table files are referenced by relative
+links to the files beside it, so the folder can be zipped, mailed or opened from disk (``file://``)
+with no server and nothing fetched from anywhere. Tables are rendered from the same
+:class:`~.table_model.Table` objects as the Markdown / CSV / LaTeX files (numbers as in the Markdown;
+best value bold and second best underlined as in the LaTeX).
+
+    html = render_page(title, [Section("Table 1", body_html), ...])
+    referenced_files(html)   # every src= / href= target, for checking they exist
+"""
+
+from __future__ import annotations
+
+import html
+import re
+from dataclasses import dataclass
+
+from taravln_local.report.table_model import Table, fmt_value, ranks
+
+CSS = """
+body{font-family:-apple-system,"Segoe UI",Helvetica,Arial,sans-serif;margin:24px auto;max-width:1340px;
+     color:#222;line-height:1.4;padding:0 16px}
+h1{font-size:1.6em;margin-bottom:.2em} h2{border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:1.6em}
+h3{margin-bottom:.3em}
+table{border-collapse:collapse;margin:.6em 0;font-size:.9em}
+th,td{padding:3px 9px;border-bottom:1px solid #e3e3e3;text-align:right;white-space:nowrap}
+th{background:#f5f5f5} th.group{text-align:center;border-bottom:1px solid #bbb}
+td.text,th.text{text-align:left} td.best{font-weight:bold} td.second{text-decoration:underline}
+.scroll{overflow-x:auto} .caption{color:#444;font-size:.9em;max-width:1100px}
+.note{color:#8a5a00;font-size:.9em} .skip{color:#666;font-style:italic}
+.files a{margin-right:1em} img{max-width:100%;border:1px solid #ddd;margin:.4em 0}
+.instr{font-size:.92em;max-width:1200px;margin:.3em 0} del{background:#f6c6c0;text-decoration:line-through}
+ins{background:#c6ecc0;text-decoration:none} code{background:#f3f3f3;padding:0 3px}
+nav a{margin-right:1.1em}
+"""
+
+
+@dataclass
+class Section:
+    anchor: str
+    title: str
+    body: str  # HTML
+
+
+def esc(text: object) -> str:
+    return html.escape(str(text), quote=True)
+
+
+def table_html(table: Table) -> str:
+    cols = table.visible("html")
+    marks = {i: ranks(table, i, c.fmt) for i, c in cols}
+    out = ['<div class="scroll"><table>']
+    if any(c.group for _, c in cols):
+        cells, k = [], 0
+        while k < len(cols):
+            group = cols[k][1].group
+            span = 1
+            while group and k + span < len(cols) and cols[k + span][1].group == group:
+                span += 1
+            cells.append(f'<th class="group" colspan="{span}">{esc(group)}</th>' if group else "<th></th>")
+            k += span
+        out.append("<tr>" + "".join(cells) + "</tr>")
+    out.append("<tr>" + "".join(f'<th class="{"" if c.fmt else "text"}">{esc(c.title)}</th>' for _, c in cols) + "</tr>")
+    for r, row in enumerate(table.rows):
+        tds = []
+        for i, c in cols:
+            rank = marks[i].get(r)
+            klass = " ".join(x for x in ("" if c.fmt else "text", {1: "best", 2: "second"}.get(rank or 0, "")) if x)
+            tds.append(f'<td class="{klass}">{esc(fmt_value(row[i], c.fmt))}</td>' if klass
+                       else f"<td>{esc(fmt_value(row[i], c.fmt))}</td>")
+        out.append("<tr>" + "".join(tds) + "</tr>")
+    out.append("</table></div>")
+    if table.caption:
+        legend = " Bold: best; underlined: second best." if any(marks.values()) else ""
+        out.append(f'<p class="caption">{esc(table.caption + legend)}</p>')
+    out += [f'<p class="note">{esc(n)}</p>' for n in table.notes]
+    return "\n".join(out)
+
+
+def files_html(files: list[str]) -> str:
+    return '<p class="files">' + "".join(f'<a href="{esc(f)}">{esc(f)}</a>' for f in files) + "</p>"
+
+
+def image_html(src: str, alt: str) -> str:
+    return f'<a href="{esc(src)}"><img src="{esc(src)}" alt="{esc(alt)}"></a>'
+
+
+def diff_html(words: list[tuple[str, bool]], tag: str) -> str:
+    return " ".join(f"<{tag}>{esc(w)}</{tag}>" if changed else esc(w) for w, changed in words)
+
+
+def render_page(title: str, intro: str, sections: list[Section]) -> str:
+    nav = " ".join(f'<a href="#{esc(s.anchor)}">{esc(s.title)}</a>' for s in sections)
+    body = "\n".join(f'<h2 id="{esc(s.anchor)}">{esc(s.title)}</h2>\n{s.body}' for s in sections)
+    return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\n<title>{esc(title)}</title>\n"
+            f"<style>{CSS}</style></head>\n<body>\n<h1>{esc(title)}</h1>\n{intro}\n<nav>{nav}</nav>\n{body}\n"
+            "</body></html>\n")
+
+
+_LINK = re.compile(r'(?:src|href)="([^"]*)"')
+
+
+def referenced_files(page: str) -> list[str]:
+    """Every ``src`` / ``href`` target that is not an in-page anchor (``#...``), unescaped."""
+    return [html.unescape(m) for m in _LINK.findall(page) if not m.startswith("#")]

@@ -1,0 +1,190 @@
+"""One ``report`` input: an output folder's ``results.json`` and the records behind it, checked to agree.
+
+A report is only as good as the numbers it copies, so it never trusts ``results.json`` alone: the
+records of ``samples_a2a.jsonl`` (read with the same :class:`~taravln_local.outputs.samples.SamplesFile`
+the runner writes with) go through the same :func:`~taravln_local.protocol.aggregate.aggregate` that
+wrote ``results.json``, and the two must be equal, number for number. A folder whose results were
+edited by hand, or whose samples file changed after the results were written (a resumed run killed
+before its summary), is refused with one line naming the first number that differs.
+
+Which records: those written under ``config.hash`` (a folder can hold older runs' lines), restricted
+to the run's selection (``scenes``, ``episodes``, ``limit``) in file order -- exactly the list, in the
+order, that ``run`` and ``score`` aggregated, so even float sums come out bit-identical.
+
+    run = read_input(Path("out/tara"))
+    run.results["results"]["all"]["SR"]      # 0.63 -- equal to aggregate(run.records)["results"]["all"]["SR"]
+    run.records[0].episode_id, run.protocol  # ('farm_1', ('faithful', 'tara'))
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from taravln_local.data.load import episode_sort_key
+from taravln_local.errors import UsageError
+from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
+from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES, aggregate
+from taravln_local.record import EpisodeRecord
+
+RESULTS_NAME = "results.json"
+
+
+@dataclass
+class RunInput:
+    """A checked input folder. ``name`` is filled in by :mod:`.names` once all inputs are known."""
+
+    path: Path
+    results: dict[str, Any]
+    records: list[EpisodeRecord]
+    name: str = ""
+    by_id: dict[str, EpisodeRecord] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        self.by_id = {r.episode_id: r for r in self.records}
+
+    @property
+    def config(self) -> dict[str, Any]:
+        return self.results.get("config") or {}
+
+    def group(self, name: str) -> dict[str, Any] | None:
+        """One block of ``results`` (``all``, ``low``, ``high`` or a scene), or None."""
+        return (self.results.get("results") or {}).get(name)
+
+    @property
+    def model_config(self) -> dict[str, Any]:
+        """The config that says what ran (models, translator, principles, label): the folder's own for a
+        ``run``; for a ``score`` output, the config of the run it scored (``config.source.run_config``),
+        or, for the authors' layout, only a label naming their runs folder."""
+        if self.config.get("command") != "score":
+            return self.config
+        source = self.config.get("source") or {}
+        if isinstance(source.get("run_config"), dict):
+            return source["run_config"]
+        return {"label": f"authors' runs/{source.get('exp') or '?'}", "model": None}
+
+    @property
+    def protocol(self) -> tuple[Any, Any]:
+        return self.config.get("protocol"), self.config.get("protocol_variant")
+
+    @property
+    def dataset_path(self) -> str | None:
+        return self.config.get("dataset_path")
+
+
+def _split(value: Any) -> list[str]:
+    if isinstance(value, (list, tuple)):
+        return [str(v).strip() for v in value if str(v).strip()]
+    return [v.strip() for v in str(value or "").split(",") if v.strip()]
+
+
+def select_records(by_id: dict[str, EpisodeRecord], config: dict[str, Any]) -> list[EpisodeRecord]:
+    """The records a run aggregated: its ``scenes`` / ``episodes`` / ``limit`` selection, in file order.
+
+    ``limit`` takes the first N episodes in the dataset's order (:func:`episode_sort_key`, what
+    ``discover_episodes`` sorts by); a finished run holds all of them, so ordering the records gives
+    the same N without the dataset.
+    """
+    scenes, episodes = set(_split(config.get("scenes"))), set(_split(config.get("episodes")))
+    chosen = [r for r in by_id.values()
+              if (not scenes or r.scene in scenes) and (not episodes or r.episode_id in episodes)]
+    limit = config.get("limit")
+    if isinstance(limit, int) and not isinstance(limit, bool) and limit >= 0:
+        keep = {r.episode_id for r in sorted(chosen, key=lambda r: episode_sort_key(r.episode_id))[:limit]}
+        chosen = [r for r in chosen if r.episode_id in keep]
+    return chosen
+
+
+def first_difference(written: Any, computed: Any, where: str = "results") -> str | None:
+    """``"results.all.SR: 0.5 in results.json, 0.4167 from the records"`` for the first unequal leaf, or None."""
+    if isinstance(written, dict) and isinstance(computed, dict):
+        for key in list(computed) + [k for k in written if k not in computed]:
+            found = first_difference(written.get(key), computed.get(key), f"{where}.{key}")
+            if found:
+                return found
+        return None
+    if isinstance(written, (list, tuple)) and isinstance(computed, (list, tuple)) and len(written) == len(computed):
+        for i, (a, b) in enumerate(zip(written, computed)):
+            found = first_difference(a, b, f"{where}[{i}]")
+            if found:
+                return found
+        return None
+    if written == computed and type(written) is type(computed) or (
+            isinstance(written, (int, float)) and isinstance(computed, (int, float))
+            and not isinstance(written, bool) and written == computed):
+        return None
+    return f"{where}: {written!r} in {RESULTS_NAME}, {computed!r} from the records"
+
+
+def read_input(path: Path) -> RunInput:
+    """Read and check one folder; :class:`UsageError` (one line) when it cannot be used."""
+    path = Path(path)
+    if not path.is_dir():
+        raise UsageError(f"--inputs {path}: not a folder")
+    results_path = path / RESULTS_NAME
+    try:
+        results = json.loads(results_path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UsageError(f"--inputs {path}: no {RESULTS_NAME} (a run that has not finished, or not an "
+                         "output folder)") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UsageError(f"--inputs {path}: {RESULTS_NAME} cannot be read ({exc})") from None
+    if not isinstance(results, dict) or not isinstance(results.get("results"), dict) \
+            or not isinstance(results.get("config"), dict):
+        raise UsageError(f"--inputs {path}: {RESULTS_NAME} has no 'results' and 'config' blocks")
+    if not (path / SAMPLES_NAME).is_file():
+        raise UsageError(f"--inputs {path}: no {SAMPLES_NAME}; the report recomputes every number from it")
+    config = results["config"]
+    try:
+        by_id = SamplesFile(path / SAMPLES_NAME).latest_by_episode(config.get("hash"))
+    except OSError as exc:
+        raise UsageError(f"--inputs {path}: {SAMPLES_NAME} cannot be read ({exc.strerror or exc})") from None
+    records = select_records(by_id, config)
+    complexity = config.get("complexity", "auto")
+    if complexity not in COMPLEXITY_CHOICES:
+        raise UsageError(f"--inputs {path}: config.complexity {complexity!r} is not one of {COMPLEXITY_CHOICES}")
+    check_agreement(path, results, records, complexity)
+    return RunInput(path, results, records)
+
+
+def check_agreement(path: Path, results: dict[str, Any], records: list[EpisodeRecord], complexity: str) -> None:
+    """Refuse a folder whose ``results.json`` is not what its records aggregate to."""
+    computed = aggregate(records, complexity)
+    aborted = sum(1 for r in records if not r.ok)
+    counts = results.get("n-samples") or {}
+    diff = (first_difference(results.get("results"), computed["results"])
+            or first_difference(counts.get("effective"), len(records) - aborted, "n-samples.effective")
+            or first_difference(counts.get("aborted"), aborted, "n-samples.aborted")
+            or first_difference(results.get("complexity_source"), computed["complexity_source"], "complexity_source"))
+    if diff:
+        raise UsageError(f"--inputs {path}: {RESULTS_NAME} disagrees with {SAMPLES_NAME} ({diff}); "
+                         "re-create it with `score --runs` on the folder")
+
+
+def read_inputs(paths: list[Path]) -> list[RunInput]:
+    """All inputs, each checked; the same folder twice is refused (it would be two rows of one run)."""
+    seen: dict[Path, Path] = {}
+    for p in paths:
+        key = Path(p).resolve()
+        if key in seen:
+            raise UsageError(f"--inputs: {p} is given twice (as {seen[key]})")
+        seen[key] = Path(p)
+    if not paths:
+        raise UsageError("--inputs: at least one output folder is needed")
+    return [read_input(Path(p)) for p in paths]
+
+
+def check_comparable(runs: list[RunInput]) -> None:
+    """One table holds one protocol, one protocol variant and one dataset; anything else is refused."""
+    for what, key in (("protocols", lambda r: r.config.get("protocol")),
+                      ("protocol variants", lambda r: r.config.get("protocol_variant")),
+                      ("datasets", lambda r: r.dataset_path)):
+        values = {}
+        for r in runs:
+            values.setdefault(key(r), []).append(str(r.path))
+        if len(values) > 1:
+            listed = "; ".join(f"{v}: {', '.join(ps)}" for v, ps in values.items())
+            raise UsageError(f"--inputs mix {what} ({listed}); numbers under different {what} are not "
+                             "comparable in one table -- report them separately")

@@ -1,0 +1,133 @@
+"""A report table as data -- columns, rows of raw values, a caption -- and its Markdown and CSV forms.
+
+Every table of the report is built once as a :class:`Table` and then written by several renderers
+(Markdown and CSV here, LaTeX in :mod:`.latex`, HTML in :mod:`.html`), so the forms cannot disagree:
+a cell holds the number from the aggregation, and only the renderer rounds it.
+
+- CSV keeps every number exactly as ``results.json`` has it (``repr`` of the float), plus the
+  columns that only a spreadsheet needs (``n``, ``aborted`` per group);
+- Markdown rounds to the column's ``fmt`` (3 decimals for SR / NE / ISR, 4 for BERTScore);
+- LaTeX rounds to ``tex_fmt`` (2 decimals, as the paper prints) and marks the best and second best
+  of each ranked column.
+
+    t = Table("demo", "Demo", [Column("method", "Method"), Column("all_SR", "SR", "A2A", better="max", fmt=".3f")],
+              [["Random", 0.0833], ["Fixed", 0.25]], caption="12 episodes")
+    to_markdown(t)   # '| Method | A2A SR↑ |\n|---|---|\n| Random | 0.083 |\n| Fixed | 0.250 |\n\n12 episodes\n'
+    ranks(t, 1, ".3f")  # {1: 1, 0: 2}: Fixed best, Random second
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass, field
+from typing import Any
+
+ARROWS = {"max": "↑", "min": "↓"}
+FORMS = frozenset({"md", "csv", "tex", "html"})
+
+
+@dataclass(frozen=True)
+class Column:
+    """``key``: the CSV header; ``header`` and ``group``: what a reader sees (``A2A (low)`` over ``SR↑``).
+
+    ``better`` (``max`` / ``min``) makes the column ranked; ``fmt`` / ``tex_fmt`` are format specs for
+    numbers (None: the value is text); ``forms`` says which renderers show the column.
+    """
+
+    key: str
+    header: str
+    group: str | None = None
+    better: str | None = None
+    fmt: str | None = None
+    tex_fmt: str | None = None
+    forms: frozenset = FORMS
+
+    @property
+    def title(self) -> str:
+        return self.header + ARROWS.get(self.better or "", "")
+
+
+@dataclass
+class Table:
+    name: str  # file stem: table_comparison -> table_comparison.md / .csv / .tex
+    title: str
+    columns: list[Column]
+    rows: list[list[Any]]
+    caption: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    def visible(self, form: str) -> list[tuple[int, Column]]:
+        return [(i, c) for i, c in enumerate(self.columns) if form in c.forms]
+
+    def column(self, key: str) -> int:
+        return next(i for i, c in enumerate(self.columns) if c.key == key)
+
+
+def fmt_value(value: Any, spec: str | None) -> str:
+    """A cell for people: ``-`` for a missing value, numbers by ``spec``."""
+    if value is None:
+        return "-"
+    if spec and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return format(value, spec)
+    return str(value)
+
+
+def csv_value(value: Any) -> str:
+    """A cell for programs: the exact number (``repr`` round-trips a float), empty for missing."""
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def ranks(table: Table, col: int, spec: str | None) -> dict[int, int]:
+    """Row index -> 1 (best) or 2 (second best) for a ranked column, compared as printed with ``spec``.
+
+    Ties share the rank (two printed ``0.63`` are both bold); second best is the next printed value.
+    A column with fewer than two distinct printed values marks nothing: there is no best among equals.
+    """
+    column = table.columns[col]
+    if column.better not in ARROWS:
+        return {}
+    printed: dict[int, float] = {}
+    for i, row in enumerate(table.rows):
+        v = row[col]
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            printed[i] = float(fmt_value(v, spec)) if spec else float(v)
+    distinct = sorted(set(printed.values()), reverse=column.better == "max")
+    if len(distinct) < 2:
+        return {}
+    out = {i: 1 for i, v in printed.items() if v == distinct[0]}
+    if len(printed) > 2:  # with two values, "second best" would only mean "the other one"
+        out.update({i: 2 for i, v in printed.items() if v == distinct[1]})
+    return out
+
+
+def _md_cell(text: str) -> str:
+    return text.replace("|", "\\|").replace("\n", " ")
+
+
+def to_markdown(table: Table) -> str:
+    cols = table.visible("md")
+    head = [_md_cell(f"{c.group} {c.title}" if c.group else c.title) for _, c in cols]
+    lines = [f"| {' | '.join(head)} |", "|" + "|".join("---" for _ in cols) + "|"]
+    for row in table.rows:
+        lines.append("| " + " | ".join(_md_cell(fmt_value(row[i], c.fmt)) for i, c in cols) + " |")
+    text = "\n".join(lines) + "\n"
+    if table.caption:
+        text += f"\n{table.caption}\n"
+    for note in table.notes:
+        text += f"\n{note}\n"
+    return text
+
+
+def to_csv(table: Table) -> str:
+    cols = table.visible("csv")
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow([c.key for _, c in cols])
+    for row in table.rows:
+        writer.writerow([csv_value(row[i]) for i, _ in cols])
+    return buf.getvalue()

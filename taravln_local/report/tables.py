@@ -1,0 +1,242 @@
+"""The report's tables, in the paper's layouts, built from checked inputs (:mod:`.inputs`).
+
+- :func:`comparison_table` -- Table 1: a row per method; column groups A2A (low), A2A (high), A2A,
+  each SR↑ NE↓ (ISR↑ and BERTScore where any run has them); the caption says the protocol, n per
+  group and the aborted episodes.
+- :func:`ablation_table` -- Table 2: SR↑ NE↓ BERTScore over the whole set, a row per principle set,
+  the translator-off baseline first and all five principles last.
+- :func:`per_scene_table` -- SR↑ NE↓ per scene, a row per method.
+- :func:`latency_table` -- per-stage p50 / p95 per call and decisions per second, from ``profile``.
+
+Every number is the one in ``results.json`` (which :func:`~.inputs.read_input` checked against the
+records); nothing here computes a metric.
+
+    runs = read_inputs([Path("out/random"), Path("out/tara")]); assign_names(runs)
+    to_markdown(comparison_table(runs))
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from taravln_local.data.episode import SCENES
+from taravln_local.outputs.table import PAPER_TRANSLATION_S
+from taravln_local.protocol.judge import VARIANT_START
+from taravln_local.report import names
+from taravln_local.report.inputs import RunInput
+from taravln_local.report.table_model import Column, Table
+from taravln_local.stages import STAGES
+
+SPLITS = (("low", "A2A (low)"), ("high", "A2A (high)"), ("all", "A2A"))
+# key in results -> (header, better, Markdown format, LaTeX format)
+METRICS = {"SR": ("SR", "max", ".3f", ".2f"), "NE": ("NE", "min", ".3f", ".2f"),
+           "ISR": ("ISR", "max", ".3f", ".2f"), "bertscore_f1": ("BERTScr.", None, ".4f", ".4f")}
+CSV_ONLY = frozenset({"csv"})
+NOT_TEX = frozenset({"md", "csv", "html"})
+
+
+def assign_names(runs: list[RunInput]) -> None:
+    """Give every run its display name (``config.label`` or one made from the config; distinct)."""
+    for run, name in zip(runs, names.unique_names([r.model_config for r in runs], [r.path.name for r in runs])):
+        run.name = name
+
+
+def _metrics_present(runs: list[RunInput], groups: list[str]) -> list[str]:
+    """SR and NE always; ISR and BERTScore only when some run has a value for them in some group."""
+    out = ["SR", "NE"]
+    for key in ("ISR", "bertscore_f1"):
+        if any((r.group(g) or {}).get(key) is not None for r in runs for g in groups):
+            out.append(key)
+    return out
+
+
+def _metric_columns(prefix: str, group: str | None, metrics: list[str]) -> list[Column]:
+    cols = []
+    for m in metrics:
+        header, better, fmt, tex_fmt = METRICS[m]
+        cols.append(Column(f"{prefix}_{m}", header, group, better, fmt, tex_fmt))
+    return cols + [Column(f"{prefix}_n", "n", group, forms=CSV_ONLY),
+                   Column(f"{prefix}_aborted", "aborted", group, forms=CSV_ONLY)]
+
+
+def _metric_cells(run: RunInput, group: str, metrics: list[str]) -> list[Any]:
+    g = run.group(group) or {}
+    return [g.get(m) for m in metrics] + [g.get("n"), g.get("aborted")]
+
+
+# --------------------------------------------------------------------------------------- captions
+def protocol_text(runs: list[RunInput]) -> str:
+    """``protocol faithful, variant tara (evaluation from 4.0 s)`` -- one for all runs (checked before)."""
+    protocol, variant = runs[0].protocol
+    start = VARIANT_START.get(variant)
+    when = f" (evaluation from {start:.1f} s)" if start is not None else ""
+    return f"protocol {protocol}, variant {variant}{when}"
+
+
+def dataset_text(runs: list[RunInput]) -> str:
+    path = runs[0].dataset_path
+    return f"dataset {Path(path).name}" if path else "dataset unknown"
+
+
+def split_text(runs: list[RunInput]) -> str:
+    sources = {r.results.get("complexity_source") for r in runs}
+    words = {"label": "the labelled subtask count", "stl": "each run's subtask list (STL) length",
+             "mixed": "the labelled count where present, else the STL length", "none": "nothing (no counts)"}
+    if len(sources) == 1:
+        return f"low = 2 subtasks, high = 3 or more, by {words.get(next(iter(sources)), 'an unknown count')}"
+    return ("low = 2 subtasks, high = 3 or more, by " + "; ".join(
+        f"{r.name}: {words.get(r.results.get('complexity_source'), '?')}" for r in runs))
+
+
+def counts_text(runs: list[RunInput], groups: list[str], labels: list[str]) -> str:
+    """n per group (once when all runs agree) and every aborted episode count that is not zero."""
+    ns = {tuple((r.group(g) or {}).get("n") for g in groups) for r in runs}
+    head = " / ".join(labels)
+    if len(ns) == 1:
+        n_part = f"scored episodes n ({head}): {' / '.join(str(v) for v in next(iter(ns)))}"
+    else:
+        n_part = f"scored episodes n ({head}): " + "; ".join(
+            f"{r.name} {' / '.join(str((r.group(g) or {}).get('n')) for g in groups)}" for r in runs)
+    aborted = [(r.name, [(r.group(g) or {}).get("aborted", 0) for g in groups]) for r in runs]
+    hit = [(name, a) for name, a in aborted if any(a)]
+    if not hit:
+        a_part = "aborted episodes: none"
+    else:
+        a_part = f"aborted episodes ({head}): " + "; ".join(f"{name} {' / '.join(map(str, a))}" for name, a in hit)
+    return f"{n_part}; {a_part}"
+
+
+def coverage_notes(runs: list[RunInput]) -> list[str]:
+    """Warnings a reader must see: limited runs, runs over different episode sets."""
+    notes = []
+    limited = [r.name for r in runs if (r.results.get("n-samples") or {}).get("limit")]
+    if limited:
+        notes.append(f"LIMITED runs (--limit, not comparable to the paper): {', '.join(limited)}")
+    sets = {frozenset(r.by_id) for r in runs}
+    if len(sets) > 1:
+        notes.append("the runs cover different episodes: "
+                     + "; ".join(f"{r.name} {len(r.records)}" for r in runs))
+    return notes
+
+
+# ----------------------------------------------------------------------------------------- tables
+def comparison_table(runs: list[RunInput]) -> Table:
+    """Table 1's layout: # | Method | LLM for T. | (low | high | all) x (SR NE [ISR] [BERTScr.])."""
+    groups = [g for g, _ in SPLITS]
+    metrics = _metrics_present(runs, groups)
+    columns = [Column("index", "#"), Column("method", "Method"), Column("llm", "LLM for T."),
+               Column("navigator", "Navigator", forms=NOT_TEX), Column("folder", "folder", forms=CSV_ONLY)]
+    for key, title in SPLITS:
+        columns += _metric_columns(key, title, metrics)
+    rows = []
+    for i, r in enumerate(runs, 1):
+        row: list[Any] = [i, r.name, names.translator_llm(r.model_config) or "-",
+                          names.navigator_vlm(r.model_config) or "-", str(r.path)]
+        for key, _ in SPLITS:
+            row += _metric_cells(r, key, metrics)
+        rows.append(row)
+    caption = (f"Comparison on the low-complexity portion, the high-complexity portion and the whole of the "
+               f"{dataset_text(runs)} ({split_text(runs)}); {protocol_text(runs)}; "
+               f"{counts_text(runs, ['low', 'high', 'all'], ['low', 'high', 'all'])}.")
+    notes = ["↑ and ↓: higher and lower is better; BERTScore is not ranked: it shows how much the translator "
+             "rewrote, not how well."]
+    return Table("table_comparison", "Table 1 -- comparison", columns, rows, caption, coverage_notes(runs) + notes)
+
+
+def ablation_runs(runs: list[RunInput]) -> list[RunInput]:
+    """The runs of Table 2 (no policies), baseline first, in principle order; [] when there is no ablation.
+
+    An ablation needs two different principle sets among the language-model runs (the translator off
+    counts as the empty set): a translator-off run beside a translator-on one, or principle variants.
+    """
+    lm = [r for r in runs if not names.is_policy(r.model_config)]
+    sets = {names.principle_set_name(r.model_config) for r in lm}
+    if len(sets) < 2:
+        return []
+    return sorted(lm, key=lambda r: names.principle_order(r.model_config))  # stable: input order within a set
+
+
+def ablation_labels(rows: list[RunInput]) -> list[str]:
+    """Row names: the principle set, with the run's name where two rows share a set."""
+    sets = [names.principle_set_name(r.model_config) for r in rows]
+    return [s if sets.count(s) == 1 else f"{s} -- {r.name}" for s, r in zip(sets, rows)]
+
+
+def ablation_table(runs: list[RunInput]) -> Table:
+    rows_in = ablation_runs(runs)
+    metrics = ["SR", "NE", "bertscore_f1"]
+    columns = [Column("index", "#"), Column("principles", "Translation Principle"),
+               Column("method", "Run", forms=NOT_TEX), Column("folder", "folder", forms=CSV_ONLY)]
+    for m in metrics:
+        header, better, fmt, tex_fmt = METRICS[m]
+        columns.append(Column(f"all_{m}", "BERTScore" if m == "bertscore_f1" else header, None, better, fmt, tex_fmt))
+    columns += [Column("all_n", "n", forms=CSV_ONLY), Column("all_aborted", "aborted", forms=CSV_ONLY)]
+    rows = []
+    for i, (r, label) in enumerate(zip(rows_in, ablation_labels(rows_in)), 1):
+        g = r.group("all") or {}
+        rows.append([i, label, r.name, str(r.path)] + [g.get(m) for m in metrics] + [g.get("n"), g.get("aborted")])
+    caption = (f"Ablation of the translation principles on the whole of the {dataset_text(rows_in)}; "
+               f"{protocol_text(rows_in)}; {counts_text(rows_in, ['all'], ['all'])}. "
+               "'+' adds one principle to the baseline (the translator off).")
+    return Table("table_ablation", "Table 2 -- translation principles", columns, rows, caption,
+                 coverage_notes(rows_in))
+
+
+def scenes_of(runs: list[RunInput]) -> list[str]:
+    present = {k for r in runs for k in (r.results.get("results") or {}) if k not in ("all", "low", "high")}
+    return [s for s in SCENES if s in present] + sorted(present - set(SCENES))
+
+
+def per_scene_table(runs: list[RunInput]) -> Table:
+    scenes = scenes_of(runs)
+    columns = [Column("method", "Method")]
+    for s in scenes:
+        columns += _metric_columns(s, s, ["SR", "NE"])
+    rows = []
+    for r in runs:
+        row: list[Any] = [r.name]
+        for s in scenes:
+            row += _metric_cells(r, s, ["SR", "NE"])
+        rows.append(row)
+    caption = f"SR↑ and NE↓ per scene; {protocol_text(runs)}; {dataset_text(runs)}."
+    return Table("per_scene", "Per scene", columns, rows, caption, coverage_notes(runs))
+
+
+def decisions_per_s(profile: dict[str, Any] | None) -> float | None:
+    """Navigator decisions per second of decide-batch time (what a deployment's control loop gets)."""
+    decide = (profile or {}).get("decide") or {}
+    seconds = decide.get("batch_seconds")
+    return decide["calls"] / seconds if decide.get("calls") and seconds else None
+
+
+def latency_table(runs: list[RunInput]) -> Table:
+    columns = [Column("method", "Method")]
+    for stage in STAGES:
+        columns += [Column(f"{stage}_calls", "calls", stage, fmt="d"),
+                    Column(f"{stage}_p50_s", "p50 s", stage, fmt=".3g"),
+                    Column(f"{stage}_p95_s", "p95 s", stage, fmt=".3g"),
+                    Column(f"{stage}_latency_kind", "kind", stage, forms=CSV_ONLY)]
+    columns += [Column("decisions_per_s", "decisions/s", fmt=",.1f"), Column("wall_s", "wall s", fmt=".3g"),
+                Column("device", "device")]
+    rows, missing = [], []
+    for r in runs:
+        profile = r.results.get("profile")
+        if not profile:
+            missing.append(r.name)
+        row: list[Any] = [r.name]
+        for stage in STAGES:
+            st = (profile or {}).get(stage) or {}
+            lat = st.get("latency_s") or {}
+            calls = st.get("calls")
+            row += [calls, lat.get("p50") if calls else None, lat.get("p95") if calls else None,
+                    st.get("latency_kind")]
+        row += [decisions_per_s(profile), (profile or {}).get("wall_s"), (profile or {}).get("device")]
+        rows.append(row)
+    lo, hi = PAPER_TRANSLATION_S
+    caption = (f"Seconds per call (p50 / p95) per stage and navigator decisions per second of decide time. "
+               f"A batched backend's per-call time is its batch's wall time shared out (kind 'amortized' in the "
+               f"CSV); a server's is measured per request. The paper's API translator took {lo}-{hi} s per "
+               "instruction.")
+    notes = [f"no profile (folders written by `score`, not `run`): {', '.join(missing)}"] if missing else []
+    return Table("latency", "Latency", columns, rows, caption, notes)
