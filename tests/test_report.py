@@ -39,7 +39,7 @@ def cli(*args: str) -> int:
 
 def _responses(kind: str) -> dict:
     out = demo.demo_replay_responses(demo.ensure_demo_dataset())
-    for k, (eid, ep) in enumerate(sorted(out.items())):
+    for k, (_, ep) in enumerate(sorted(out.items())):
         for t in list(ep["decide"]):
             s = to_seconds(t)
             if kind == "wrong_turn" and k % 2 == 0 and 3.0 <= s < 7.0:
@@ -124,6 +124,9 @@ def test_comparison_caption_states_protocol_counts_and_aborts(built):
     assert (f"aborted episodes (low / high / all): T-araVLN[IR] (replay:early_stop) "
             f"{ir['low']['aborted']} / {ir['high']['aborted']} / 1") in text
     assert f"T-araVLN[IR] (replay:early_stop) {ir['low']['n']} / {ir['high']['n']} / 11" in text  # n differs per run
+    unsplit = built["results"]["ir"]["unsplit"]
+    if unsplit:  # an episode aborted while deciding has no subtask count today: in neither group, and said so
+        assert f"in neither low nor high (no subtask count, aborted ones included): {NAMES['ir']} {unsplit}" in text
 
 
 def test_ablation_table_and_per_scene_numbers_equal_results_json(built):
@@ -136,7 +139,7 @@ def test_ablation_table_and_per_scene_numbers_equal_results_json(built):
         assert row["all_SR"] == repr(block["SR"]) and row["all_NE"] == repr(block["NE"])
         assert md_row[3:5] == [_md(block["SR"]), _md(block["NE"])] and md_row[5] == "-"  # BERTScore off
     scenes = _csv(built["out"] / "per_scene.csv")
-    for row, (name, res) in zip(scenes, built["results"].items()):
+    for row, res in zip(scenes, built["results"].values()):
         for scene in ("farm", "greenhouse", "forest", "mountain", "garden", "village"):
             assert row[f"{scene}_SR"] == repr(res["results"][scene]["SR"])
             assert row[f"{scene}_NE"] == repr(res["results"][scene]["NE"])
@@ -328,3 +331,25 @@ def test_report_command_never_imports_torch(built, tmp_path):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert (tmp_path / "r" / "index.html").is_file()
+
+
+def test_method_names_come_from_the_config_and_are_told_apart():
+    from taravln_local.report import names
+
+    hf = {"model": "hf", "model_args": "llm=qwen2.5-7b-instruct,vlm=qwen2.5-vl-7b-instruct"}
+    assert names.method_name(hf) == "T-araVLN (Qwen2.5-7B-Instruct)"  # the model card's hub name
+    assert names.method_name({**hf, "translator": "off"}) == "AgriVLN-style"
+    assert names.method_name({"model": "fixed", "translator": "on"}) == "Fixed"
+    assert names.method_name({**hf, "label": "  mine "}) == "mine"
+    split = {"model": "openai", "model_args": "vlm=Qwen/Qwen2.5-VL-7B-Instruct", "llm_model": "hf",
+             "llm_model_args": "llm=/models/my-llm.gguf", "principles": "RM,IR"}
+    assert names.method_name(split) == "T-araVLN[IR,RM] (my-llm)"  # --llm_model serves the translator
+    assert names.principle_set_name(split) == "+ IR + RM"
+    assert names.principle_set_name({**hf, "principles": "ER"}) == "+ Errors Revision"
+    assert names.principle_set_name({**hf, "translator": "off"}) == "Baseline"
+    two_navs = [{**hf, "translator": "off"},
+                {"model": "hf", "translator": "off", "model_args": "vlm=qwen3-vl-8b-instruct"}]
+    assert names.unique_names(two_navs, ["a", "b"]) == ["AgriVLN-style / nav Qwen2.5-VL-7B-Instruct",
+                                                        "AgriVLN-style / nav Qwen3-VL-8B-Instruct"]
+    assert names.unique_names([hf, hf], ["x", "x"]) == ["T-araVLN (Qwen2.5-7B-Instruct) #1",
+                                                      "T-araVLN (Qwen2.5-7B-Instruct) #2"]

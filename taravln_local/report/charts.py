@@ -149,8 +149,8 @@ def latency_chart(runs: list[RunInput], path: Path) -> Path | None:
     rates = [decisions_per_s(prof) for _, prof in rows]
     right.barh(range(len(rows)), [v or 0 for v in rates], height=0.5, color=STAGE_COLORS["decide"])
     for y, v in enumerate(rates):
-        right.annotate("n/a" if v is None else f"{v:,.0f}" if v >= 100 else f"{v:.3g}", (v or 0, y), xytext=(3, 0), textcoords="offset points",
-                       va="center", fontsize=8)
+        text = "n/a" if v is None else f"{v:,.0f}" if v >= 100 else f"{v:.3g}"
+        right.annotate(text, (v or 0, y), xytext=(3, 0), textcoords="offset points", va="center", fontsize=8)
     if any(rates):
         right.set_xscale("log")
         positive = [v for v in rates if v]

@@ -61,7 +61,8 @@ def table_html(table: Table) -> str:
             cells.append(f'<th class="group" colspan="{span}">{esc(group)}</th>' if group else "<th></th>")
             k += span
         out.append("<tr>" + "".join(cells) + "</tr>")
-    out.append("<tr>" + "".join(f'<th class="{"" if c.fmt else "text"}">{esc(c.title)}</th>' for _, c in cols) + "</tr>")
+    heads = "".join(f'<th class="{"" if c.fmt else "text"}">{esc(c.title)}</th>' for _, c in cols)
+    out.append(f"<tr>{heads}</tr>")
     for r, row in enumerate(table.rows):
         tds = []
         for i, c in cols:

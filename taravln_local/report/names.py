@@ -156,9 +156,10 @@ def unique_names(configs: list[dict[str, Any]], folders: list[str]) -> list[str]
                 for i, v in zip(idx, values):
                     if v:
                         names[i] = f"{n} / {v}"
+    counts = {n: names.count(n) for n in names}
     seen: dict[str, int] = {}
-    for i, n in enumerate(names):  # still equal (the same folder name in two places): number them
+    for i, n in enumerate(list(names)):  # still equal (the same folder name in two places): number them
         seen[n] = seen.get(n, 0) + 1
-        if names.count(n) > 1:
+        if counts[n] > 1:
             names[i] = f"{n} #{seen[n]}"
     return names

@@ -104,6 +104,10 @@ def counts_text(runs: list[RunInput], groups: list[str], labels: list[str]) -> s
         a_part = "aborted episodes: none"
     else:
         a_part = f"aborted episodes ({head}): " + "; ".join(f"{name} {' / '.join(map(str, a))}" for name, a in hit)
+    unsplit = [(r.name, r.results.get("unsplit")) for r in runs if r.results.get("unsplit")]
+    if unsplit and ("low" in groups or "high" in groups):
+        a_part += ("; in neither low nor high (no subtask count, aborted ones included): "
+                   + "; ".join(f"{name} {n}" for name, n in unsplit))
     return f"{n_part}; {a_part}"
 
 

@@ -181,7 +181,8 @@ def _draw_actions(ax: Any, tracks: list[Track], source: EpisodeSource, times: li
             start, end = seg.start, min(seg.end, x_max)
             if end <= start:
                 continue
-            ax.broken_barh([(start, end - start)], (y["label"] - 0.35, 0.7), color=ACTION_COLORS.get(seg.action, "#bbbbbb"))
+            color = ACTION_COLORS.get(seg.action, "#bbbbbb")
+            ax.broken_barh([(start, end - start)], (y["label"] - 0.35, 0.7), color=color)
             if end - start > 0.9:
                 ax.text((start + end) / 2, y["label"], short(seg.action), ha="center", va="center", fontsize=7.5,
                         color="white" if seg.action not in (WAIT,) else "#333333")
