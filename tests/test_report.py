@@ -353,3 +353,14 @@ def test_method_names_come_from_the_config_and_are_told_apart():
                                                         "AgriVLN-style / nav Qwen3-VL-8B-Instruct"]
     assert names.unique_names([hf, hf], ["x", "x"]) == ["T-araVLN (Qwen2.5-7B-Instruct) #1",
                                                       "T-araVLN (Qwen2.5-7B-Instruct) #2"]
+
+
+def test_inputs_on_different_datasets_are_refused(built, tmp_path, capsys):
+    other = _copy(built, "fixed", tmp_path)
+    res = json.loads((other / "results.json").read_text())
+    res["config"]["dataset_path"] = "/data/A2A"
+    (other / "results.json").write_text(json.dumps(res))
+    capsys.readouterr()
+    assert cli("report", "--inputs", built["folders"]["random"], other, "--output_path", tmp_path / "r") == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--inputs mix datasets" in err and "/data/A2A" in err
