@@ -8,6 +8,13 @@ Order matters for resuming: the config hash is fixed (prompts and dataset path i
 folder locked and checked *before* any model loads, so a mismatched or busy folder fails in a second, not
 after minutes of loading weights; and the folder is claimed (``run_config.json`` written) only once the
 backends are built, so a command that fails to start leaves the folder as it was.
+
+``sweep`` runs many configs in one process through this same path, handing in models it already loaded:
+``backends=`` (a function of the config giving the navigator and translator/STL backends) and
+``bertscorers=`` (``(model, layers) -> (scorer, reason)``). Models handed in belong to the caller, who
+closes them; models this function builds itself it closes at the end of the run.
+
+    run_evaluation(cfg, backends=pool.backends_for, bertscorers=pool.bertscorer)
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from taravln_local.backends.base import Backend, GenerationConfig, parse_model_args
 from taravln_local.backends.registry import create_backend
@@ -37,6 +44,11 @@ from taravln_local.runner.progress import ProgressBar
 from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STL, TRANSLATE
 
 log = logging.getLogger(__name__)
+
+#: cfg -> (navigator backend, translator/STL backend or None): what :func:`build_backends` does
+BackendSource = Callable[[RunConfig], "tuple[Backend, Backend | None]"]
+#: (model, layers) -> (scorer or None, reason when None): what ``bertscore.load_bertscorer`` does
+BertScorerSource = Callable[[Any, Any], "tuple[Any, str | None]"]
 
 OFFLINE_VARS = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE")
 
@@ -60,17 +72,34 @@ def select_episodes(all_ids: list[str], cfg: RunConfig) -> list[str]:
     return ids
 
 
-def build_backends(cfg: RunConfig) -> tuple[Backend, Backend | None]:
-    """(navigator backend, translator/STL backend or None for action policies)."""
+@dataclass(frozen=True)
+class BackendRequest:
+    """One backend a run needs: its registry name, its parsed ``--model_args`` and the stages it serves."""
+
+    name: str
+    args: dict[str, str]
+    stages: frozenset[str]
+
+
+def backend_requests(cfg: RunConfig) -> tuple[BackendRequest, BackendRequest | None]:
+    """(the navigator's backend, a separate translator/STL backend or None: then the navigator's serves them,
+    unless it is an action policy, which needs no language at all)."""
     nav_args = parse_model_args(cfg.model_args)
     if cfg.model == "random":
         nav_args.setdefault("seed", str(cfg.seed))
     if cfg.llm_model:
-        navigator = create_backend(cfg.model, nav_args, frozenset({DECIDE}))
-        llm = create_backend(cfg.llm_model, parse_model_args(cfg.llm_model_args), LANGUAGE_STAGES)
-        return navigator, llm
+        return (BackendRequest(cfg.model, nav_args, frozenset({DECIDE})),
+                BackendRequest(cfg.llm_model, parse_model_args(cfg.llm_model_args), LANGUAGE_STAGES))
     stages = frozenset({DECIDE, STL} | ({TRANSLATE} if cfg.translator == "on" else set()))
-    navigator = create_backend(cfg.model, nav_args, stages)
+    return BackendRequest(cfg.model, nav_args, stages), None
+
+
+def build_backends(cfg: RunConfig) -> tuple[Backend, Backend | None]:
+    """(navigator backend, translator/STL backend or None for action policies)."""
+    nav, llm = backend_requests(cfg)
+    navigator = create_backend(nav.name, nav.args, nav.stages)
+    if llm is not None:
+        return navigator, create_backend(llm.name, llm.args, llm.stages)
     return navigator, (navigator if navigator.needs_language else None)
 
 
@@ -84,12 +113,14 @@ def generation_configs(cfg: RunConfig) -> dict[str, GenerationConfig]:
             for stage, n in budget.items()}
 
 
-def _bertscorer(cfg: RunConfig, uses_translator: bool) -> tuple[Any, dict[str, Any]]:
+def _bertscorer(cfg: RunConfig, uses_translator: bool,
+                source: BertScorerSource | None = None) -> tuple[Any, dict[str, Any]]:
     if not uses_translator or cfg.bertscore == "off":
         return None, {"enabled": False, "reason": "translator off" if not uses_translator else "--bertscore off"}
-    from taravln_local.bertscore import load_bertscorer
+    if source is None:
+        from taravln_local.bertscore import load_bertscorer as source
 
-    scorer, reason = load_bertscorer(cfg.bertscore_model, cfg.bertscore_layers)
+    scorer, reason = source(cfg.bertscore_model, cfg.bertscore_layers)
     if scorer is None:
         log.warning("BERTScore disabled for this run: %s", reason)
         return None, {"enabled": False, "reason": reason}
@@ -141,9 +172,10 @@ def episodes_to_run(plan: RunPlan, samples: SamplesFile, resume: bool) -> list[s
     return todo
 
 
-def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
+def run_evaluation(cfg: RunConfig, backends: BackendSource | None = None,
+                   bertscorers: BertScorerSource | None = None) -> dict[str, Any]:
     """Run and evaluate; raises :class:`IncompleteRun` (exit 3) after writing the results when some episode
-    hit an internal error."""
+    hit an internal error. ``backends`` / ``bertscorers``: models the caller loaded and closes (see above)."""
     started = time.time()
     if cfg.offline:
         for var in OFFLINE_VARS:
@@ -151,7 +183,7 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
     plan = plan_run(cfg)
     out = Path(cfg.output_path)
     with FolderLock(out, "run"):
-        results = _run_in_folder(cfg, plan, out, started)
+        results = _run_in_folder(cfg, plan, out, started, backends, bertscorers)
     n_internal = results["n-samples"]["internal_errors"]
     if n_internal:
         raise IncompleteRun(f"{n_internal} episodes hit an internal error (a bug, not the model or the data; "
@@ -159,7 +191,9 @@ def run_evaluation(cfg: RunConfig) -> dict[str, Any]:
     return results
 
 
-def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float) -> dict[str, Any]:
+def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
+                   backends: BackendSource | None = None,
+                   bertscorers: BertScorerSource | None = None) -> dict[str, Any]:
     from taravln_local.data.load import load_episode
     from taravln_local.data.validate import check_frame_readable
     from taravln_local.roles.navigator import Navigator
@@ -172,12 +206,12 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float) -> 
     check_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume, samples)
     todo = episodes_to_run(plan, samples, resume)
 
-    navigator_backend, llm_backend = build_backends(cfg)  # model_args are validated here
+    navigator_backend, llm_backend = (backends or build_backends)(cfg)  # model_args are validated here
     claim_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume)
     mode, prompts = cfg.protocol, plan.prompts
     translator = Translator(prompts, cfg.principle_list, mode) if cfg.translator == "on" else None
     uses_translator = llm_backend is not None and translator is not None
-    bertscorer, bertscore_info = _bertscorer(cfg, uses_translator)
+    bertscorer, bertscore_info = _bertscorer(cfg, uses_translator, bertscorers)
     stages = Stages(
         navigator_backend=navigator_backend, llm_backend=llm_backend,
         translator=translator if llm_backend is not None else None,
@@ -201,9 +235,10 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float) -> 
             todo, load=lambda eid: load_episode(plan.root, eid, mode == "corrected", follow_links=cfg.follow_links))
     finally:
         progress.close()
-        navigator_backend.close()
-        if llm_backend is not None and llm_backend is not navigator_backend:
-            llm_backend.close()
+        if backends is None:  # ours to close; handed-in backends are the caller's
+            navigator_backend.close()
+            if llm_backend is not None and llm_backend is not navigator_backend:
+                llm_backend.close()
 
     wanted = set(selected)
     records = [r for eid, r in samples.latest_by_episode(plan.run_hash).items() if eid in wanted]
