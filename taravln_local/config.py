@@ -194,9 +194,11 @@ def load_config_file(path: str, cls: type | None = None) -> dict[str, Any]:
     return data
 
 
-def add_arguments(parser: argparse.ArgumentParser, cls: type = RunConfig) -> None:
-    """One ``--name`` per dataclass field, help and choices from the field metadata."""
+def add_arguments(parser: argparse.ArgumentParser, cls: type = RunConfig, skip: tuple[str, ...] = ()) -> None:
+    """One ``--name`` per dataclass field (but those in ``skip``), help and choices from the field metadata."""
     for f in fields(cls):
+        if f.name in skip:
+            continue
         kwargs: dict[str, Any] = {"help": f.metadata.get("help"), "default": argparse.SUPPRESS}
         if f.metadata.get("choices"):
             kwargs["choices"] = f.metadata["choices"]

@@ -9,6 +9,10 @@ throughput per stage, wall time, peak memory, device.
         gens = backend.chat(convs, gen_cfg)
         rec.add(gens)
     prof.summary()
+
+An answer a sweep reused from an earlier variant (``extra["cached"]``, see ``backends/answer_cache.py``) is
+not a model call: it is counted as ``cached_calls`` and left out of calls, tokens, latencies and throughput,
+and a batch made only of reused answers is not a batch (no wall time is recorded for it).
 """
 
 from __future__ import annotations
@@ -50,6 +54,7 @@ class StageStats:
     prefill_s: float = 0.0  # hf: generate() up to the first new token, summed over batches
     decode_s: float = 0.0  # hf: the rest of generate()
     ttft: list[float] = field(default_factory=list)  # hf: time to the first new token, per batch
+    cached_calls: int = 0  # answers reused from an earlier variant of a sweep: no model was asked
 
     @property
     def batch_seconds(self) -> float:
@@ -59,6 +64,7 @@ class StageStats:
         wall = self.batch_seconds
         return {
             "calls": self.calls,
+            "cached_calls": self.cached_calls,
             "batches": self.batches,
             "prompt_tokens": self.prompt_tokens,
             "completion_tokens": self.completion_tokens,
@@ -83,17 +89,21 @@ class _BatchRecord:
         self.stats = stats
         self.started = time.perf_counter()
         self.seconds = 0.0
+        self.only_reused = False  # every answer of the batch was reused: no model was asked
 
     def add(self, generations: list[Any]) -> None:
         """Count the batch's calls and tokens; a generation without its own latency gets an even share.
 
         hf generations carry their batch's prefill/decode split (``extra["timing"]``, one dict shared by
-        the batch's generations), counted once per distinct batch.
+        the batch's generations), counted once per distinct batch. Reused answers are only counted.
         """
         elapsed = time.perf_counter() - self.started
-        share = elapsed / len(generations) if generations else 0.0
+        fresh = [g for g in generations if not g.extra.get("cached")]
+        self.stats.cached_calls += len(generations) - len(fresh)
+        self.only_reused = bool(generations) and not fresh
+        share = elapsed / len(fresh) if fresh else 0.0
         seen: set[int] = set()
-        for g in generations:
+        for g in fresh:
             self.stats.calls += 1
             self.stats.prompt_tokens += g.prompt_tokens
             self.stats.completion_tokens += g.completion_tokens
@@ -123,9 +133,10 @@ class Profiler:
         try:
             yield rec
         finally:
-            stats.batches += 1
             rec.seconds = time.perf_counter() - rec.started
-            stats.batch_walls.append(rec.seconds)
+            if not rec.only_reused:
+                stats.batches += 1
+                stats.batch_walls.append(rec.seconds)
 
     def summary(self) -> dict[str, Any]:
         """The profile block; ``build_results`` adds the authors' decision-call count beside ``decide``."""

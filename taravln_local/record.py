@@ -32,8 +32,10 @@ ABORTED = "aborted"
 
 # Facts a backend reports per answer (``Generation.extra``) that belong in the record: a navigator
 # answer cut at the token limit (finish_reason "length") must be visible; raw texts are kept elsewhere.
+# ``cached``: the answer was reused from an earlier variant of a sweep (backends/answer_cache.py).
 GENERATION_FACTS = ("finish_reason", "visual_tokens", "tries", "retry_reasons", "served_model", "guided",
-                    "prefix_cached_tokens", "replaced_code_points", "truncated_chars", "oom_batch_size")
+                    "prefix_cached_tokens", "replaced_code_points", "truncated_chars", "oom_batch_size",
+                    "cached")
 
 
 def generation_facts(gen: Any) -> dict[str, Any]:

@@ -1,12 +1,14 @@
-"""``python -m taravln_local.eval run | score``.
+"""``python -m taravln_local.eval run | score | sweep``.
 
     python -m taravln_local.eval run --dataset demo --output_path out/demo --model random
     python -m taravln_local.eval score --dataset DIR --runs runs/qualitative_experiment --output_path out/s
+    python -m taravln_local.eval sweep --config eval/demo.toml
 
 Exit codes: 0 when the command completed (aborted episodes included, and counted in results);
 2 with one line on stderr for unusable arguments, an unreadable dataset root, a busy output folder, or a
 backend that cannot be built; 3 when results were written but some episodes hit an internal error (a
-bug: tracebacks in the log; the same command retries them); 130 when interrupted.
+bug: tracebacks in the log; the same command retries them); 130 when interrupted. ``sweep`` goes on past
+a variant that cannot run and exits 2 at the end, after the others ran (``taravln_local/sweep/run.py``).
 """
 
 from __future__ import annotations
@@ -54,7 +56,28 @@ def build_parser() -> argparse.ArgumentParser:
 
     score = sub.add_parser("score", help="score finished runs (the authors' layout or ours)")
     add_arguments(score, ScoreConfig)
+    from taravln_local.sweep.run import SweepConfig
+
+    sweep = sub.add_parser("sweep", help="run every variant of an experiment file, each model loaded once, "
+                           "then the report", description="run's other options apply to every variant")
+    add_arguments(sweep, SweepConfig)
+    add_arguments(sweep, RunConfig, skip=tuple(SWEEP_OWN))
     return parser
+
+
+#: options of ``sweep`` itself; every other RunConfig option given to ``sweep`` applies to all its variants
+SWEEP_OWN = ("config", "output_path", "variants", "report", "label")
+
+
+def _sweep(ns: argparse.Namespace) -> None:
+    from dataclasses import fields
+
+    from taravln_local.sweep.run import SweepConfig, run_sweep
+
+    own = {f.name for f in fields(SweepConfig)}
+    run_names = {f.name for f in fields(RunConfig)} - set(SWEEP_OWN)
+    run_sweep(SweepConfig(**{k: v for k, v in vars(ns).items() if k in own}),
+              {k: v for k, v in vars(ns).items() if k in run_names})
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,6 +89,8 @@ def main(argv: list[str] | None = None) -> int:
             from taravln_local.pipeline import run_evaluation
 
             run_evaluation(config_from_args(ns, RunConfig))
+        elif ns.command == "sweep":
+            _sweep(ns)
         else:
             from taravln_local.score import ScoreConfig, score_runs
 

@@ -1,0 +1,161 @@
+"""The models of a sweep: each distinct backend built once and handed to every variant that needs it.
+
+A backend is identified by its registry name and its ``--model_args`` without the keys that only say where
+or how fast (``LOCATION_ARGS``: ``device_map``, ``batch_size``, a server's ``concurrency``...; the same split
+as the config hash, :mod:`taravln_local.identity`). So the six rows of the principle ablation share one 7B
+navigator and one translator LLM, loaded once.
+
+A backend serves stages, and one built for fewer stages than a later variant needs (an ``hf`` backend
+built for ``decide`` + ``stl`` by the AgriVLN row, then asked to ``translate`` by the T-araVLN row) would
+have to be loaded again. So the pool is given every variant's config first and builds each backend, on
+first use, for the union of the stages any variant asks of it -- with the models those stages need and
+no others (an ``hf`` backend loads its ``llm=`` only for translate / stl, its ``vlm=`` only for decide).
+
+Every backend is wrapped in a :class:`~taravln_local.backends.answer_cache.CachingBackend` over one
+:class:`~taravln_local.backends.answer_cache.AnswerCache`, so a translation or subtask list that two
+variants share is computed once. A backend is closed once the last variant that uses it has run (its
+memory is free for the next model), and every one that is left when the sweep ends or is interrupted.
+
+A backend that cannot be built fails every variant that needs it with the same one-line reason, without
+trying to load it again. BERTScore encoders are pooled the same way, by (model, layers).
+
+    pool = ModelPool([v.config for v in variants])
+    for i, v in enumerate(variants):
+        run_evaluation(v.config, backends=pool.backends_for, bertscorers=pool.bertscorer)
+        pool.done_with(i)
+    pool.close()
+
+What this does not merge: one model named in two different backends. ``--model hf --model_args
+llm=L,vlm=V`` and ``--model hf --model_args vlm=V`` + ``--llm_model hf --llm_model_args llm=X`` are two
+``hf`` backends and each loads ``V``; write the navigator once (``model_args = "vlm=V"``) and the translator
+as ``llm_model`` in every row, as the shipped experiment files do. The pool warns when it sees this.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+from taravln_local.backends.answer_cache import AnswerCache, CachingBackend
+from taravln_local.backends.base import Backend, BackendError
+from taravln_local.backends.registry import create_backend, location_args
+from taravln_local.config import RunConfig
+from taravln_local.pipeline import BackendRequest, backend_requests
+
+log = logging.getLogger(__name__)
+
+PoolKey = tuple[str, tuple[tuple[str, str], ...]]
+_MODEL_KEYS = ("llm", "vlm")  # hf: the model names one backend loads
+
+
+def pool_key(request: BackendRequest) -> PoolKey:
+    """What makes two backends the same backend: the registry name and the output-determining model_args."""
+    drop = set(location_args(request.name))
+    return request.name, tuple(sorted((k, v) for k, v in request.args.items() if k not in drop))
+
+
+def _requests(cfg: RunConfig) -> list[BackendRequest]:
+    nav, llm = backend_requests(cfg)
+    return [nav] + ([llm] if llm is not None else [])
+
+
+def _describe(key: PoolKey) -> str:
+    return f"{key[0]} ({','.join(f'{k}={v}' for k, v in key[1]) or 'no model_args'})"
+
+
+class ModelPool:
+    """Backends and BERTScore encoders for the configs of one sweep, in the order they will run."""
+
+    def __init__(self, configs: list[RunConfig]):
+        self.cache = AnswerCache()
+        self._stages: dict[PoolKey, set[str]] = {}
+        self._users: dict[PoolKey, list[str]] = {}
+        self._last: dict[PoolKey, int] = {}
+        for i, cfg in enumerate(configs):
+            for request in _requests(cfg):
+                key = pool_key(request)
+                self._stages.setdefault(key, set()).update(request.stages)
+                self._users.setdefault(key, []).append(cfg.label or cfg.output_path)
+                self._last[key] = i
+        self._built: dict[PoolKey, CachingBackend | BackendError] = {}
+        self._built_args: dict[PoolKey, dict[str, str]] = {}
+        self._scorers: dict[tuple[Any, Any], tuple[Any, str | None]] = {}
+        self._warn_shared_models()
+
+    # ------------------------------------------------------------------ backends
+    def backends_for(self, cfg: RunConfig) -> tuple[Backend, Backend | None]:
+        """What :func:`taravln_local.pipeline.build_backends` gives, from the pool (the pool closes them)."""
+        nav, llm = backend_requests(cfg)
+        navigator = self._get(nav)
+        if llm is not None:
+            return navigator, self._get(llm)
+        return navigator, (navigator if navigator.needs_language else None)
+
+    def _get(self, request: BackendRequest) -> Backend:
+        key = pool_key(request)
+        built = self._built.get(key)
+        if isinstance(built, BackendError):
+            raise BackendError(f"{built} (as when an earlier variant tried to load it)")
+        if built is not None:
+            self._note_location(key, request.args)
+            return built
+        stages = frozenset(self._stages.get(key, set()) | request.stages)
+        users = self._users.get(key, [])
+        log.info("building backend %s for %s (used by %d variant%s)", _describe(key), ", ".join(sorted(stages)),
+                 len(users), "" if len(users) == 1 else "s")
+        try:
+            inner = create_backend(request.name, request.args, stages)
+        except BackendError as exc:
+            self._built[key] = exc
+            raise
+        self._built[key] = wrapped = CachingBackend(inner, self.cache)
+        self._built_args[key] = dict(request.args)
+        return wrapped
+
+    def _note_location(self, key: PoolKey, args: dict[str, str]) -> None:
+        built = self._built_args.get(key, {})
+        differ = sorted(k for k in set(built) | set(args) if built.get(k) != args.get(k))
+        if differ:
+            log.info("%s is shared with an earlier variant and keeps the %s it was built with (%s)",
+                     _describe(key), "/".join(differ), ", ".join(f"{k}={built.get(k)}" for k in differ))
+
+    def _warn_shared_models(self) -> None:
+        seen: dict[tuple[str, str], list[PoolKey]] = {}
+        for key, stages in self._stages.items():
+            if key[0] != "hf":
+                continue
+            args = dict(key[1])
+            loads = ([args["llm"]] if stages - {"decide"} and "llm" in args else []) + \
+                    ([args["vlm"]] if "decide" in stages and "vlm" in args else [])
+            for name in set(loads):
+                seen.setdefault((key[0], name), []).append(key)
+        for (backend, name), keys in seen.items():
+            if len(keys) > 1:
+                log.warning("%s model %s is loaded by %d different backends of this sweep (%s); name it in one "
+                            "(e.g. the navigator as model_args vlm=..., translators as llm_model_args) to load it once",
+                            backend, name, len(keys), "; ".join(_describe(k) for k in keys))
+
+    def done_with(self, index: int) -> None:
+        """The variant at ``index`` has run: close the backends no later variant needs."""
+        for key, last in self._last.items():
+            if last == index:
+                self._close(key)
+
+    def _close(self, key: PoolKey) -> None:
+        built = self._built.pop(key, None)
+        if isinstance(built, CachingBackend):
+            built.close()
+
+    def close(self) -> None:
+        for key in list(self._built):
+            self._close(key)
+
+    # ----------------------------------------------------------------- BERTScore
+    def bertscorer(self, model: Any, layers: Any) -> tuple[Any, str | None]:
+        """``bertscore.load_bertscorer`` once per (model, layers); a failure's reason is kept too."""
+        key = (model, layers)
+        if key not in self._scorers:
+            from taravln_local.bertscore import load_bertscorer
+
+            self._scorers[key] = load_bertscorer(model, layers)
+        return self._scorers[key]

@@ -1,0 +1,236 @@
+"""``sweep``: every variant of an experiment file in one process, each model loaded once, then the report.
+
+    python -m taravln_local.eval sweep --config eval/ablation_principles.toml --dataset /data/A2A
+    python -m taravln_local.eval sweep --config eval/comparison.toml --output_path out/cmp --variants random,fixed
+
+Each variant is a ``run`` (:func:`taravln_local.pipeline.run_evaluation`, the same code path: folder lock,
+identity check, resume, results) into ``<output_path>/<slug of its name>``; the sweep hands it the models
+from one :class:`~taravln_local.sweep.models.ModelPool`, so a model that several rows use is loaded once,
+and a translation or subtask list that several rows share is computed once. At the end ``report`` runs over
+every variant that has results, into ``<output_path>/report``.
+
+A variant whose folder already holds its finished run -- ``results.json`` under the same config hash and
+episode selection, every selected episode done, none to retry -- is not run again: no model is loaded for
+it, its ``results.json`` (and the profile in it) is kept, and its table is printed. A finished sweep run
+again therefore loads nothing and asks no model anything. Any other variant resumes as ``run`` does.
+
+Command-line options other than ``--config``, ``--output_path``, ``--variants`` and ``--report`` are
+``run``'s options and apply to every variant (they win over the file): ``--dataset /mnt/A2A``,
+``--limit 5``, ``--guided off``...
+
+A variant that fails does not stop the sweep. Every variant is checked before anything runs (an unknown
+key, a bad value: exit 2, nothing run); after that, a variant that cannot run -- its backend cannot be
+built, its folder is busy or holds another config, its episodes are not in the dataset -- is reported in
+one line and the sweep goes on with the next; variants needing a backend that failed to build fail at once
+with the same line, without a second attempt. The report covers the variants that have results.
+
+Exit codes (as ``run``): 0 every variant completed; 2 an unusable experiment file or option (nothing run),
+or some variant could not run (the others ran; each failure was one line, and a summary line ends the
+output); 3 every variant ran but some episodes hit an internal error (a bug: tracebacks in the log; the
+same command retries them); 130 interrupted (finished episodes are saved; the same command resumes).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from taravln_local.backends.base import BackendError
+from taravln_local.config import _opt, check_fields
+from taravln_local.errors import IncompleteRun, UsageError
+from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
+from taravln_local.outputs.table import format_table
+from taravln_local.sweep.experiment import REPORT_FOLDER, Variant, load_experiment
+
+log = logging.getLogger(__name__)
+
+#: results.json config keys that decide which episodes a run covers (not part of the config hash)
+SELECTION_KEYS = ("scenes", "episodes", "limit")
+
+
+@dataclass
+class SweepConfig:
+    config: str = _opt(None, "experiment file (TOML/JSON): shared run options and one [[variant]] table per row")
+    output_path: str | None = _opt(None, "root folder: one folder per variant (the slug of its name) and report/ "
+                                   "(default: output_path in the file)")
+    variants: str | None = _opt(None, "run only these variants: names or folder names, comma-separated",
+                                takes="list")
+    report: str = _opt("on", "write the report over all variants at the end", ("on", "off"))
+
+    def __post_init__(self) -> None:
+        check_fields(self, ("config",))
+
+    @property
+    def variant_list(self) -> list[str] | None:
+        return [v.strip() for v in self.variants.split(",") if v.strip()] if self.variants else None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass
+class VariantOutcome:
+    variant: Variant
+    status: str  # "ran" | "kept" (already finished) | "incomplete" (internal errors) | "failed"
+    message: str | None = None
+
+    @property
+    def has_results(self) -> bool:
+        return self.status in ("ran", "kept", "incomplete")
+
+
+def select_variants(variants: list[Variant], wanted: list[str] | None) -> list[Variant]:
+    if not wanted:
+        return variants
+    by = {v.name: v for v in variants} | {v.slug: v for v in variants}
+    unknown = [w for w in wanted if w not in by]
+    if unknown:
+        raise UsageError(f"--variants: no variant named {', '.join(map(repr, unknown))}; the variants are "
+                         f"{', '.join(v.slug for v in variants)}")
+    chosen = {by[w].slug for w in wanted}
+    return [v for v in variants if v.slug in chosen]
+
+
+def finished_results(cfg: Any) -> dict[str, Any] | None:
+    """The folder's ``results.json`` when it already is this config's finished run (see the module
+    docstring), else None. Raises what planning the run raises (an unreadable dataset, unknown episodes)."""
+    from taravln_local.pipeline import plan_run
+
+    if cfg.resume != "on":
+        return None
+    plan = plan_run(cfg)
+    out = Path(cfg.output_path)
+    try:
+        results = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    config = results.get("config") if isinstance(results, dict) else None
+    if not isinstance(config, dict) or config.get("hash") != plan.run_hash or config.get("command") != "run":
+        return None
+    if any(config.get(k) != getattr(cfg, k) for k in SELECTION_KEYS):
+        return None
+    if (results.get("n-samples") or {}).get("internal_errors"):
+        return None
+    done = SamplesFile(out / SAMPLES_NAME).latest_by_episode(plan.run_hash)
+    if any(e not in done or done[e].retry_on_resume for e in plan.selected):
+        return None
+    return results
+
+
+def write_report(inputs: list[Path], output_path: Path) -> Path | None:
+    """``report`` over the variants' folders; None (and a log line) where this installation has no report."""
+    try:
+        from taravln_local.report import build_report
+    except ImportError as exc:
+        if not (exc.name or "").startswith("taravln_local.report"):
+            raise
+        log.warning("report: not available in this installation (taravln_local.report); "
+                    "each variant's results.json is in its folder")
+        return None
+    return build_report(inputs, output_path)
+
+
+def _error(line: str) -> None:
+    print(f"error: {line}", file=sys.stderr, flush=True)
+
+
+def _reused_line(results: dict[str, Any]) -> str | None:
+    profile = results.get("profile") or {}
+    reused = {s: (profile.get(s) or {}).get("cached_calls") for s in ("translate", "stl")}
+    reused = {s: n for s, n in reused.items() if n}
+    if not reused:
+        return None
+    return ("answers reused from earlier variants of this sweep (no model call, not in the latency figures): "
+            + ", ".join(f"{s} {n}" for s, n in reused.items()))
+
+
+def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list[VariantOutcome]:
+    """Run the experiment; raises :class:`UsageError` (exit 2) or :class:`IncompleteRun` (exit 3) at the end
+    when some variant could not run or hit internal errors (see the module docstring)."""
+    from taravln_local.pipeline import run_evaluation
+    from taravln_local.sweep.models import ModelPool
+
+    experiment = load_experiment(cfg.config, cfg.output_path, overrides)
+    variants = select_variants(experiment.variants, cfg.variant_list)
+    if overrides:
+        log.info("for every variant, from the command line: %s",
+                 ", ".join(f"--{k} {v}" for k, v in sorted(overrides.items())))
+    log.info("sweep %s: %d variant%s into %s", experiment.path, len(variants), "" if len(variants) == 1 else "s",
+             experiment.output_path)
+
+    outcomes: dict[str, VariantOutcome] = {}
+    todo: list[Variant] = []
+    for v in variants:
+        try:
+            kept = finished_results(v.config)
+        except (UsageError, BackendError) as exc:
+            outcomes[v.slug] = VariantOutcome(v, "failed", str(exc))
+            _error(f"variant {v.name!r}: {exc}")
+            continue
+        if kept is None:
+            todo.append(v)
+            continue
+        outcomes[v.slug] = VariantOutcome(v, "kept", f"all {kept['n-samples']['selected']} episodes done")
+        log.info("variant %r: already finished in %s (config %s): nothing to run, results.json kept",
+                 v.name, v.config.output_path, kept["config"]["hash"])
+        print(f"== {v.name} ({v.config.output_path}, finished earlier)")
+        print(format_table(kept))
+
+    pool = ModelPool([v.config for v in todo])
+    try:
+        for i, v in enumerate(todo):
+            print(f"== {v.name} ({v.config.output_path}) [{i + 1}/{len(todo)}]", flush=True)
+            try:
+                results = run_evaluation(v.config, backends=pool.backends_for, bertscorers=pool.bertscorer)
+                outcomes[v.slug] = VariantOutcome(v, "ran")
+                line = _reused_line(results)
+                if line:
+                    print(line)
+            except (UsageError, BackendError) as exc:
+                outcomes[v.slug] = VariantOutcome(v, "failed", str(exc))
+                _error(f"variant {v.name!r}: {exc}")
+            except IncompleteRun as exc:
+                outcomes[v.slug] = VariantOutcome(v, "incomplete", str(exc))
+                _error(f"variant {v.name!r}: {exc}")
+            finally:
+                pool.done_with(i)
+    finally:
+        pool.close()
+
+    ordered = [outcomes[v.slug] for v in variants]
+    report_error = None
+    if cfg.report == "on":
+        inputs = [Path(o.variant.config.output_path) for o in ordered if o.has_results]
+        if inputs:
+            try:
+                index = write_report(inputs, experiment.output_path / REPORT_FOLDER)
+                if index is not None:
+                    print(f"report: {index}")
+            except UsageError as exc:
+                report_error = str(exc)
+                _error(f"report: {exc}")
+    _summary(experiment, ordered)
+    failed = [o for o in ordered if o.status == "failed"]
+    if failed or report_error:
+        what = [f"{len(failed)} of {len(ordered)} variants could not run ({', '.join(o.variant.slug for o in failed)})"
+                ] if failed else []
+        raise UsageError("; ".join(what + (["the report failed"] if report_error else [])) +
+                         "; the lines above say why; the same command runs what is missing")
+    incomplete = [o for o in ordered if o.status == "incomplete"]
+    if incomplete:
+        raise IncompleteRun(f"{len(incomplete)} variants have episodes that hit an internal error "
+                            f"({', '.join(o.variant.slug for o in incomplete)}); the same command retries them")
+    return ordered
+
+
+def _summary(experiment: Any, outcomes: list[VariantOutcome]) -> None:
+    words = {"ran": "done", "kept": "done earlier", "incomplete": "internal errors", "failed": "FAILED"}
+    width = max((len(o.variant.slug) for o in outcomes), default=0)
+    print(f"sweep {experiment.path}: {sum(o.has_results for o in outcomes)} of {len(outcomes)} variants have "
+          f"results under {experiment.output_path}")
+    for o in outcomes:
+        print(f"  {words[o.status]:<15} {o.variant.slug:<{width}}  {o.variant.name}")
