@@ -4,13 +4,22 @@
 # Default: real SmolLM2-135M-Instruct weights (GGUF, installed from PyPI) as translator and subtask-list
 # builder, a tiny *random-weight* Qwen2.5-VL as the navigator, BERTScore on all-MiniLM-L6-v2 -- the whole
 # pipeline on models that exist offline. DEMO_MODEL=random runs the paper's Random baseline instead
-# (faithful protocol). Extra arguments go to `python -m taravln_local.eval run`.
+# (faithful protocol). Extra arguments go to `python -m taravln_local.eval run`. It ends with the report of
+# its own run (tables, charts, episode timelines: OUT-report/index.html). The same run as a sweep:
+# `python -m taravln_local.eval sweep --config eval/demo.toml` (tests/test_eval_configs.py keeps them equal).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup_env.sh
 OUT="${DEMO_OUT:-out/demo}"
+report_of() {  # the report of the run in $1, beside it; skipped where this checkout has no `report` yet
+  if python -m taravln_local.eval report --help >/dev/null 2>&1; then
+    python -m taravln_local.eval report --inputs "$1" --output_path "$1-report"
+    echo "report: $1-report/index.html"
+  fi
+}
 if [ "${DEMO_MODEL:-hf}" = "random" ]; then
   python -m taravln_local.eval run --dataset demo --output_path "$OUT-random" --model random --resume off "$@"
+  report_of "$OUT-random"
   exit 0
 fi
 export HF_HUB_DISABLE_PROGRESS_BARS=1 TRANSFORMERS_VERBOSITY=error TQDM_DISABLE=1
@@ -32,3 +41,4 @@ python -m taravln_local.eval run --dataset demo --output_path "$OUT" --model hf 
   --model_args "llm=smollm2-135m-instruct-gguf,vlm=tiny:qwen2.5-vl,max_pixels=57600" --guided on \
   --llm_max_new_tokens 512 --max_new_tokens 192 --batch_size 12 \
   ${MINILM:+--bertscore_model "$MINILM" --bertscore_layers 6} --offline --resume off "$@"
+report_of "$OUT"
