@@ -97,19 +97,22 @@ def select_variants(variants: list[Variant], wanted: list[str] | None) -> list[V
 
 def finished_results(cfg: Any) -> dict[str, Any] | None:
     """The folder's ``results.json`` when it already is this config's finished run (see the module
-    docstring), else None. Raises what planning the run raises (an unreadable dataset, unknown episodes)."""
+    docstring), else None. Raises what planning the run raises (an unreadable dataset, unknown episodes),
+    which ``run`` would raise too."""
     from taravln_local.pipeline import plan_run
 
     if cfg.resume != "on":
         return None
-    plan = plan_run(cfg)
     out = Path(cfg.output_path)
     try:
         results = json.loads((out / "results.json").read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
+        return None  # nothing finished here (checked first: planning repeats run's --limit warning)
     config = results.get("config") if isinstance(results, dict) else None
-    if not isinstance(config, dict) or config.get("hash") != plan.run_hash or config.get("command") != "run":
+    if not isinstance(config, dict) or config.get("command") != "run":
+        return None
+    plan = plan_run(cfg)
+    if config.get("hash") != plan.run_hash:
         return None
     if any(config.get(k) != getattr(cfg, k) for k in SELECTION_KEYS):
         return None
