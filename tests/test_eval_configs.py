@@ -68,7 +68,8 @@ def test_comparison_has_the_baselines_agrivln_and_every_translator_card():
 
 def test_llm_ablation_has_one_navigator_and_every_translator_card():
     variants = load_experiment(REPO / "eval/ablation_llm.toml").variants
-    assert {(v.config.model, v.config.model_args) for v in variants} == {("hf", "vlm=qwen2.5-vl-7b-instruct,dtype=bfloat16")}
+    assert {(v.config.model, v.config.model_args) for v in variants} == \
+        {("hf", "vlm=qwen2.5-vl-7b-instruct,dtype=bfloat16")}
     assert sorted(_llms("eval/ablation_llm.toml").values()) == TRANSLATOR_CARDS
 
 

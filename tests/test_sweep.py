@@ -209,7 +209,8 @@ protocol = "corrected"
     ('[[variant]]\nmodel = "random"\n', "variant 1 needs a name"),
     ('[[variant]]\nname = "Report"\nmodel = "random"\n', "where the sweep writes its report"),
     ('[[variant]]\nname = "A"\nmodel = "random"\nbatch_size = 0\n', "variant 'A': --batch_size must be >= 1"),
-    ('[[variant]]\nname = "A"\nmodel = "random"\nmodel_args = "seed"\n', "variant 'A': --model_args: model_args item 'seed' is not key=value"),
+    ('[[variant]]\nname = "A"\nmodel = "random"\nmodel_args = "seed"\n',
+     "variant 'A': --model_args: model_args item 'seed' is not key=value"),
     ('[[variant]]\nname = "A"\nmodel = "random"\n[[variant]]\nname = "B"\nmodel = "gpt"\n',
      "variant 'B': --model must be one of"),
 ])
@@ -301,3 +302,50 @@ def test_a_batch_with_reused_answers_counts_only_the_model_answers():
     assert (stl["calls"], stl["cached_calls"], stl["batches"], stl["batch_seconds"], stl["prompt_tokens"]) == \
         (0, 1, 0, 0, 0)
     assert stl["latency_s"]["p50"] is None and stl["tokens_per_s"] is None
+
+
+def test_a_backend_is_closed_once_after_the_last_variant_that_uses_it(tmp_path, responses, monkeypatch):
+    exp = write(tmp_path / "exp.toml", f"""
+dataset = "demo"
+output_path = "{tmp_path / 'out'}"
+episodes = "farm_1"
+[[variant]]
+name = "Oracle"
+model = "replay"
+model_args = "responses={responses}"
+bertscore = "off"
+[[variant]]
+name = "Oracle again"
+model = "replay"
+model_args = "responses={responses}"
+protocol = "corrected"
+bertscore = "off"
+[[variant]]
+name = "Random"
+model = "random"
+""")
+    events: list[str] = []
+    for owner, name, event in ((replay.ReplayBackend, "close", "close replay"),
+                               (replay.ReplayBackend, "chat", "replay"), (baselines._Policy, "chat", "random")):
+        real = getattr(owner, name)
+        monkeypatch.setattr(owner, name, lambda *a, _real=real, _event=event, **k: (events.append(_event),
+                                                                                    _real(*a, **k))[1])
+    assert main(["sweep", "--config", str(exp), "--report", "off"]) == 0
+    assert events.count("close replay") == 1  # shared by two variants, closed once
+    last_replay = max(i for i, e in enumerate(events) if e == "replay")
+    assert last_replay < events.index("close replay") < events.index("random")  # freed before the next model
+
+
+def test_one_model_named_in_two_backends_is_warned_about(caplog):
+    from taravln_local.sweep.models import ModelPool
+
+    rows = [RunConfig(dataset="demo", output_path="a", model="hf", model_args="llm=L,vlm=V"),
+            RunConfig(dataset="demo", output_path="b", model="hf", model_args="vlm=V", llm_model="hf",
+                      llm_model_args="llm=X")]
+    with caplog.at_level("WARNING", logger="taravln_local"):
+        ModelPool(rows)
+    assert "hf model V is loaded by 2 different backends" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="taravln_local"):
+        ModelPool([RunConfig(dataset="demo", output_path="a", model="hf", model_args="llm=V,vlm=V")])
+    assert caplog.text == ""  # one backend loads a model named for both roles once
