@@ -7,7 +7,6 @@ the registry's ``create`` functions): each spy records the call and runs the rea
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from collections import Counter
 from dataclasses import fields
@@ -24,7 +23,6 @@ from taravln_local.pipeline import run_evaluation
 
 EPISODES = "farm_1,farm_2,garden_1"
 RUN_FIELDS = {f.name for f in fields(RunConfig)}
-HAS_REPORT = importlib.util.find_spec("taravln_local.report") is not None
 
 
 def spy(monkeypatch, owner, name: str) -> list:
@@ -107,7 +105,7 @@ def test_a_sweep_shares_backends_and_answers_and_a_second_sweep_asks_nothing(tmp
 
     assert main(["sweep", "--config", str(exp)]) == 0
     slugs = ["random", "fixed", "oracle", "oracle-agrivln-start", "oracle-no-translator"]
-    assert sorted(p.name for p in out.iterdir()) == sorted(slugs + (["report"] if HAS_REPORT else []))
+    assert sorted(p.name for p in out.iterdir()) == sorted(slugs + ["report"])
     # one backend per distinct (name, model_args): the three replay rows share one
     assert {n: len(c) for n, c in creates.items()} == {"replay": 1, "random": 1, "fixed": 1}
     # 3 translations (Oracle; the AgriVLN-start row reuses them), 3 + 3 subtask lists (Oracle; no translator)
@@ -146,10 +144,12 @@ def test_a_sweep_shares_backends_and_answers_and_a_second_sweep_asks_nothing(tmp
     assert {s: (out / s / "results.json").read_bytes() for s in slugs} == before
     printed = capsys.readouterr()
     assert printed.out.count("finished earlier") == len(slugs)
-    if HAS_REPORT:
-        assert (out / "report" / "index.html").is_file()
-    else:
-        assert "report: not available" in printed.err
+    # the AgriVLN-start row is under another protocol variant: the report refuses to mix them in one table,
+    # so the sweep writes one report per (protocol, variant, dataset)
+    reports = sorted(p.name for p in (out / "report").iterdir())
+    assert reports == ["faithful-agrivln", "faithful-tara"]
+    assert all((out / "report" / r / "index.html").is_file() for r in reports)
+    assert printed.out.count("report: ") == 2
 
 
 def test_more_episodes_resume_only_the_new_ones_and_the_command_line_applies_to_every_variant(

@@ -124,11 +124,27 @@ def finished_results(cfg: Any) -> dict[str, Any] | None:
     return results
 
 
-def write_report(inputs: list[Path], output_path: Path) -> Path:
-    """``report`` over the variants' folders (imported here: matplotlib loads only when a report is written)."""
+def write_reports(inputs: list[Path], output_path: Path) -> list[Path]:
+    """``report`` over the variants' folders: one report when they share a protocol, variant and dataset (the
+    report refuses to mix them in one table), else one per group in ``output_path/<protocol>-<variant>[-k]``.
+    Returns the ``index.html`` paths. (Imported here: matplotlib loads only when a report is written.)"""
     from taravln_local.report import build_report
+    from taravln_local.report.inputs import read_input
 
-    return build_report(inputs, output_path)
+    groups: dict[tuple, list[Path]] = {}
+    for path in inputs:
+        run = read_input(path)
+        groups.setdefault((*run.protocol, run.dataset_path), []).append(path)
+    if len(groups) == 1:
+        return [build_report(inputs, output_path)]
+    names: dict[str, int] = {}
+    out = []
+    for (protocol, variant, _), paths in groups.items():
+        name = f"{protocol}-{variant}"
+        names[name] = names.get(name, 0) + 1
+        folder = name if names[name] == 1 else f"{name}-{names[name]}"
+        out.append(build_report(paths, output_path / folder))
+    return out
 
 
 def _error(line: str) -> None:
@@ -204,7 +220,8 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
         inputs = [Path(o.variant.config.output_path) for o in ordered if o.has_results]
         if inputs:
             try:
-                print(f"report: {write_report(inputs, experiment.output_path / REPORT_FOLDER)}")
+                for index in write_reports(inputs, experiment.output_path / REPORT_FOLDER):
+                    print(f"report: {index}")
             except UsageError as exc:
                 report_error = str(exc)
                 _error(f"report: {exc}")
