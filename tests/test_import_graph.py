@@ -96,3 +96,47 @@ def test_the_package_import_graph_has_no_cycle():
 def test_the_cycle_finder_finds_one():
     assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": set()}) == ["a", "b", "c", "a"]
     assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+# Optional libraries: the core package imports without them. Each may be imported only by the modules named
+# here, and only inside a function (a module-level import would make ``import taravln_local...`` need it).
+OPTIONAL_IMPORTERS = {"av": {"taravln_local.recordings.frames"}}
+
+
+def optional_imports(path: Path) -> list[tuple[str, int, bool]]:
+    """``(library, line, at_module_level)`` for every import of an :data:`OPTIONAL_IMPORTERS` library."""
+    found = []
+
+    def visit(node: ast.AST, in_function: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            inner = in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+            names = []
+            if isinstance(child, ast.Import):
+                names = [a.name for a in child.names]
+            elif isinstance(child, ast.ImportFrom) and not child.level:
+                names = [child.module or ""]
+            for name in names:
+                top = name.split(".")[0]
+                if top in OPTIONAL_IMPORTERS:
+                    found.append((top, child.lineno, not in_function))
+            visit(child, inner)
+
+    visit(ast.parse(path.read_text(encoding="utf-8")), False)
+    return found
+
+
+def test_the_video_library_is_imported_only_by_the_frame_sampler_and_only_inside_functions():
+    seen = []
+    for name, path in module_names().items():
+        for lib, line, top_level in optional_imports(path):
+            seen.append((lib, name))
+            assert name in OPTIONAL_IMPORTERS[lib], f"{name}:{line} imports {lib}; only {OPTIONAL_IMPORTERS[lib]} may"
+            assert not top_level, f"{name}:{line} imports {lib} at module level: the package would need it"
+    assert ("av", "taravln_local.recordings.frames") in seen  # the walk found the one place
+
+
+def test_the_optional_import_finder_tells_module_level_from_function_level(tmp_path):
+    src = tmp_path / "m.py"
+    src.write_text("import av\ntry:\n    from av.video import frame\nexcept ImportError:\n    pass\n"
+                   "def f():\n    import av\n")
+    assert optional_imports(src) == [("av", 1, True), ("av", 3, True), ("av", 7, False)]

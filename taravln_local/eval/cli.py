@@ -1,12 +1,14 @@
-"""``python -m taravln_local.eval run | score``.
+"""``python -m taravln_local.eval run | score | prepare``.
 
     python -m taravln_local.eval run --dataset demo --output_path out/demo --model random
     python -m taravln_local.eval score --dataset DIR --runs runs/qualitative_experiment --output_path out/s
+    python -m taravln_local.eval prepare --videos clips/ --labels labels.jsonl --output_path my_a2a [--check]
 
 Exit codes: 0 when the command completed (aborted episodes included, and counted in results);
 2 with one line on stderr for unusable arguments, an unreadable dataset root, a busy output folder, or a
 backend that cannot be built; 3 when results were written but some episodes hit an internal error (a
-bug: tracebacks in the log; the same command retries them); 130 when interrupted.
+bug: tracebacks in the log; the same command retries them); 130 when interrupted. ``prepare`` exits 1
+when some episodes had problems (one line each; the others are prepared).
 """
 
 from __future__ import annotations
@@ -54,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     score = sub.add_parser("score", help="score finished runs (the authors' layout or ours)")
     add_arguments(score, ScoreConfig)
+    from taravln_local.recordings.command import PrepareConfig
+
+    prepare = sub.add_parser("prepare", help="videos + time-stamped labels -> A2A episodes (--check: validate a dataset)")
+    add_arguments(prepare, PrepareConfig)
     return parser
 
 
@@ -66,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
             from taravln_local.pipeline import run_evaluation
 
             run_evaluation(config_from_args(ns, RunConfig))
+        elif ns.command == "prepare":
+            from taravln_local.recordings.command import PrepareConfig, run_prepare
+
+            return run_prepare(config_from_args(ns, PrepareConfig))
         else:
             from taravln_local.score import ScoreConfig, score_runs
 

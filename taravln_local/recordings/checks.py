@@ -1,0 +1,63 @@
+"""The data layer's validation, faithful and strict, as one list of problems for an episode folder.
+
+``prepare`` must only produce episodes that both evaluation modes accept, and ``--check`` must say
+everything ``run`` would refuse, in either mode. Both call :func:`taravln_local.data.validate.validate_episode_dir`
+twice and merge the findings: a problem fatal in either mode is a problem (the faithful "label error" line
+is dropped when the strict run already names the same defect, so one defect stays one line); the
+rest are warnings. Nothing here is a new check.
+
+    >>> problems, warnings = episode_problems(Path("my_a2a/farm_903"), Confinement.of("my_a2a"))
+    >>> problems
+    ["farm_903: label.json: entry 0 ends at 3.0 but entry 1 starts at 2.5 (overlap)"]
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from taravln_local.data.safe_files import Confinement, Refused
+from taravln_local.data.validate import check_frame_readable, validate_episode_dir
+from taravln_local.errors import EpisodeAborted
+from taravln_local.timecode import horizon_tara
+
+UPSTREAM_CHECK = "upstream_label_check"
+
+
+def episode_problems(episode_dir: Path, inside: Confinement, frames: bool = True) -> tuple[list[str], list[str]]:
+    """``(problems, warnings)`` of ``episode_dir``, one line each; ``frames`` checks the decision loop's frames
+    are there (listed, regular files, inside the root)."""
+    horizon = horizon_tara if frames else None
+    try:
+        inside.check(episode_dir)
+    except Refused as e:
+        return [f"{episode_dir.name}: episode folder: {e}"], []
+    strict = validate_episode_dir(episode_dir, strict=True, horizon=horizon, inside=inside)
+    faithful = validate_episode_dir(episode_dir, strict=False, horizon=horizon, inside=inside)
+    fatal = [p for p in strict.problems if p.fatal]
+    problems = [p.reason for p in fatal]
+    for p in faithful.problems:
+        same_defect = p.kind == UPSTREAM_CHECK and any(p.message.endswith(q.message) for q in fatal)
+        if p.fatal and p.reason not in problems and not same_defect:
+            problems.append(p.reason)
+    warnings = []
+    for w in strict.warnings + faithful.warnings:
+        if w not in problems and w not in warnings:
+            warnings.append(w)
+    return problems, warnings
+
+
+def unreadable_frame(episode_dir: Path, root: Path, follow_links: bool) -> str | None:
+    """The first frame of the decision horizon that does not decode (as ``run`` decodes it), or ``None``.
+
+    Call it once :func:`episode_problems` found nothing: it reads ``label.json`` for the horizon again.
+    """
+    from taravln_local.data.load import load_episode
+
+    try:
+        ep = load_episode(root, episode_dir.name, strict=True, follow_links=follow_links)
+        assert ep.stop_start_time is not None  # validated: a [STOP] label exists
+        for t in horizon_tara(ep.stop_start_time):
+            check_frame_readable(ep.frame_path(str(t)), ep.episode_id, root=root, follow_links=follow_links)
+    except EpisodeAborted as e:
+        return e.reason
+    return None
