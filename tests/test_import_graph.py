@@ -4,12 +4,22 @@ Every ``import`` / ``from ... import`` of a ``taravln_local`` module counts, als
 functions (a lazy import hides a cycle, it does not remove it); only ``if TYPE_CHECKING:`` blocks,
 which never run, are left out. ``from pkg import name`` is an edge to ``pkg.name`` when that is a
 module, else to ``pkg`` itself.
+
+Optional libraries (the ``video`` extra's PyAV) are imported only where declared and only inside functions,
+and the package -- ``prepare --check`` included -- works with the library blocked; ``prepare`` then says
+which extra to install.
 """
 
 from __future__ import annotations
 
 import ast
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
+
+from a2a_builders import write_episode
 
 import taravln_local
 
@@ -140,3 +150,42 @@ def test_the_optional_import_finder_tells_module_level_from_function_level(tmp_p
     src.write_text("import av\ntry:\n    from av.video import frame\nexcept ImportError:\n    pass\n"
                    "def f():\n    import av\n")
     assert optional_imports(src) == [("av", 1, True), ("av", 3, True), ("av", 7, False)]
+
+
+BLOCK_AV = """
+import sys
+class NoAV:
+    def find_spec(self, name, path=None, target=None):
+        if name == "av" or name.startswith("av."):
+            raise ImportError("No module named 'av' (blocked by the test)")
+sys.meta_path.insert(0, NoAV())
+sys.modules.pop("av", None)
+import taravln_local, taravln_local.eval.cli, taravln_local.pipeline, taravln_local.recordings.command
+import taravln_local.recordings.frames, taravln_local.recordings.example
+assert "av" not in sys.modules
+sys.exit(taravln_local.eval.cli.main(sys.argv[1:]))
+"""
+
+
+def _without_av(*args: str):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parent.parent),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    return subprocess.run([sys.executable, "-c", BLOCK_AV, *args], capture_output=True, text=True, env=env,
+                          timeout=60, check=False)
+
+
+def test_without_pyav_the_package_imports_and_prepare_names_the_extra(tmp_path):
+    labels = tmp_path / "l.jsonl"
+    labels.write_text(json.dumps({"episode_id": "farm_1", "video": "a.mp4", "instruction": "Go.", "length": -1.0,
+                                  "label": [{"time_range": [0, 999], "action": "[STOP]"}]}) + "\n")
+    proc = _without_av("prepare", "--videos", str(tmp_path), "--labels", str(labels),
+                       "--output_path", str(tmp_path / "ds"))
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().splitlines() == [("error: prepare decodes videos with PyAV, which is not installed: "
+                                                 "pip install 'taravln_local[video]' (or pip install av)")]
+    assert not (tmp_path / "ds").exists()
+    # --check needs no video library
+    write_episode(tmp_path / "authors", "farm_1", [(0, 2.0, "[FORWARD]"), (2.0, 999, "[STOP]")])
+    proc = _without_av("prepare", "--output_path", str(tmp_path / "authors"), "--check")
+    assert proc.returncode == 0, proc.stderr
+    assert "check: 1 episode: 1 ok" in proc.stdout

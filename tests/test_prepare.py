@@ -1,7 +1,7 @@
 """``prepare``: generated videos (constant 25/30/60 fps, variable frame rate, 4:3, a phone clip) become
 validated A2A episodes whose frames are the pictures on screen every 0.2 s; ``run --model replay`` scores
 them exactly; corrupt inputs give one line each and the rest are prepared; a second run skips what is
-unchanged; ``--check`` validates a dataset without writing; without PyAV the command names the extra.
+unchanged; ``--check`` validates a dataset without writing. (Without PyAV: tests/test_import_graph.py.)
 
 Each frame of a test video carries its own index as a 16-block black/white code, so a prepared
 ``frame_S'T.jpg`` says which source frame it is.
@@ -11,22 +11,24 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from fractions import Fraction
 from pathlib import Path
 
 import pytest
+from a2a_builders import write_episode
 from PIL import Image
 
-pytest.importorskip("av")
+from taravln_local.config import RunConfig
+from taravln_local.data.safe_files import Confinement
+from taravln_local.eval.cli import main
+from taravln_local.pipeline import run_evaluation
+from taravln_local.recordings.checks import episode_problems
+from taravln_local.recordings.example import write_example, write_video
+from taravln_local.recordings.frames import grid_time
+from taravln_local.recordings.labels import read_labels
+from taravln_local.recordings.staging import Staging
 
-from a2a_builders import write_episode  # noqa: E402
-from taravln_local.config import RunConfig  # noqa: E402
-from taravln_local.eval.cli import main  # noqa: E402
-from taravln_local.pipeline import run_evaluation  # noqa: E402
-from taravln_local.recordings.example import write_example, write_video  # noqa: E402
-from taravln_local.recordings.frames import grid_time  # noqa: E402
+pytest.importorskip("av")  # the video extra: in CI through .[all]
 
 FWD_STOP = [{"time_range": [0.0, 2.0], "action": "[FORWARD]"}, {"time_range": [2.0, 999], "action": "[STOP]"}]
 GRAY, RED = (128, 128, 128), (220, 30, 30)
@@ -140,7 +142,7 @@ def test_frames_are_the_pictures_on_screen_every_0_2_s_by_presentation_time(grid
 def test_25_30_and_60_fps_give_the_same_grid(grid_dataset):
     """The same 3 s walk at three frame rates: the frame on screen at every grid time is the same moment."""
     for eid in ("farm_1", "farm_2", "farm_3"):
-        _, times, _, n = CASES[eid]
+        times = CASES[eid][1]
         fps = 1 / times[1]
         codes = [read_code(grid_dataset / eid / "frames" / f"frame_{grid_time(k)}.jpg") for k in range(15)]
         assert [Fraction(c) / fps for c in codes] == [Fraction(k, 5) for k in range(15)], eid
@@ -310,9 +312,9 @@ def test_a_video_too_short_for_the_decision_loop_is_one_line(tmp_path, capsys):
     labels = write_labels(tmp_path / "l.jsonl", [entry("farm_1", "short.mp4")])  # STOP at 2.0: reads to 2'8
     assert prepare(videos, labels, tmp_path / "ds") == 1
     lines = problem_lines(capsys.readouterr().err)
-    assert lines == ["[taravln] problem: l.jsonl:1: farm_1: frames/frame_2'4.jpg: the video ends at 2.40 s, but the "
-                     "decision loop reads frames up to 2'8 (int(STOP start) + 0.8 s); record at least 1 s past the "
-                     "STOP start"]
+    assert lines == [("[taravln] problem: l.jsonl:1: farm_1: frames/frame_2'4.jpg: the video ends at 2.40 s, but "
+                      "the decision loop reads frames up to 2'8 (int(STOP start) + 0.8 s); record at least 1 s past "
+                      "the STOP start")]
     assert not (tmp_path / "ds" / "farm_1").exists()
 
 
@@ -363,6 +365,19 @@ def test_the_csv_form_gives_the_same_episode(tmp_path):
     assert frame_names(tmp_path / "a" / "farm_1") == frame_names(tmp_path / "b" / "farm_1") == grid_names(15)
 
 
+def test_the_labels_templates_are_valid_and_say_the_same(tmp_path):
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    jsonl, problems = read_labels(docs / "labels_template.jsonl")
+    as_csv, csv_problems = read_labels(docs / "labels_template.csv")
+    assert problems == csv_problems == [] and len(jsonl) == 2
+    assert [e.data for e in jsonl] == [e.data for e in as_csv]
+    with Staging(tmp_path) as staging:
+        for e in jsonl:
+            staged = staging.episode(e.episode_id)
+            staged.write_json(e.info(), e.data["label"])
+            assert episode_problems(staged.dir, Confinement.of(tmp_path), frames=False) == ([], [])
+
+
 # --------------------------------------------------------------------------------------- idempotence
 def test_a_second_prepare_skips_and_a_changed_label_redoes_only_that_episode(tmp_path, capsys):
     videos = tmp_path / "v"
@@ -373,7 +388,10 @@ def test_a_second_prepare_skips_and_a_changed_label_redoes_only_that_episode(tmp
     ds = tmp_path / "ds"
     assert prepare(videos, labels, ds) == 0
     capsys.readouterr()
-    frame = lambda eid: ds / eid / "frames" / "frame_0'0.jpg"  # noqa: E731
+
+    def frame(eid):
+        return ds / eid / "frames" / "frame_0'0.jpg"
+
     before = {eid: (os.stat(ds / eid).st_ino, os.stat(frame(eid)).st_mtime_ns) for eid in ("farm_1", "farm_2")}
 
     assert prepare(videos, labels, ds) == 0
@@ -436,42 +454,3 @@ def test_check_passes_what_prepare_made(grid_dataset, capsys):
     assert main(["prepare", "--output_path", str(grid_dataset), "--check"]) == 0
     assert "check: 5 episodes: 5 ok, 0 with problems; 77 frames, 15.4 s of video; 0 problems" \
         in capsys.readouterr().out
-
-
-# ------------------------------------------------------------------------------------ without PyAV
-BLOCK_AV = """
-import sys
-class NoAV:
-    def find_spec(self, name, path=None, target=None):
-        if name == "av" or name.startswith("av."):
-            raise ImportError("No module named 'av' (blocked by the test)")
-sys.meta_path.insert(0, NoAV())
-sys.modules.pop("av", None)
-import taravln_local, taravln_local.eval.cli, taravln_local.pipeline, taravln_local.recordings.command
-import taravln_local.recordings.frames, taravln_local.recordings.example
-assert "av" not in sys.modules
-sys.exit(taravln_local.eval.cli.main(sys.argv[1:]))
-"""
-
-
-def _without_av(*args: str):
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parent.parent),
-                                                        os.environ.get("PYTHONPATH", "")])}
-    return subprocess.run([sys.executable, "-c", BLOCK_AV, *args], capture_output=True, text=True, env=env,
-                          timeout=60)
-
-
-def test_without_pyav_the_package_imports_and_prepare_names_the_extra(tmp_path):
-    labels = write_labels(tmp_path / "l.jsonl", [entry("farm_1", "a.mp4")])
-    proc = _without_av("prepare", "--videos", str(tmp_path), "--labels", str(labels),
-                       "--output_path", str(tmp_path / "ds"))
-    assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.strip().splitlines() == [
-        "error: prepare decodes videos with PyAV, which is not installed: pip install 'taravln_local[video]' "
-        "(or pip install av)"]
-    assert not (tmp_path / "ds").exists()
-    # --check needs no video library
-    write_episode(tmp_path / "authors", "farm_1", [(0, 2.0, "[FORWARD]"), (2.0, 999, "[STOP]")])
-    proc = _without_av("prepare", "--output_path", str(tmp_path / "authors"), "--check")
-    assert proc.returncode == 0, proc.stderr
-    assert "check: 1 episode: 1 ok" in proc.stdout

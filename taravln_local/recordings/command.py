@@ -263,7 +263,7 @@ def prepare_dataset(cfg: PrepareConfig) -> Report:
     unused = videos.unused()
     if unused:
         names = ", ".join(q.name for q in unused[:5]) + (", ..." if len(unused) > 5 else "")
-        run.warn(f"{len(unused)} video{'s' * (len(unused) != 1)} under --videos with no labels entry: {names}")
+        run.warn(f"{len(unused)} video{'s' * (len(unused) != 1)} under --videos not used by any episode: {names}")
     return run.report
 
 
