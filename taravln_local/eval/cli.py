@@ -1,15 +1,17 @@
-"""``python -m taravln_local.eval run | score | report | sweep``.
+"""``python -m taravln_local.eval run | score | report | sweep | prepare``.
 
     python -m taravln_local.eval run --dataset demo --output_path out/demo --model random
     python -m taravln_local.eval score --dataset DIR --runs runs/qualitative_experiment --output_path out/s
     python -m taravln_local.eval report --inputs out/demo out/other --output_path out/report
     python -m taravln_local.eval sweep --config eval/demo.toml
+    python -m taravln_local.eval prepare --videos clips/ --labels labels.jsonl --output_path my_a2a [--check]
 
 Exit codes: 0 when the command completed (aborted episodes included, and counted in results);
 2 with one line on stderr for unusable arguments, an unreadable dataset root, a busy output folder, or a
 backend that cannot be built; 3 when results were written but some episodes hit an internal error (a
 bug: tracebacks in the log; the same command retries them); 130 when interrupted. ``sweep`` goes on past
 a variant that cannot run and exits 2 at the end, after the others ran (``taravln_local/sweep/run.py``).
+``prepare`` exits 1 when some episodes had problems (one line each; the others are prepared).
 """
 
 from __future__ import annotations
@@ -67,6 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
                            "then the report", description="run's other options apply to every variant")
     add_arguments(sweep, SweepConfig)
     add_arguments(sweep, RunConfig, skip=tuple(SWEEP_OWN))
+    from taravln_local.recordings.command import PrepareConfig
+
+    prepare = sub.add_parser("prepare", help="videos + time-stamped labels -> A2A episodes (--check: validate a dataset)")
+    add_arguments(prepare, PrepareConfig)
     return parser
 
 
@@ -100,6 +106,10 @@ def main(argv: list[str] | None = None) -> int:
             report_command(config_from_args(ns, ReportConfig))
         elif ns.command == "sweep":
             _sweep(ns)
+        elif ns.command == "prepare":
+            from taravln_local.recordings.command import PrepareConfig, run_prepare
+
+            return run_prepare(config_from_args(ns, PrepareConfig))
         else:
             from taravln_local.score import ScoreConfig, score_runs
 
