@@ -101,3 +101,18 @@ def test_an_ordinary_abort_is_not_a_bug(tmp_path, capsys):
     assert main(["run", "--dataset", str(root), "--output_path", str(tmp_path / "o"), "--model", "random"]) == 0
     rec = _records(tmp_path / "o")["farm_1"]
     assert rec["status"] == "aborted" and rec["abort_internal"] is None
+
+
+def test_an_episode_aborted_while_navigating_still_counts_in_its_complexity_group(tmp_path):
+    """Found by the report: an episode aborted at decide had subtask_count None, so low/high missed its abort."""
+    root = tmp_path / "ds"
+    write_episode(root, "farm_1", SHORT_LABELS, subtask_count=3)
+    (root / "farm_1" / "frames" / "frame_0'4.jpg").write_bytes(b"not a jpeg")  # a frame broken half-way
+    out = tmp_path / "o"
+    assert main(["run", "--dataset", str(root), "--output_path", str(out), "--model", "fixed",
+                 "--early_stop", "off"]) == 0
+    rec = _records(out)["farm_1"]
+    assert (rec["status"], rec["abort_stage"]) == ("aborted", "decide")
+    assert (rec["subtask_count"], rec["subtask_count_source"]) == (3, "label")
+    results = json.loads((out / "results.json").read_text())
+    assert results["results"]["high"]["aborted"] == 1 and results["unsplit"] == 0

@@ -98,9 +98,13 @@ class Runner:
         self.progress = progress or (lambda record: None)
         self.fail_fast = fail_fast
         self.internal_errors = 0  # episodes our code failed on (see the module docstring)
+        self._episodes: dict[str, Episode] = {}  # loaded and not yet emitted: their labelled subtask counts
 
     # ----------------------------------------------------------------- records
     def _emit(self, record: EpisodeRecord) -> None:
+        episode = self._episodes.pop(record.episode_id, None)
+        if episode is not None and record.subtask_count_source is None:  # aborted before scoring: still grouped
+            record.set_subtask_counts(episode.subtask_count, self.s.complexity)  # into low / high by its count
         self.on_record(record)
         self.progress(record)
 
@@ -250,6 +254,7 @@ class Runner:
             eid = queue.popleft()
             try:
                 batch.append(load(eid))
+                self._episodes[eid] = batch[-1]
             except Exception as exc:
                 self._abort(EpisodeRecord(eid, scene_of(eid)), exc, LOAD)
         return batch
