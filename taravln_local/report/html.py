@@ -23,8 +23,8 @@ body{font-family:-apple-system,"Segoe UI",Helvetica,Arial,sans-serif;margin:24px
      color:#222;line-height:1.4;padding:0 16px}
 h1{font-size:1.6em;margin-bottom:.2em} h2{border-bottom:1px solid #ddd;padding-bottom:.2em;margin-top:1.6em}
 h3{margin-bottom:.3em}
-table{border-collapse:collapse;margin:.6em 0;font-size:.9em}
-th,td{padding:3px 9px;border-bottom:1px solid #e3e3e3;text-align:right;white-space:nowrap}
+table{border-collapse:collapse;margin:.6em 0;font-size:.84em}
+th,td{padding:3px 6px;border-bottom:1px solid #e3e3e3;text-align:right;white-space:nowrap}
 th{background:#f5f5f5} th.group{text-align:center;border-bottom:1px solid #bbb}
 td.text,th.text{text-align:left} td.best{font-weight:bold} td.second{text-decoration:underline}
 .scroll{overflow-x:auto} .caption{color:#444;font-size:.9em;max-width:1100px}
