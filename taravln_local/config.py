@@ -176,18 +176,22 @@ class RunConfig:
         return asdict(self)
 
 
-def load_config_file(path: str, cls: type | None = None) -> dict[str, Any]:
-    """Read ``--config FILE`` (TOML, or JSON by extension); keys are RunConfig field names."""
-    p = Path(path)
+def read_config_table(path: Path) -> Any:
+    """A ``--config`` file's content (TOML, or JSON by extension); unreadable or unparsable is one line."""
     try:
-        text = p.read_text(encoding="utf-8")
-        data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+        text = Path(path).read_text(encoding="utf-8")
+        return json.loads(text) if Path(path).suffix == ".json" else tomllib.loads(text)
     except FileNotFoundError:
         raise UsageError(f"--config: file not found: {path}") from None
     except OSError as exc:
         raise UsageError(f"--config: {path}: cannot read ({exc.strerror or exc})") from None
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"--config: {path}: cannot parse ({exc})") from None
+
+
+def load_config_file(path: str, cls: type | None = None) -> dict[str, Any]:
+    """Read ``--config FILE`` (TOML, or JSON by extension); keys are RunConfig field names."""
+    data = read_config_table(Path(path))
     if isinstance(data, dict):
         data = data.get("run", data)  # allow a [run] table
     if not isinstance(data, dict):

@@ -197,6 +197,8 @@ def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: fl
             score_record(record, ep, cfg.protocol, cfg.protocol_variant, cfg.complexity)
             if bertscorer is not None and record.after_instruction is not None:
                 record.bertscore_f1 = bertscorer.score([record.after_instruction], [ep.instruction])[0]
+        elif ep is not None and record.subtask_count_source is None:  # aborted after it loaded: grouped by its
+            record.set_subtask_counts(ep.subtask_count, cfg.complexity)  # count, as run does
         if not record.ok:
             log.warning("aborted %s", record.abort_reason)
         record.config_hash = out_hash

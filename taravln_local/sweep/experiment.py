@@ -37,14 +37,12 @@ the row and the key, not a failure an hour into the sweep.
 
 from __future__ import annotations
 
-import json
 import re
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from taravln_local.config import RunConfig
+from taravln_local.config import RunConfig, read_config_table
 from taravln_local.errors import UsageError
 
 VARIANT_TABLE = "variant"
@@ -82,15 +80,7 @@ def slug(name: str) -> str:
 
 
 def _read(path: Path) -> dict[str, Any]:
-    try:
-        text = path.read_text(encoding="utf-8")
-        data = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-    except FileNotFoundError:
-        raise UsageError(f"--config: file not found: {path}") from None
-    except OSError as exc:
-        raise UsageError(f"--config: {path}: cannot read ({exc.strerror or exc})") from None
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise UsageError(f"--config: {path}: cannot parse ({exc})") from None
+    data = read_config_table(path)
     if not isinstance(data, dict):
         raise UsageError(f"--config: {path}: the top level must be a table of options; got {type(data).__name__}")
     return data
