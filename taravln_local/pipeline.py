@@ -1,6 +1,7 @@
 """``run``: wire a RunConfig into data, backends, roles, the runner and the outputs.
 
     from taravln_local.config import RunConfig
+from taravln_local.data_parallel import SingleProcess, TorchRanks, ranks
     from taravln_local.pipeline import run_evaluation
     results = run_evaluation(RunConfig(dataset="demo", output_path="out/demo", model="random"))
 
@@ -15,6 +16,13 @@ backends are built, so a command that fails to start leaves the folder as it was
 closes them; models this function builds itself it closes at the end of the run.
 
     run_evaluation(cfg, backends=pool.backends_for, bertscorers=pool.bertscorer)
+
+Under a launcher (``torchrun --nproc_per_node N -m taravln_local.eval run ...``, ``accelerate launch``, SLURM)
+the same steps run on every rank (``data_parallel.py``): rank 0 holds the folder lock, every other rank
+its own ``.taravln.rank<r>.lock``; rank 0 alone checks the folder, makes the to-do list, claims the folder
+and folds in part files a killed run left; each rank loads its own replica and runs ``todo[rank::world]``
+into ``samples.rank<r>.jsonl``; after the last collective rank 0 merges by episode id (``outputs/part_files.py``)
+and writes the results with the profile pooled and per rank. A one-line error on any rank ends every rank.
 """
 
 from __future__ import annotations
@@ -22,22 +30,25 @@ from __future__ import annotations
 import logging
 import os
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from taravln_local.backends.base import Backend, GenerationConfig, parse_model_args
+from taravln_local.backends.base import Backend, BackendError, GenerationConfig, parse_model_args
 from taravln_local.backends.registry import create_backend
 from taravln_local.config import RunConfig
+from taravln_local.data_parallel import SingleProcess, TorchRanks, ranks
 from taravln_local.data.episode import scene_of
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.identity import config_hash
 from taravln_local.outputs.results import build_results, write_results
 from taravln_local.outputs.folder_identity import check_output_folder, claim_output_folder
-from taravln_local.outputs.folder_lock import FolderLock
+from taravln_local.outputs.folder_lock import LOCK_FILE, FolderLock, rank_lock_name
+from taravln_local.outputs.part_files import RunLog, fold_part_files, missing_episodes, part_path
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
-from taravln_local.profiling import Profiler
+from taravln_local.profiling import Profiler, ranked_summary
 from taravln_local.record import EpisodeRecord
 from taravln_local.runner.loop import Runner, Stages
 from taravln_local.runner.progress import ProgressBar
@@ -49,6 +60,7 @@ log = logging.getLogger(__name__)
 BackendSource = Callable[[RunConfig], "tuple[Backend, Backend | None]"]
 #: (model, layers) -> (scorer or None, reason when None): what ``bertscore.load_bertscorer`` does
 BertScorerSource = Callable[[Any, Any], "tuple[Any, str | None]"]
+Ranks = "SingleProcess | TorchRanks"
 
 OFFLINE_VARS = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE")
 
@@ -157,7 +169,7 @@ def plan_run(cfg: RunConfig) -> RunPlan:
     return RunPlan(root, all_ids, selected, prompts, prompt_hashes, run_hash)
 
 
-def episodes_to_run(plan: RunPlan, samples: SamplesFile, resume: bool) -> list[str]:
+def episodes_to_run(plan: RunPlan, samples: SamplesFile | RunLog, resume: bool) -> list[str]:
     """The selected episodes minus those already in the samples file; aborts a later run may not meet
     (a backend gave up, our code failed) are run again."""
     done = samples.latest_by_episode(plan.run_hash) if resume else {}
@@ -175,15 +187,23 @@ def episodes_to_run(plan: RunPlan, samples: SamplesFile, resume: bool) -> list[s
 def run_evaluation(cfg: RunConfig, backends: BackendSource | None = None,
                    bertscorers: BertScorerSource | None = None) -> dict[str, Any]:
     """Run and evaluate; raises :class:`IncompleteRun` (exit 3) after writing the results when some episode
-    hit an internal error. ``backends`` / ``bertscorers``: models the caller loaded and closes (see above)."""
+    hit an internal error. ``backends`` / ``bertscorers``: models the caller loaded and closes (see above).
+
+    Under a launcher (``torchrun``, ``accelerate launch``) every rank runs this same function on its share
+    of the episodes and rank 0 merges them (module ``data_parallel``, ``outputs/part_files.py``)."""
     started = time.time()
     if cfg.offline:
         for var in OFFLINE_VARS:
             os.environ[var] = "1"
+    world = ranks()
+    if not world.is_main:  # one voice: rank 0 logs, prints and shows progress; the others only say errors
+        logging.getLogger("taravln_local").setLevel(logging.ERROR)
     plan = plan_run(cfg)
     out = Path(cfg.output_path)
-    with FolderLock(out, "run"):
-        results = _run_in_folder(cfg, plan, out, started, backends, bertscorers)
+    with ExitStack() as held:
+        _on_every(world, lambda: held.enter_context(
+            FolderLock(out, "run", name=LOCK_FILE if world.is_main else rank_lock_name(world.rank))))
+        results = _run_in_folder(cfg, plan, out, started, backends, bertscorers, world)
     n_internal = results["n-samples"]["internal_errors"]
     if n_internal:
         raise IncompleteRun(f"{n_internal} episodes hit an internal error (a bug, not the model or the data; "
@@ -191,9 +211,60 @@ def run_evaluation(cfg: RunConfig, backends: BackendSource | None = None,
     return results
 
 
+# ------------------------------------------------------------------------- steps shared by the ranks
+_SHARED_ERRORS = (UsageError, BackendError, IncompleteRun)
+
+
+def _raise(error: tuple[str, str]) -> None:
+    kind, text = error
+    raise {e.__name__: e for e in _SHARED_ERRORS}[kind](text)
+
+
+def _on_main(world: Ranks, step: Callable[[], Any]) -> Any:
+    """``step()`` on rank 0; its value -- or the one-line error it raised -- on every rank."""
+    if world.world == 1:
+        return step()
+    outcome: Any = None
+    if world.is_main:
+        try:
+            outcome = ("ok", step())
+        except _SHARED_ERRORS as exc:
+            outcome = ("error", (type(exc).__name__, str(exc)))
+    kind, value = world.broadcast(outcome)
+    if kind == "error":
+        _raise(value)
+    return value
+
+
+def _on_every(world: Ranks, step: Callable[[], Any], undo: Callable[[Any], None] | None = None) -> Any:
+    """``step()`` on every rank; when it raised a one-line error on any rank, every rank raises the first
+    (in rank order), after ``undo(value)`` where its own step had succeeded."""
+    if world.world == 1:
+        return step()
+    value, error = None, None
+    try:
+        value = step()
+    except _SHARED_ERRORS as exc:
+        error = (type(exc).__name__, str(exc))
+    errors = [e for e in world.gather(error) if e is not None]
+    if errors:
+        if error is None and undo is not None:
+            undo(value)
+        _raise(errors[0])
+    return value
+
+
+def _close_backends(pair: tuple[Backend, Backend | None]) -> None:
+    navigator_backend, llm_backend = pair
+    navigator_backend.close()
+    if llm_backend is not None and llm_backend is not navigator_backend:
+        llm_backend.close()
+
+
 def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
                    backends: BackendSource | None = None,
-                   bertscorers: BertScorerSource | None = None) -> dict[str, Any]:
+                   bertscorers: BertScorerSource | None = None,
+                   world: Ranks | None = None) -> dict[str, Any]:
     from taravln_local.data.load import load_episode
     from taravln_local.data.validate import check_frame_readable
     from taravln_local.roles.navigator import Navigator
@@ -201,13 +272,26 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
     from taravln_local.roles.subtasks import SubtaskListBuilder
     from taravln_local.roles.translator import Translator
 
+    world = world or SingleProcess()
     resume = cfg.resume == "on"
-    samples = SamplesFile(out / SAMPLES_NAME)
-    check_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume, samples)
-    todo = episodes_to_run(plan, samples, resume)
+    run_log = RunLog(out) if world.is_main else None  # samples_a2a.jsonl + what ranks of a killed run left
 
-    navigator_backend, llm_backend = (backends or build_backends)(cfg)  # model_args are validated here
-    claim_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume)
+    def what_to_run() -> list[str]:
+        check_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume, run_log)
+        return episodes_to_run(plan, run_log, resume)
+
+    todo = _on_main(world, what_to_run)  # one list, made once: every rank takes its slice of the same order
+    mine = todo[world.rank::world.world]
+
+    # model_args are validated here; under a launcher each rank loads its own replica (cuda:<local_rank>)
+    navigator_backend, llm_backend = _on_every(world, lambda: (backends or build_backends)(cfg),
+                                               undo=None if backends is not None else _close_backends)
+
+    def claim() -> None:
+        claim_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume)
+        fold_part_files(out)  # a killed launched run's records join the samples file before new ones
+
+    _on_main(world, claim)
     mode, prompts = cfg.protocol, plan.prompts
     translator = Translator(prompts, cfg.principle_list, mode) if cfg.translator == "on" else None
     uses_translator = llm_backend is not None and translator is not None
@@ -224,7 +308,14 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
     )
     profiler = Profiler()
     selected = plan.selected
-    progress = ProgressBar(total=len(selected), already=len(selected) - len(todo), mode=cfg.progress)
+    if world.world == 1:
+        samples = run_log.samples
+        progress = ProgressBar(total=len(selected), already=len(selected) - len(todo), mode=cfg.progress)
+    else:
+        samples = SamplesFile(part_path(out, world.rank))
+        log.info("data parallel: %d ranks share %d episodes; the progress bar shows rank 0's %d",
+                 world.world, len(todo), len(mine))
+        progress = ProgressBar(total=len(mine), mode=cfg.progress if world.is_main else "off")
 
     def on_record(record: EpisodeRecord) -> None:
         record.config_hash = plan.run_hash
@@ -232,28 +323,42 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
 
     try:
         Runner(stages, cfg.batch_size, on_record, profiler, progress.update, fail_fast=cfg.fail_fast).run(
-            todo, load=lambda eid: load_episode(plan.root, eid, mode == "corrected", follow_links=cfg.follow_links))
+            mine, load=lambda eid: load_episode(plan.root, eid, mode == "corrected", follow_links=cfg.follow_links))
     finally:
         progress.close()
         if backends is None:  # ours to close; handed-in backends are the caller's
-            navigator_backend.close()
-            if llm_backend is not None and llm_backend is not navigator_backend:
-                llm_backend.close()
+            _close_backends((navigator_backend, llm_backend))
 
-    wanted = set(selected)
-    records = [r for eid, r in samples.latest_by_episode(plan.run_hash).items() if eid in wanted]
-    config = {**cfg.to_dict(), "dataset_path": str(plan.root), "hash": plan.run_hash, "command": "run"}
-    results = build_results(
-        records, config=config, prompt_hashes=plan.prompt_hashes, profile=profiler.summary(), started=started,
-        complexity=cfg.complexity, limit=cfg.limit,
-        backends={"navigator": navigator_backend.describe(),
-                  "llm": llm_backend.describe() if llm_backend is not None else None},
-        bertscore=bertscore_info, n_selected=len(selected), n_in_dataset=len(plan.all_ids),
-    )
-    write_results(out, results)
-    if cfg.export_upstream:
-        from taravln_local.outputs.upstream import export_run
+    # the barrier: every rank's records are in its part file once every rank has sent its profile
+    profiles = world.gather((profiler.stages, profiler.summary()))
 
-        export_run(records, out / "runs" / "taravln_local")
-    print(format_table(results))
-    return results
+    def finish() -> dict[str, Any]:
+        if world.world > 1:
+            fold_part_files(out)
+        done = SamplesFile(out / SAMPLES_NAME).latest_by_episode(plan.run_hash) if world.world > 1 \
+            else samples.latest_by_episode(plan.run_hash)
+        missing = missing_episodes(selected, done) if world.world > 1 else []
+        if missing:
+            raise IncompleteRun(f"after merging the ranks' part files {len(missing)} selected episodes have no "
+                                f"record ({', '.join(missing[:10])}{' ...' if len(missing) > 10 else ''}); "
+                                "the same command runs them")
+        wanted = set(selected)
+        records = [r for eid, r in done.items() if eid in wanted]
+        config = {**cfg.to_dict(), "dataset_path": str(plan.root), "hash": plan.run_hash, "command": "run"}
+        results = build_results(
+            records, config=config, prompt_hashes=plan.prompt_hashes,
+            profile=profiler.summary() if world.world == 1 else ranked_summary(profiles), started=started,
+            complexity=cfg.complexity, limit=cfg.limit,
+            backends={"navigator": navigator_backend.describe(),
+                      "llm": llm_backend.describe() if llm_backend is not None else None},
+            bertscore=bertscore_info, n_selected=len(selected), n_in_dataset=len(plan.all_ids),
+        )
+        write_results(out, results)
+        if cfg.export_upstream:
+            from taravln_local.outputs.upstream import export_run
+
+            export_run(records, out / "runs" / "taravln_local")
+        print(format_table(results))
+        return results
+
+    return _on_main(world, finish)

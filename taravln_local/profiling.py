@@ -161,5 +161,34 @@ def peak_memory() -> dict[str, int | None]:
 def device_name() -> str:
     torch = sys.modules.get("torch")
     if torch is not None and torch.cuda.is_available():
-        return torch.cuda.get_device_name(0)
+        return torch.cuda.get_device_name(torch.cuda.current_device())  # a rank's own GPU under a launcher
     return "cpu"
+
+
+def add_stats(a: StageStats, b: StageStats) -> StageStats:
+    """Two ranks' counts of one stage as one: counts and seconds added, per-call lists joined."""
+    return StageStats(**{f: getattr(a, f) + getattr(b, f) for f in StageStats.__dataclass_fields__})
+
+
+def ranked_summary(ranks: list[tuple[dict[str, StageStats], dict[str, Any]]]) -> dict[str, Any]:
+    """The profile of a launched run from each rank's ``(profiler.stages, profiler.summary())``, in rank order.
+
+    Per stage the ranks' calls, tokens, latencies and batch seconds are pooled (so ``latency_s`` percentiles
+    are over every call of the run, and ``tokens_per_s`` is one replica's throughput); ``wall_s`` is the
+    slowest rank's; ``peak_memory_bytes`` is summed (the ranks run side by side); ``device`` is rank 0's.
+    ``world_size`` and ``ranks`` (each rank's own summary, with its ``rank``) say who did what.
+    """
+    pooled = {s: StageStats() for s in STAGES}
+    for stages, _ in ranks:
+        for s in STAGES:
+            pooled[s] = add_stats(pooled[s], stages[s])
+    summaries = [summary for _, summary in ranks]
+    out: dict[str, Any] = {s: st.to_dict() for s, st in pooled.items()}
+    out["wall_s"] = max(x["wall_s"] for x in summaries)
+    gpu = [x["peak_memory_bytes"]["gpu"] for x in summaries if x["peak_memory_bytes"]["gpu"] is not None]
+    out["peak_memory_bytes"] = {"cpu_rss": sum(x["peak_memory_bytes"]["cpu_rss"] for x in summaries),
+                                "gpu": sum(gpu) if gpu else None}
+    out["device"] = summaries[0]["device"]
+    out["world_size"] = len(ranks)
+    out["ranks"] = [{"rank": r, **summary} for r, summary in enumerate(summaries)]
+    return out

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from taravln_local.data_parallel import default_cuda_device_map
 from taravln_local.backends.base import BackendError
 from taravln_local.backends.hf_weights import one_line, weights_kwargs
 
@@ -80,8 +81,8 @@ class LoadOptions:
             raise BackendError(f"hf: quant={self.quant!r}; choose one of {', '.join(QUANTS)}")
         if self.max_pixels is not None and self.min_pixels is not None and self.min_pixels > self.max_pixels:
             raise BackendError(f"hf: min_pixels={self.min_pixels} is above max_pixels={self.max_pixels}")
-        if self.device_map is None:
-            self.device_map = "auto" if self.cuda else "cpu"
+        if self.device_map is None:  # under a launcher: this rank's own GPU (data_parallel.py)
+            self.device_map = default_cuda_device_map() if self.cuda else "cpu"
         if self.dtype != "auto":
             self.resolved_dtype = self.dtype
         elif self.cuda:

@@ -77,6 +77,8 @@ def claim_output_folder(out: Path, config_hash: str, config: dict[str, Any], res
     if not resume:
         for name in (SAMPLES_NAME, "results.json", "profile.json"):
             (out / name).unlink(missing_ok=True)
+        for part in Path(out).glob("samples.rank*.jsonl"):  # a launched run's part files (part_files.py)
+            part.unlink()
     tmp = out / (CONFIG_NAME + ".tmp")
     tmp.write_text(dumps({"config_hash": config_hash, "config": config}, indent=2), encoding="utf-8")
     os.replace(tmp, out / CONFIG_NAME)

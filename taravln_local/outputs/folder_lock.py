@@ -10,6 +10,10 @@ second command can say so and exit 2.
         ...  # nobody else writes out/demo until this block ends
 
 Where ``fcntl`` does not exist (Windows) the lock is skipped with a warning.
+
+Under a launcher (several ranks, ``outputs/part_files.py``) rank 0 holds this folder lock for the whole run
+and every other rank r its own ``OUT/.taravln.rank<r>.lock`` (``FolderLock(out, "run", name=rank_lock_name(r))``),
+so a second command on a busy folder still exits 2, whatever its world size.
 """
 
 from __future__ import annotations
@@ -43,10 +47,16 @@ def prepare_output_folder(out: Path) -> None:
         raise UsageError(f"--output_path {out}: cannot create the folder ({exc.strerror or exc})") from None
 
 
+def rank_lock_name(rank: int) -> str:
+    """The lock file rank ``rank`` (> 0) of a launched run holds beside rank 0's folder lock."""
+    return f".taravln.rank{rank}.lock"
+
+
 class FolderLock:
-    def __init__(self, out: Path, command: str):
+    def __init__(self, out: Path, command: str, name: str = LOCK_FILE):
         self.out = Path(out)
         self.command = command
+        self.name = name
         self._file: IO[str] | None = None
 
     def __enter__(self) -> FolderLock:
@@ -54,7 +64,7 @@ class FolderLock:
         if fcntl is None:  # pragma: no cover
             log.warning("no fcntl on this system: %s is not locked against a second run", self.out)
             return self
-        path = self.out / LOCK_FILE
+        path = self.out / self.name
         f = open(path, "a+", encoding="utf-8")
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -1,0 +1,108 @@
+"""Per-rank part files of a launched run (``OUT/samples.rank<r>.jsonl``) and their merge into the samples file.
+
+Under ``torchrun`` / ``accelerate launch`` every rank appends its finished episodes to its own part file
+(one writer per file, each fsync'd like ``samples_a2a.jsonl``); rank 0 folds the parts into
+``samples_a2a.jsonl`` when all ranks are done. A run killed part-way leaves part files behind, so what
+is done is always read from *all* of them plus the samples file (:class:`RunLog`), by episode id and
+config hash -- never by rank: the resume may have another world size, or be one plain process.
+
+The parts are folded in at two points, both by the one process that holds the folder lock:
+
+    log = RunLog(out)                     # check the folder and find what is done (samples + parts)
+    ...build the backends, claim the folder...
+    fold_part_files(out)                  # what a killed run left goes into samples_a2a.jsonl first
+    ...every rank appends to SamplesFile(part_path(out, rank))...
+    fold_part_files(out)                  # rank 0, after the barrier: this run's records
+
+Folding at the claim keeps the order right: the parts then only ever hold the current attempt's records,
+each episode on one rank, all newer than the samples file. A fold appends every part line the samples
+file does not already hold verbatim (so a fold cut short between its rename and its unlinks does not
+duplicate anything), replaces the samples file atomically, and then deletes the parts.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+from pathlib import Path
+from typing import Iterator
+
+from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile, _line
+from taravln_local.record import EpisodeRecord
+
+log = logging.getLogger(__name__)
+PART_RE = re.compile(r"^samples\.rank(\d+)\.jsonl$")
+
+
+def part_path(out: Path, rank: int) -> Path:
+    return Path(out) / f"samples.rank{rank}.jsonl"
+
+
+def part_paths(out: Path) -> list[Path]:
+    """The part files in the folder, in rank order."""
+    out = Path(out)
+    if not out.is_dir():
+        return []
+    found = [(int(m.group(1)), p) for p in out.iterdir() if (m := PART_RE.match(p.name)) and p.is_file()]
+    return [p for _, p in sorted(found)]
+
+
+class RunLog:
+    """``samples_a2a.jsonl`` followed by the part files: the records of a folder, oldest first.
+
+    Reads like :class:`SamplesFile` (``records``, ``latest_by_episode``, ``config_hashes``); with no part
+    file it *is* the samples file."""
+
+    def __init__(self, out: Path):
+        self.samples = SamplesFile(Path(out) / SAMPLES_NAME)
+        self.path = self.samples.path
+        self.parts = [SamplesFile(p) for p in part_paths(out)]
+
+    def records(self) -> Iterator[EpisodeRecord]:
+        for f in (self.samples, *self.parts):
+            yield from f.records()
+
+    def latest_by_episode(self, config_hash: str | None = None) -> dict[str, EpisodeRecord]:
+        return {r.episode_id: r for r in self.records() if config_hash is None or r.config_hash == config_hash}
+
+    def config_hashes(self) -> dict[str, int]:
+        counts: dict[str, int] = {}
+        for r in self.records():
+            if isinstance(r.config_hash, str):
+                counts[r.config_hash] = counts.get(r.config_hash, 0) + 1
+        return counts
+
+
+def fold_part_files(out: Path) -> int:
+    """Append the part files' records to ``samples_a2a.jsonl`` (see the module docstring); the number added."""
+    out = Path(out)
+    parts = part_paths(out)
+    if not parts:
+        return 0
+    samples = SamplesFile(out / SAMPLES_NAME)  # (cuts a partial last line, as any open does)
+    kept = samples.path.read_bytes() if samples.path.exists() else b""  # kept byte for byte
+    seen = {_line(r) for r in samples.records()}
+    added = []
+    for path in parts:
+        for record in SamplesFile(path).records():
+            line = _line(record)
+            if line not in seen:
+                seen.add(line)
+                added.append(line)
+    if added:
+        tmp = samples.path.with_name(samples.path.name + ".tmp")
+        with open(tmp, "wb") as f:
+            f.write(kept + "".join(added).encode("utf-8"))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, samples.path)
+    for path in parts:
+        path.unlink(missing_ok=True)
+    log.info("merged %d records from %d part files into %s", len(added), len(parts), samples.path)
+    return len(added)
+
+
+def missing_episodes(selected: list[str], done: dict[str, EpisodeRecord]) -> list[str]:
+    """Selected episodes with no record after the merge (a rank that lost work): named in the error."""
+    return [e for e in selected if e not in done]
