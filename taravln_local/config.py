@@ -20,6 +20,7 @@ from typing import Any
 
 from taravln_local.backends.registry import LANGUAGE_BACKENDS, MODEL_MAPPING
 from taravln_local.data.episode import SCENES as SCENE_NAMES
+from taravln_local.data.load import INSTRUCTION_FIELDS
 from taravln_local.errors import UsageError
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
 from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS
@@ -116,7 +117,11 @@ class RunConfig:
                            "(empty string: none)", takes="list")
     protocol: str = _opt("faithful", "evaluation protocol: the authors' code bit-exact, or the corrected one",
                          PROTOCOLS)
-    protocol_variant: str = _opt("tara", "evaluation start 4.0 s (T-araVLN) or 2.0 s (AgriVLN)", VARIANTS)
+    protocol_variant: str = _opt("tara", "evaluator revision: tara (T-araVLN), agrivln (AgriVLN 2026), imac "
+                                 "(IMAC/MDE-AgriVLN), agrivln-2025 (AgriVLN v1) -- its scoring and decide horizon",
+                                 VARIANTS)
+    instruction_field: str = _opt("instruction", "info.json field the model reads: the instruction, or an A2A-MI "
+                                  "mistake-injected copy (MIa, MIn, MIv)", INSTRUCTION_FIELDS)
     early_stop: str = _opt("on", "stop calling the VLM once an episode's outcome is decided (same metrics)",
                            ("on", "off"))
     batch_size: int = _opt(8, "episodes stepped together; one backend batch per step")

@@ -29,7 +29,7 @@ NON_OUTPUT_FIELDS = ("output_path", "batch_size", "scenes", "episodes", "limit",
 _MODEL_ARGS = (("model", "model_args"), ("llm_model", "llm_model_args"))
 # Fields added after runs already existed, with the default that reproduces those runs: hashed only when set
 # to something else, so adding an option never makes an existing folder "a different config".
-LATER_FIELDS = {"follow_links": False}
+LATER_FIELDS = {"follow_links": False, "instruction_field": "instruction"}
 
 
 def _digest(blob: Any) -> str:

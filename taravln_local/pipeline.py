@@ -196,6 +196,7 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
                    bertscorers: BertScorerSource | None = None) -> dict[str, Any]:
     from taravln_local.data.load import load_episode
     from taravln_local.data.validate import check_frame_readable
+    from taravln_local.protocol.revisions import revision
     from taravln_local.roles.navigator import Navigator
     from taravln_local.roles.subtask_state import SubtaskTracker
     from taravln_local.roles.subtasks import SubtaskListBuilder
@@ -209,6 +210,7 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
     navigator_backend, llm_backend = (backends or build_backends)(cfg)  # model_args are validated here
     claim_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume)
     mode, prompts = cfg.protocol, plan.prompts
+    rev = revision(cfg.protocol_variant)  # its decide horizon and missing-state rule (docs/evaluator.md §5)
     translator = Translator(prompts, cfg.principle_list, mode) if cfg.translator == "on" else None
     uses_translator = llm_backend is not None and translator is not None
     bertscorer, bertscore_info = _bertscorer(cfg, uses_translator, bertscorers)
@@ -216,7 +218,7 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
         navigator_backend=navigator_backend, llm_backend=llm_backend,
         translator=translator if llm_backend is not None else None,
         stl_builder=SubtaskListBuilder(prompts, mode), navigator=Navigator(prompts, mode),
-        tracker_factory=lambda stl, eid: SubtaskTracker(stl, mode, episode_id=eid),
+        tracker_factory=lambda stl, eid: SubtaskTracker(stl, mode, episode_id=eid, none_keeps=rev.state_none_keeps),
         check_frame=lambda path: check_frame_readable(path, root=plan.root, follow_links=cfg.follow_links),
         generation=generation_configs(cfg),
         protocol=cfg.protocol, variant=cfg.protocol_variant, early_stop=cfg.early_stop == "on",
@@ -232,7 +234,8 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
 
     try:
         Runner(stages, cfg.batch_size, on_record, profiler, progress.update, fail_fast=cfg.fail_fast).run(
-            todo, load=lambda eid: load_episode(plan.root, eid, mode == "corrected", follow_links=cfg.follow_links))
+            todo, load=lambda eid: load_episode(plan.root, eid, mode == "corrected", follow_links=cfg.follow_links,
+                                                horizon=rev.horizon, instruction_field=cfg.instruction_field))
     finally:
         progress.close()
         if backends is None:  # ours to close; handed-in backends are the caller's

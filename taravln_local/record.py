@@ -96,13 +96,15 @@ class EpisodeRecord:
     n_decision_calls_upstream_range: list[int] | None = None  # [at least, at most] the authors' loop makes
     end_reason: str | None = None  # horizon | third_stop | decided | aborted | upstream
     # --- instruction and translation
-    before_instruction: str | None = None
+    before_instruction: str | None = None  # what the model read (--instruction_field)
+    clean_instruction: str | None = None  # A2A-MI: info.json "instruction" when a mistake-injected field was read
     after_instruction: str | None = None
     translator_thought: str | None = None
     translator_parsed: bool | None = None
     translator_raw: str | None = None
     translator_generation: dict[str, Any] | None = None
-    bertscore_f1: float | None = None
+    bertscore_f1: float | None = None  # translation vs before_instruction
+    bertscore_f1_clean: float | None = None  # A2A-MI: translation vs clean_instruction (how much was repaired)
     # --- subtask list and states
     stl_raw: str | None = None
     stl_parsed: bool | None = None  # False: the answer held no usable list (aborted, or --stl_fallback single)

@@ -38,6 +38,7 @@ from taravln_local.outputs.table import format_table
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
 from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS, score_record
 from taravln_local.record import EpisodeRecord
+from taravln_local.runner.prepare import score_translations
 from taravln_local.stages import LOAD
 
 log = logging.getLogger(__name__)
@@ -49,7 +50,8 @@ class ScoreConfig:
     runs: str = _opt(None, "the authors' runs/<exp> folder, or an output folder of ours (samples_a2a.jsonl)")
     output_path: str = _opt(None, "where results.json and samples_a2a.jsonl are written (not the --runs folder)")
     protocol: str = _opt("faithful", "evaluation protocol", PROTOCOLS)
-    protocol_variant: str = _opt("tara", "evaluation start 4.0 s (tara) or 2.0 s (agrivln)", VARIANTS)
+    protocol_variant: str = _opt("tara", "evaluator revision: tara, agrivln, imac, agrivln-2025 (README, "
+                                 "docs/evaluator.md §5)", VARIANTS)
     complexity: str = _opt("auto", "subtask count for low/high", COMPLEXITY_CHOICES)
     scenes: str | None = _opt(None, "comma-separated scenes", takes="list")
     episodes: str | None = _opt(None, "comma-separated episode ids", takes="list")
@@ -193,10 +195,14 @@ def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: fl
             record.before_instruction, record.warnings = ep.instruction, list(ep.warnings)
             if eid in source.file_errors:
                 record.abort(source.file_errors[eid], LOAD)
+            if not record.rescorable:  # lost after loading: grouped into low / high by its count, as in the run
+                record.set_subtask_counts(ep.subtask_count, cfg.complexity)
         if ep is not None and record.rescorable:
             score_record(record, ep, cfg.protocol, cfg.protocol_variant, cfg.complexity)
-            if bertscorer is not None and record.after_instruction is not None:
-                record.bertscore_f1 = bertscorer.score([record.after_instruction], [ep.instruction])[0]
+            if bertscorer is not None:  # against what the model read, and the clean text of an A2A-MI run
+                if record.before_instruction is None:
+                    record.before_instruction = ep.instruction
+                score_translations(bertscorer, [record])
         if not record.ok:
             log.warning("aborted %s", record.abort_reason)
         record.config_hash = out_hash

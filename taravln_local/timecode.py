@@ -8,6 +8,11 @@ always even because the decision loop advances by 0.2 s. The conversion is the a
     4.2
     >>> [str(t) for t in horizon_tara(0.8)]
     ["0'0", "0'2", "0'4", "0'6", "0'8"]
+    >>> [str(t) for t in horizon_imac(0.8)]   # t_a + t_b/10 < 0.8 + 0.4 == 1.2000000000000002
+    ["0'0", "0'2", "0'4", "0'6", "0'8", "1'0", "1'2"]
+
+Each evaluator revision has its own decision horizon (``docs/evaluator.md`` §5, Q22); the variant
+picks one through :mod:`taravln_local.protocol.revisions`.
 """
 
 from __future__ import annotations
@@ -48,11 +53,31 @@ def to_seconds(text: str) -> float:
     return int(s) + int(t) / 10
 
 
-def horizon_tara(stop_start_time: float) -> list[Timecode]:
-    """Frames the T-araVLN decision loop visits: ``0'0 .. int(sst)'8`` (``t_a < int(sst) + 1``)."""
-    max_seconds = int(stop_start_time) + 1
+def _walk(keep_going) -> list[Timecode]:
     out, t = [], Timecode(0, 0)
-    while t.seconds < max_seconds:
+    while keep_going(t):
         out.append(t)
         t = t.next()
     return out
+
+
+def horizon_tara(stop_start_time: float) -> list[Timecode]:
+    """Frames the T-araVLN decision loop visits: ``0'0 .. int(sst)'8`` (``t_a < int(sst) + 1``).
+
+    The AgriVLN code of June 2025 has the same loop."""
+    max_seconds = int(stop_start_time) + 1
+    return _walk(lambda t: t.seconds < max_seconds)
+
+
+def horizon_agrivln(stop_start_time: float) -> list[Timecode]:
+    """AgriVLN HEAD (2026): ``max_time = float(sst) + 0.4; while t_a < max_time`` -- whole seconds against a
+    float, so it reaches ``int(sst)+1'8`` when the fraction of ``sst`` is above .6 (Q22)."""
+    max_time = float(stop_start_time) + 0.4
+    return _walk(lambda t: t.seconds < max_time)
+
+
+def horizon_imac(stop_start_time: float) -> list[Timecode]:
+    """IMAC-AgriVLN / MDE-AgriVLN (2026): ``while t_a + t_b / 10 < sst + 0.4`` -- the frames up to two grid
+    steps past ``sst`` (the float sum decides at the boundary, e.g. 6.2 + 0.4 = 6.6000000000000005)."""
+    max_time = stop_start_time + 0.4
+    return _walk(lambda t: t.seconds + t.tenths / 10 < max_time)

@@ -59,8 +59,9 @@ def test_layout_is_the_authors(demo_root):
         sst = ep.stop_start_time
         assert 6 <= sst <= 14 and round(sst * 10) % 2 == 0  # short, and on the 0.2 s grid
         names = sorted(p.name for p in (folder / "frames").iterdir())
-        expected = [f"frame_{t}.jpg" for t in horizon_tara(sst)]
-        last = horizon_tara(sst)[-1]
+        expected = [f"frame_{t}.jpg" for t in demo.longest_horizon(sst)]  # every variant's horizon
+        assert set(map(str, horizon_tara(sst))) <= {n[6:-4] for n in expected}
+        last = demo.longest_horizon(sst)[-1]
         expected += [f"frame_{last.next()}.jpg", f"frame_{last.next().next()}.jpg"]
         assert names == sorted(expected)
     with Image.open(demo_root / "farm_1" / "frames" / "frame_0'0.jpg") as im:
@@ -222,7 +223,7 @@ def test_oracle_responses_parse_and_solve_every_episode(demo_root):
         stl = json.loads(re.search(r"<subtask_list>\s*(\[.*?\])\s*</subtask_list>", r["stl"], re.DOTALL).group(1))
         assert [s["step"] for s in stl] == list(range(1, ep.subtask_count + 1))
         assert stl[0]["start_condition"] == "always"
-        horizon = [str(t) for t in horizon_tara(ep.stop_start_time)]
+        horizon = [str(t) for t in demo.longest_horizon(ep.stop_start_time)]
         assert list(r["decide"]) == horizon
         states = {s["step"]: "pending" for s in stl}
         first_stop = None

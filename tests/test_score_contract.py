@@ -237,3 +237,25 @@ def test_an_abort_keeps_the_bertscore_and_the_dataset_warnings_reach_the_record(
     assert ran["village_1"]["warnings"] == [
         "village_1: label.json: 2 [STOP] segments; the first (start 9.0) defines the stop time"]
     assert score(ds, out, tmp_path / "s") == ran  # both kept by score as well
+
+
+@pytest.mark.parametrize("variant", ["tara", "agrivln", "imac", "agrivln-2025"])
+def test_each_variant_scores_back_its_own_run(setup, tmp_path, variant):
+    """``run --protocol_variant V`` then ``score --protocol_variant V``: the same records, both layouts; the
+    variant's rules show where they differ (a missing <state> keeps in the 2026 code; June 2025 writes no
+    ``type`` to evaluate.json)."""
+    ds, frameless, responses = setup
+    out = tmp_path / "run"
+    ran = run(ds, responses, out, "--early_stop", "off", "--protocol_variant", variant)
+    keeps = variant in ("agrivln", "imac")
+    assert ran["garden_1"]["status"] == ("ok" if keeps else "aborted")
+    assert {r["protocol_variant"] for r in ran.values() if r["status"] == "ok"} == {variant}
+    evaluate = json.loads((out / "runs" / "taravln_local" / "farm_1" / "evaluate.json").read_text())
+    assert ("type" in evaluate) == (variant != "agrivln-2025")
+
+    assert score(frameless, out, tmp_path / "s_jsonl", "--protocol_variant", variant) == ran
+    theirs = score(frameless, out / "runs" / "taravln_local", tmp_path / "s_upstream", "--protocol_variant", variant)
+    for eid, r in ran.items():
+        for key in set(r) - NOT_IN_AUTHORS_LAYOUT - {"steps"}:
+            assert theirs[eid][key] == r[key], (eid, key)
+    assert results(tmp_path / "s_upstream")["results"] == results(out)["results"]

@@ -36,9 +36,10 @@ from taravln_local.data import render
 from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.instructions import DEMO_EPISODES, DemoEpisode, Landmark
 from taravln_local.data.load import discover_episodes, load_episode
-from taravln_local.timecode import Timecode, horizon_tara
+from taravln_local.protocol.revisions import REVISIONS
+from taravln_local.timecode import Timecode
 
-DEMO_VERSION = 1
+DEMO_VERSION = 2  # 2: frames and oracle answers cover every variant's decision horizon
 MARKER = ".demo-complete.json"
 RESPONSES_FILE = "oracle_responses.json"
 EXTRA_FRAMES = 2  # frames exist past the decision horizon, as in the authors' recordings
@@ -101,9 +102,15 @@ def demo_world(ep: DemoEpisode) -> render.World:
     return render.World(ep.scene, segs, list(placed.values()), seed=ep.episode_id)
 
 
+def longest_horizon(stop_start_time: float) -> list[Timecode]:
+    """The longest decision horizon of any ``--protocol_variant`` (AgriVLN HEAD's reaches ``int(sst)+1'8``
+    when the fraction of sst is above .6), so every variant runs on the demo set."""
+    return max((r.horizon(stop_start_time) for r in REVISIONS.values()), key=len)
+
+
 def frame_times(stop_start_time: float) -> list[Timecode]:
-    """The decision horizon ``0'0 .. int(sst)'8`` plus :data:`EXTRA_FRAMES` more."""
-    times = horizon_tara(stop_start_time)
+    """The longest decision horizon plus :data:`EXTRA_FRAMES` more."""
+    times = longest_horizon(stop_start_time)
     for _ in range(EXTRA_FRAMES):
         times.append(times[-1].next())
     return times
@@ -214,7 +221,7 @@ def _decide_text(action: str, state_line: str, subtask: str, target: str) -> str
 
 
 def oracle_decide_texts(ep: DemoEpisode, labels: list[Segment]) -> dict[str, str]:
-    """Raw decision answers for every horizon frame, acting on the labels at that time.
+    """Raw decision answers for every frame of the longest horizon, acting on the labels at that time.
 
     States move one change per step toward "subtasks before the current one done, the current one
     doing" (all done from the stop time on), so the log never skips ``doing``.
@@ -224,7 +231,7 @@ def oracle_decide_texts(ep: DemoEpisode, labels: list[Segment]) -> dict[str, str
     n = len(spans)
     states = ["pending"] * n
     out = {}
-    for t in horizon_tara(sst):
+    for t in longest_horizon(sst):
         now = t.value
         k = next((i for i, (a, b) in enumerate(spans) if a <= now < b), n - 1)
         desired = ["done"] * n if now >= sst else ["done"] * k + ["doing"] + ["pending"] * (n - k - 1)

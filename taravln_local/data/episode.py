@@ -49,12 +49,13 @@ class Episode:
     episode_id: str
     scene: str
     root: Path
-    instruction: str
+    instruction: str  # the text the model reads: info.json's --instruction_field (default "instruction")
     labels: list[Segment]
     length: Any = -1.0  # raw info.json "length": float, or None when the key is missing
     subtask_count: int | None = None  # labelled count (info.json "subtask_count") when present
     info: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)  # non-fatal validation findings, one line each
+    clean_instruction: str | None = None  # info.json "instruction" when a mistake-injected field is read (A2A-MI)
 
     @property
     def stop_start_time(self) -> float | None:

@@ -22,12 +22,17 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Callable
 
 from taravln_local.data.episode import SCENES, Episode, Segment, scene_of
 from taravln_local.data.safe_files import Confinement, Refused
 from taravln_local.data.validate import validate_episode_dir
 from taravln_local.errors import EpisodeAborted, UsageError
-from taravln_local.timecode import horizon_tara
+from taravln_local.timecode import Timecode, horizon_tara
+
+# --instruction_field: the original, or one of A2A-MI's mistake-injected copies (IMAC-AgriVLN's benchmark
+# argument: a -> MIa, n -> MIn, v -> MIv, f -> instruction; docs/evaluator.md §5.1)
+INSTRUCTION_FIELDS = ("instruction", "MIa", "MIn", "MIv")
 
 EPISODE_DIR = re.compile(r"^([A-Za-z]+)_([0-9]+)$")
 
@@ -71,7 +76,8 @@ def discover_episodes(root: Path) -> list[str]:
 
 
 def load_episode(root: Path, episode_id: str, strict: bool = False, frames: bool = True,
-                 follow_links: bool = False) -> Episode:
+                 follow_links: bool = False, horizon: Callable[[float], list[Timecode]] = horizon_tara,
+                 instruction_field: str = "instruction") -> Episode:
     """Read and validate one episode; raises :class:`EpisodeAborted` on the first fatal problem.
 
     ``frames=False`` skips the frame checks: ``score`` needs labels and info only. ``follow_links``
@@ -80,6 +86,11 @@ def load_episode(root: Path, episode_id: str, strict: bool = False, frames: bool
     ``Episode.length`` keeps the raw ``info.json`` value (``None`` when the key is missing: the
     faithful evaluator reproduces what the authors' code does with that, Q13). Non-fatal findings
     are in ``Episode.warnings``.
+
+    ``horizon`` names the frames the decision loop will read (the variant's, ``revisions.py``).
+    ``instruction_field`` picks the text the model reads (A2A-MI: ``MIa`` / ``MIn`` / ``MIv``); the
+    ``instruction`` field is then kept as ``Episode.clean_instruction``, and an episode without the field
+    is aborted.
     """
     episode_dir = Path(root) / episode_id
     if not episode_dir.is_dir():
@@ -89,7 +100,7 @@ def load_episode(root: Path, episode_id: str, strict: bool = False, frames: bool
         inside.check(episode_dir)
     except Refused as e:
         raise EpisodeAborted(f"{episode_id}: episode folder: {e}", e.upstream) from None
-    v = validate_episode_dir(episode_dir, strict=strict, horizon=horizon_tara if frames else None, inside=inside)
+    v = validate_episode_dir(episode_dir, strict=strict, horizon=horizon if frames else None, inside=inside)
     fatal = v.first_fatal
     if fatal is not None:
         raise fatal.to_abort()
@@ -98,16 +109,34 @@ def load_episode(root: Path, episode_id: str, strict: bool = False, frames: bool
     labels = [
         Segment(float(e["time_range"][0]), float(e["time_range"][1]), e["action"]) for e in v.labels_raw
     ]
+    instruction, clean = info["instruction"], None
+    if instruction_field != "instruction":
+        instruction, clean = _mistake_injected(info, episode_id, instruction_field), info["instruction"]
     count = info.get("subtask_count")
     valid_count = isinstance(count, int) and not isinstance(count, bool) and count >= 1
     return Episode(
         episode_id=episode_id,
         scene=scene_of(episode_id),
         root=episode_dir,
-        instruction=info["instruction"],
+        instruction=instruction,
+        clean_instruction=clean,
         labels=labels,
         length=info.get("length"),
         subtask_count=count if valid_count else None,
         info=info,
         warnings=v.warnings,
     )
+
+
+def _mistake_injected(info: dict, episode_id: str, name: str) -> str:
+    """The A2A-MI field ``name`` of ``info.json``, or the episode's one-line abort."""
+    if name not in INSTRUCTION_FIELDS:
+        raise ValueError(f"unknown instruction field {name!r}; expected one of {INSTRUCTION_FIELDS}")
+    text = info.get(name)
+    if text is None:
+        raise EpisodeAborted(f"{episode_id}: info.json: no {name!r} field (--instruction_field {name} reads the "
+                             "A2A-MI instruction)")
+    if not isinstance(text, str) or not text.strip():
+        raise EpisodeAborted(f"{episode_id}: info.json: {name} is not a non-empty string "
+                             f"(got {type(text).__name__})")
+    return text

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.errors import EpisodeAborted
+from taravln_local.protocol.revisions import REVISIONS
 from taravln_local.record import EpisodeRecord, StepRecord
 from taravln_local.text_safety import dumps
 
@@ -46,6 +47,11 @@ def format_log(log: list[dict]) -> str:
 
 
 # ------------------------------------------------------------------------------------------- export
+def _extra_keys(variant: str | None) -> bool:
+    rev = REVISIONS.get(variant or "tara")
+    return rev is None or rev.evaluate_extra_keys
+
+
 def export_episode(record: EpisodeRecord, dest: Path, exp: str) -> None:
     d = dest / record.episode_id
     d.mkdir(parents=True, exist_ok=True)
@@ -62,11 +68,12 @@ def export_episode(record: EpisodeRecord, dest: Path, exp: str) -> None:
                 "judge": s.judge if s.judge is not None else "null"} for s in record.steps]
     _dump(d / "predict.json", predict, indent=3)
     if record.ok:
-        _dump(d / "evaluate.json", {
-            "exp": exp, "episode_id": record.episode_id, "SR": record.SR, "NE": record.NE, "ISR": record.ISR,
-            "stop_t": record.stop_t, "type": record.type, "path_length": record.path_length,
-            "label_stop_time": record.label_stop_time,
-        }, indent=3)
+        evaluate = {"exp": exp, "episode_id": record.episode_id, "SR": record.SR, "NE": record.NE,
+                    "ISR": record.ISR, "stop_t": record.stop_t}
+        if _extra_keys(record.protocol_variant):  # the June-2025 evaluator writes no type (§5)
+            evaluate.update(type=record.type, path_length=record.path_length,
+                            label_stop_time=record.label_stop_time)
+        _dump(d / "evaluate.json", evaluate, indent=3)
     _dump(d / SIDECAR, {k: getattr(record, k) for k in _SIDECAR_FIELDS}, indent=2)
 
 

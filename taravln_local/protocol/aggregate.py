@@ -8,7 +8,8 @@ every group also says how many episodes were aborted, so nothing drops out unsee
 - ``SR`` and ``NE``: plain means over ok episodes (faithful NE includes the int 0 of no_stop, Q3).
 - ``ISR``: Σdone / Σtotal over ok episodes (a micro ratio, Q16), ``None`` when Σtotal <= 0;
   ``ISR_counts`` keeps ``[Σdone, Σtotal]``.
-- ``bertscore_f1``: mean of the non-null values of ok episodes, ``None`` if there are none.
+- ``bertscore_f1``: mean of the non-null values of ok episodes, ``None`` if there are none;
+  ``bertscore_f1_clean`` the same for the A2A-MI score against the clean instruction.
 - Complexity split: ``low`` = 2 subtasks, ``high`` = 3 or more; 1 or unknown is in neither group
   and is counted as ``unsplit`` (episodes, any status). The count is the labelled one
   (``subtask_count_source == "label"``) or the STL one; ``complexity`` picks which (see
@@ -51,12 +52,14 @@ def group_stats(records: Iterable[EpisodeRecord]) -> dict:
     done = sum(r.ISR[0] for r in ok)
     total = sum(r.ISR[1] for r in ok)
     bert = [r.bertscore_f1 for r in ok if r.bertscore_f1 is not None]
+    bert_clean = [r.bertscore_f1_clean for r in ok if r.bertscore_f1_clean is not None]
     return {
         "SR": _mean([r.SR for r in ok]),
         "NE": _mean([r.NE for r in ok]),
         "ISR": done / total if total > 0 else None,
         "ISR_counts": [done, total],
         "bertscore_f1": _mean(bert),
+        "bertscore_f1_clean": _mean(bert_clean),
         "n": len(ok),
         "aborted": len(records) - len(ok),
     }

@@ -6,8 +6,10 @@ faithful ones (shared code in :mod:`.judge`); what changes, quirk by quirk (``do
 
 - Q1/Q2 -- the STOP test runs at every grid time from 0.0 to sst, so an early STOP counts and an
   episode with sst < 4 can succeed. The deviation test still starts at the variant's t0 (4.0 tara,
-  2.0 agrivln) with the same inclusive window and strict ``< 0.5``: before t0 the window is too short
-  to mean anything.
+  2.0 agrivln / imac, 0.0 agrivln-2025) with the variant's window and test: before t0 the window is
+  too short to mean anything. The variant's SR threshold holds (3 m in agrivln-2025).
+- agrivln-2025 (docs/evaluator.md §5.1) -- a window without predictions is skipped, not a deviation,
+  and the deviation stop time is ``round(t - 2, 1)`` floored at 0.0 (never before the episode).
 - Q3 -- no_stop scores the whole path as the error (RNE 1): ``NE = length`` when ``length > 0``, else
   ``t2 * 1.3``; SR 0; stop_t = sst. ``ne_branch`` says which scale was used (Q11: keep the
   branches apart in reports).
@@ -33,6 +35,7 @@ geometry in A2A), SR is decided on the unrounded NE and NE is rounded to 3 decim
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any, Sequence
 
 from taravln_local.data.episode import Segment
@@ -41,7 +44,6 @@ from taravln_local.protocol.episode_score import EpisodeScore
 from taravln_local.protocol.judge import (
     INTERVAL,
     SPEED,
-    SR_THRESHOLD,
     done_in_log,
     evaluation_loop,
     forward_overlap,
@@ -50,12 +52,18 @@ from taravln_local.protocol.judge import (
     length_branch,
     outcome_fixed,
     required_stop_start,
-    variant_start,
 )
+from taravln_local.protocol.revisions import Revision, revision
 
 PROTOCOL = "corrected"
 GRID_START = 0.0  # Q1/Q2: STOPs are looked for from the first frame on
 MISSING_LENGTH = -1.0  # Q13: a missing length means "unknown", as the -1.0 template value does
+
+
+def corrected_revision(variant: str) -> Revision:
+    """The variant's rules with June 2025's empty-window deviation and negative stop time fixed."""
+    rev = revision(variant)
+    return replace(rev, empty_window_deviates=False, round_stop_t=True)
 
 
 def _use_length(length: Any) -> bool:
@@ -68,10 +76,10 @@ def _use_length(length: Any) -> bool:
 def score(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None]],
           state_log: Sequence[dict], stl_total: int, path_length: Any, variant: str = "tara") -> EpisodeScore:
     """Judge, loop from 0.0, NE with the full path for no_stop, ISR from the real log."""
-    t0 = variant_start(variant)
+    rev = corrected_revision(variant)
     results = judge_predictions(labels, predictions)
     sst = required_stop_start(labels)
-    outcome = evaluation_loop(results, grid_times(GRID_START, sst), deviation_from=t0)
+    outcome = evaluation_loop(results, grid_times(GRID_START, sst), deviation_from=rev.start, rev=rev)
 
     length = MISSING_LENGTH if path_length is None else path_length
     use_length = _use_length(length)
@@ -84,11 +92,11 @@ def score(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None
         # the state written by the last evaluated step (entry at last_t + 0.2)
         bound = round(outcome.last_t + INTERVAL, 1) if outcome.last_t is not None else sst
     else:
-        stop_t = outcome.stop_t
+        stop_t = max(0.0, outcome.stop_t)
         t1 = forward_overlap(labels, stop_t, sst)
         RNE = t1 / t2 if t2 > 0 else 0.0
         NE = RNE * length if use_length else t1 * SPEED
-        SR = 1 if NE < SR_THRESHOLD else 0
+        SR = 1 if NE < rev.sr_threshold else 0
         # Q15 fixed for stops: include the state change emitted together with the final STOP
         bound = round(stop_t + INTERVAL, 1) if outcome.type == "valid_stop" else stop_t
     NE = round(NE, 3)
@@ -113,5 +121,5 @@ def score(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None
 def decided(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None]],
             variant: str, upto: float) -> bool:
     """Early-termination test, consistent with :func:`score` (see ``judge.loop_decided``)."""
-    t0 = variant_start(variant)
-    return outcome_fixed(labels, predictions, GRID_START, t0, upto)
+    rev = corrected_revision(variant)
+    return outcome_fixed(labels, predictions, GRID_START, rev.start, upto, rev)

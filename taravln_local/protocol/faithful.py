@@ -3,13 +3,16 @@
 Use it to reproduce the paper tables. Every quirk of ``docs/evaluator.md`` §4/§6 is kept on
 purpose -- fixing any of them is the job of :mod:`.corrected`, never of this module:
 
-- the loop starts at t0 = 4.0 (``variant="tara"``) or 2.0 (``variant="agrivln"``, AgriVLN HEAD)
-  and walks ``round(t + 0.2, 1)`` while ``t <= sst``: STOPs before t0 are ignored (Q1), sst < t0
-  is always no_stop (Q2), the last t is the last grid point <= sst (Q17);
+- the loop starts at the variant's t0 -- 4.0 (``tara``), 2.0 (``agrivln``, ``imac``: the 2026 code) or
+  0.0 (``agrivln-2025``) -- and walks ``round(t + 0.2, 1)`` while ``t <= sst``: STOPs before t0 are
+  ignored (Q1), sst < t0 is always no_stop (Q2), the last t is the last grid point <= sst (Q17);
 - the STOP test comes before the deviation test (Q6); the window is inclusive, an empty one is
   skipped, and the test is strict ``< 0.5`` (Q7); a deviation sets ``stop_t = round(t - 2, 1)`` (Q5);
+  June 2025 (``agrivln-2025``, docs/evaluator.md §5.1): a 2 s window where *every* judge is False,
+  an empty window deviates, and ``stop_t = t - 2.0`` unrounded (negative before 2.0 s);
 - NE is the FORWARD-only time left (Q9), scaled by ``t1/t2 * length`` when ``length > 0`` and by
-  1.3 m/s otherwise (Q11); SR is decided on the unrounded NE, which is then rounded to 3 (Q10);
+  1.3 m/s otherwise (Q11); SR is decided on the unrounded NE, which is then rounded to 3 (Q10),
+  against 2.0 m (3.0 m in June 2025);
 - no_stop: SR 0, NE the int 0 (Q3), stop_t = sst;
 - ISR reads the log entry with the largest time <= stop_t (Q15), then the 2025.6.15 overrides:
   no_stop -> ``total - 1``, SR 1 -> ``total`` (Q14);
@@ -34,7 +37,6 @@ from taravln_local.errors import EpisodeAborted
 from taravln_local.protocol.episode_score import EpisodeScore
 from taravln_local.protocol.judge import (
     SPEED,
-    SR_THRESHOLD,
     done_in_log,
     evaluation_loop,
     forward_overlap,
@@ -43,19 +45,19 @@ from taravln_local.protocol.judge import (
     length_branch,
     outcome_fixed,
     required_stop_start,
-    variant_start,
 )
+from taravln_local.protocol.revisions import revision
 
 PROTOCOL = "faithful"
 
 
 def score(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None]],
           state_log: Sequence[dict], stl_total: int, path_length: Any, variant: str = "tara") -> EpisodeScore:
-    """§4 end to end: judge, loop, NE/SR, ISR with the overrides."""
-    t0 = variant_start(variant)
+    """§4 end to end: judge, loop, NE/SR, ISR with the overrides -- with the variant's revision rules."""
+    rev = revision(variant)
     results = judge_predictions(labels, predictions)
     sst = required_stop_start(labels)
-    outcome = evaluation_loop(results, grid_times(t0, sst), deviation_from=t0)
+    outcome = evaluation_loop(results, grid_times(rev.start, sst), deviation_from=rev.start, rev=rev)
 
     if outcome.type == "no_stop":
         # Q3: the int 0, which lowers the NE mean for agents that never stop
@@ -74,7 +76,7 @@ def score(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None
             ) from exc
         NE = RNE * path_length if use_length else t1 * SPEED
         branch = "length" if use_length else "speed"
-        SR = 1 if NE < SR_THRESHOLD else 0  # Q10: before rounding
+        SR = 1 if NE < rev.sr_threshold else 0  # Q10: before rounding
         NE = round(NE, 3)
 
     total = stl_total
@@ -105,5 +107,5 @@ def score(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None
 def decided(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None]],
             variant: str, upto: float) -> bool:
     """Early-termination test, consistent with :func:`score` (see ``judge.loop_decided``)."""
-    t0 = variant_start(variant)
-    return outcome_fixed(labels, predictions, t0, t0, upto)
+    rev = revision(variant)
+    return outcome_fixed(labels, predictions, rev.start, rev.start, upto, rev)

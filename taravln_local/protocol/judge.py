@@ -24,17 +24,20 @@ from typing import Any, NamedTuple, Sequence
 from taravln_local.actions import FORWARD, FORWARD_SPEED, STOP, WAIT
 from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.errors import EpisodeAborted
+from taravln_local.protocol.revisions import ALL_WRONG, REVISIONS, Revision, revision
 from taravln_local.timecode import to_seconds
 
 # --- hyper-parameters (upstream hyperparameter.py values) --------------------------------------------
 INTERVAL = 0.2  # grid step of the evaluation loop, seconds
 THRESHOLD = 4.0  # window length ("time range"), and the T-araVLN loop start
 SPEED = FORWARD_SPEED  # 1.3 m/s, NE fallback when the path length is unknown
-SR_THRESHOLD = 2.0  # metres, success when the unrounded NE is strictly below
+SR_THRESHOLD = 2.0  # metres, success when the unrounded NE is strictly below (June 2025: 3.0, per Revision)
 ACCURACY_THRESHOLD = 0.5  # deviation when the window accuracy is strictly below
 
-# Loop start per variant: T-araVLN starts at THRESHOLD, AgriVLN HEAD/IMAC/MDE at THRESHOLD / 2.
-VARIANT_START = {"tara": THRESHOLD, "agrivln": THRESHOLD / 2}
+# Loop start per variant (T-araVLN 4.0, AgriVLN HEAD/IMAC/MDE 2.0, June 2025 0.0); the rest of each
+# revision's rules is its Revision (revisions.py).
+VARIANT_START = {name: r.start for name, r in REVISIONS.items()}
+TARA = revision("tara")
 
 class Judged(NamedTuple):
     """One prediction after judging: float time, raw action (may be None), and "True"/"False"."""
@@ -45,9 +48,7 @@ class Judged(NamedTuple):
 
 
 def variant_start(variant: str) -> float:
-    if variant not in VARIANT_START:
-        raise ValueError(f"unknown protocol variant {variant!r}; expected one of {sorted(VARIANT_START)}")
-    return VARIANT_START[variant]
+    return revision(variant).start
 
 
 def required_stop_start(labels: Sequence[Segment]) -> float:
@@ -103,19 +104,26 @@ def stop_at(results: Sequence[Judged], t: float) -> bool:
     return any(r.time == rt and r.action == STOP for r in results)
 
 
-def window_deviates(results: Sequence[Judged], t: float) -> bool:
-    """Accuracy in the inclusive window ``[round(max(0, t-4), 1), round(t, 1)]`` strictly below 0.5 (Q7).
+def window_deviates(results: Sequence[Judged], t: float, rev: Revision = TARA) -> bool:
+    """The deviation test of revision ``rev`` at grid time ``t``, over the inclusive window
+    ``[round(max(0, t - window), 1), round(t, 1)]``.
 
-    An empty window never deviates; a window shrunk by predictions that ended early is judged on
-    what is left, so it can land exactly on 0.5 (which does not trigger).
+    T-araVLN / AgriVLN HEAD (Q7): accuracy strictly below 0.5; an empty window never deviates; a window
+    shrunk by predictions that ended early is judged on what is left, so it can land exactly on 0.5.
+    June 2025 (§5.1): every judge False -- ``all()`` of an empty window is True, so it deviates.
     """
-    lo = round(max(0.0, t - THRESHOLD), 1)
+    lo = round(max(0.0, t - rev.window), 1)
     hi = round(t, 1)
     win = [r for r in results if lo <= r.time <= hi]
-    if not win:
-        return False
-    n_true = sum(1 for r in win if r.judge == "True")
-    return n_true / len(win) < ACCURACY_THRESHOLD
+    return _deviates(sum(1 for r in win if r.judge == "True"), len(win), rev)
+
+
+def _deviates(n_true: int, n: int, rev: Revision) -> bool:
+    if n == 0:
+        return rev.empty_window_deviates
+    if rev.rule == ALL_WRONG:
+        return n_true == 0
+    return n_true / n < ACCURACY_THRESHOLD
 
 
 class JudgedIndex:
@@ -137,18 +145,21 @@ class JudgedIndex:
     def stop_at(self, t: float) -> bool:
         return round(t, 1) in self.stop_times
 
-    def deviates(self, t: float) -> bool:
-        lo = round(max(0.0, t - THRESHOLD), 1)
+    def deviates(self, t: float, rev: Revision = TARA) -> bool:
+        lo = round(max(0.0, t - rev.window), 1)
         hi = round(t, 1)
         i, j = bisect_left(self.times, lo), bisect_right(self.times, hi)
-        if i >= j:
-            return False
-        return (self.true_before[j] - self.true_before[i]) / (j - i) < ACCURACY_THRESHOLD
+        n = max(0, j - i)
+        return _deviates(self.true_before[j] - self.true_before[i] if n else 0, n, rev)
 
 
-def deviation_stop_t(t: float) -> float:
-    """Where a deviation is assumed to have started: 2 s before detection (Q5)."""
-    return round(t - THRESHOLD * 0.5, 1)
+def deviation_stop_t(t: float, rev: Revision = TARA) -> float:
+    """Where a deviation is assumed to have started: 2 s before detection (Q5) in every revision. T-araVLN
+    and AgriVLN HEAD round it, ``round(t - 4.0 * 0.5, 1)``; June 2025 keeps ``t - 2.0`` as is (§5.1), so it
+    is negative for a deviation found before 2.0 s and carries the float noise (``2.2 - 2.0``)."""
+    if rev.round_stop_t:
+        return round(t - THRESHOLD * 0.5, 1)
+    return t - 2.0
 
 
 # --- navigation error --------------------------------------------------------------------------------
@@ -205,7 +216,8 @@ def grid_times(start: float, sst: float) -> list[float]:
     return out
 
 
-def evaluation_loop(results: Sequence[Judged], grid: Sequence[float], deviation_from: float) -> LoopOutcome:
+def evaluation_loop(results: Sequence[Judged], grid: Sequence[float], deviation_from: float,
+                    rev: Revision = TARA) -> LoopOutcome:
     """Run the STOP test, then the deviation test (Q6), at each grid time; break at the first hit.
 
     ``deviation_from`` is the first grid time at which the deviation test applies (the faithful
@@ -216,12 +228,13 @@ def evaluation_loop(results: Sequence[Judged], grid: Sequence[float], deviation_
         last = t
         if index.stop_at(t):
             return LoopOutcome("valid_stop", t, t, t)
-        if t >= deviation_from and index.deviates(t):
-            return LoopOutcome("deviation", deviation_stop_t(t), t, t)
+        if t >= deviation_from and index.deviates(t, rev):
+            return LoopOutcome("deviation", deviation_stop_t(t, rev), t, t)
     return LoopOutcome("no_stop", None, None, last)
 
 
-def loop_decided(results: Sequence[Judged], grid: Sequence[float], deviation_from: float, upto: float) -> bool:
+def loop_decided(results: Sequence[Judged], grid: Sequence[float], deviation_from: float, upto: float,
+                 rev: Revision = TARA) -> bool:
     """True when the predictions up to ``upto`` (inclusive) already fix the loop's outcome.
 
     The tests at grid time t only read predictions with time <= t, so a break at t <= upto is final;
@@ -230,12 +243,12 @@ def loop_decided(results: Sequence[Judged], grid: Sequence[float], deviation_fro
     limit = upto + EPS
     seen = [r for r in results if r.time <= limit]
     grid_seen = [t for t in grid if t <= limit]
-    outcome = evaluation_loop(seen, grid_seen, deviation_from)
+    outcome = evaluation_loop(seen, grid_seen, deviation_from, rev)
     return outcome.type != "no_stop" or len(grid_seen) == len(grid)
 
 
 def outcome_fixed(labels: Sequence[Segment], predictions: Sequence[tuple[str, str | None]],
-                  grid_start: float, deviation_from: float, upto: float) -> bool:
+                  grid_start: float, deviation_from: float, upto: float, rev: Revision = TARA) -> bool:
     """Early-termination test of either protocol: judge, then :func:`loop_decided` on its grid."""
     results = judge_predictions(labels, predictions)
-    return loop_decided(results, grid_times(grid_start, required_stop_start(labels)), deviation_from, upto)
+    return loop_decided(results, grid_times(grid_start, required_stop_start(labels)), deviation_from, upto, rev)

@@ -21,13 +21,13 @@ from taravln_local.data.episode import Episode
 from taravln_local.errors import EpisodeAborted
 from taravln_local.protocol import corrected, faithful
 from taravln_local.protocol.episode_score import EpisodeScore
-from taravln_local.protocol.judge import VARIANT_START
+from taravln_local.protocol.revisions import VARIANTS
 from taravln_local.record import EpisodeRecord
 from taravln_local.stages import SCORE
 
 _MODULES: dict[str, ModuleType] = {faithful.PROTOCOL: faithful, corrected.PROTOCOL: corrected}
 PROTOCOLS = tuple(_MODULES)  # ('faithful', 'corrected'): the --protocol choices
-VARIANTS = tuple(VARIANT_START)  # ('tara', 'agrivln'): the --protocol_variant choices
+__all__ = ["PROTOCOLS", "VARIANTS", "outcome_decided", "score_episode", "score_record"]  # VARIANTS: revisions.py
 
 
 def _module(protocol: str) -> ModuleType:

@@ -89,13 +89,18 @@ class SubtaskTracker:
         *,
         episode_id: str | None = None,
         log: list[dict[str, Any]] | None = None,
+        none_keeps: bool = False,
     ):
         """``stl`` is the parsed subtask list; ``log`` resumes from an existing log.json (default: fresh).
+
+        ``none_keeps``: a missing ``<state>`` keeps the states in faithful mode too, as the AgriVLN code
+        from 2025-10-23 on does (variants ``agrivln`` and ``imac``, docs/evaluator.md §5; Q19).
 
         Items that are not objects or lack ``step`` abort as the authors' ``generate_initial_stl_state``
         would crash (``TypeError`` / ``KeyError``).
         """
         self.mode = check_mode(mode)
+        self.none_keeps = none_keeps
         self.episode_id = episode_id
         self._prefix = f"{episode_id}: " if episode_id else ""
         for item in stl:
@@ -154,6 +159,8 @@ class SubtaskTracker:
         )
 
     def _apply_faithful(self, state: str | None, time_str: str, current: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        if state is None and self.none_keeps:  # AgriVLN HEAD: a missing state is a keep
+            return current
         if state is None:  # upstream: `'keep' in None`
             raise EpisodeAborted(f"{self._prefix}state tag missing at {time_str}", upstream_exception="TypeError")
         new = self._previous

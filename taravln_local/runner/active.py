@@ -5,7 +5,8 @@ state the authors' ``decide`` loop carries between iterations -- the subtask tra
 log.json) and the cumulative STOP count -- while the decisions themselves go straight into the
 episode's record (``prep.record.steps``). An episode is finished when:
 
-- ``horizon``: the last frame of the upstream horizon ``0'0 .. int(sst)'8`` was decided;
+- ``horizon``: the last frame of the variant's upstream horizon was decided (T-araVLN ``0'0 .. int(sst)'8``;
+  each revision's own loop, ``protocol/revisions.py``);
 - ``third_stop``: the third [STOP] overall (the authors' cumulative break, Q21);
 - ``decided``: early termination -- the evaluated outcome can no longer change;
 - ``aborted``: something ended it early (the record says what).

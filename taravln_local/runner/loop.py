@@ -33,6 +33,7 @@ from taravln_local.data.episode import Episode, scene_of
 from taravln_local.errors import EpisodeAborted
 from taravln_local.messages import Conversation
 from taravln_local.profiling import Profiler
+from taravln_local.protocol.revisions import revision
 from taravln_local.protocol.scoring import outcome_decided, score_record
 from taravln_local.record import EpisodeRecord, StepRecord, generation_facts
 from taravln_local.roles.navigator import Navigator
@@ -43,7 +44,6 @@ from taravln_local.runner.active import ActiveEpisode
 from taravln_local.runner.prepare import Failure, Preparation, build_subtask_lists, translate
 from taravln_local.stages import DECIDE, LOAD, SCORE, STL, TRANSLATE
 from taravln_local.text_safety import cap, sanitize
-from taravln_local.timecode import horizon_tara
 
 if TYPE_CHECKING:
     from taravln_local.bertscore import BertScorer
@@ -164,7 +164,9 @@ class Runner:
             except Exception as exc:  # e.g. a subtask list the tracker cannot hold
                 self._abort(p.record, exc, DECIDE)
                 continue
-            active.append(ActiveEpisode(p, horizon_tara(p.episode.stop_start_time), tracker))
+            # the variant's decide loop (docs/evaluator.md §5): which frames the authors' code of that revision reads
+            horizon = revision(s.variant).horizon(p.episode.stop_start_time)
+            active.append(ActiveEpisode(p, horizon, tracker))
         return active
 
     # ---------------------------------------------------------------- decisions

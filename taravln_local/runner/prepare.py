@@ -44,6 +44,7 @@ class Preparation:
     @classmethod
     def start(cls, episode: Episode) -> Preparation:
         return cls(episode, EpisodeRecord(episode.episode_id, episode.scene, before_instruction=episode.instruction,
+                                          clean_instruction=episode.clean_instruction,
                                           warnings=list(episode.warnings)))
 
 
@@ -89,11 +90,25 @@ def translate(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> 
         rec.translator_parsed, rec.translator_raw = tr.parsed, gen.text
         live.append(p)
     if stages.bertscorer is not None and live:
-        scores = stages.bertscorer.score([p.record.after_instruction for p in live],
-                                         [p.episode.instruction for p in live])
-        for p, f1 in zip(live, scores):
-            p.record.bertscore_f1 = f1
+        score_translations(stages.bertscorer, [p.record for p in live])
     return live, failures
+
+
+def score_translations(bertscorer, records: list[EpisodeRecord]) -> None:
+    """BERTScore F1 of each translation against what the model read (``bertscore_f1``) and, for an A2A-MI
+    run, against the clean instruction too (``bertscore_f1_clean``: how much of the injected mistake the
+    translator repaired). ``run`` and ``score --bertscore on`` both call this."""
+    scored = [r for r in records if r.after_instruction is not None and r.before_instruction is not None]
+    if not scored:
+        return
+    for r, f1 in zip(scored, bertscorer.score([r.after_instruction for r in scored],
+                                              [r.before_instruction for r in scored])):
+        r.bertscore_f1 = f1
+    clean = [r for r in scored if r.clean_instruction is not None]
+    if clean:
+        for r, f1 in zip(clean, bertscorer.score([r.after_instruction for r in clean],
+                                                 [r.clean_instruction for r in clean])):
+            r.bertscore_f1_clean = f1
 
 
 def build_subtask_lists(stages: Stages, preps: list[Preparation],
