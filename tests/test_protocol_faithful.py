@@ -427,7 +427,7 @@ def test_judge_predictions_keeps_raw_action():
     assert j == Judged(1.0, None, "False")
 
 
-@pytest.mark.parametrize("module", ["judge", "scoring", "faithful", "corrected", "aggregate"])
+@pytest.mark.parametrize("module", ["judge", "scoring", "faithful", "corrected", "aggregate", "revisions"])
 def test_docstring_examples(module):
     mod = importlib.import_module(f"taravln_local.protocol.{module}")
     failed, attempted = doctest.testmod(mod)

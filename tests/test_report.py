@@ -120,7 +120,7 @@ def test_comparison_caption_states_protocol_counts_and_aborts(built):
     ir = built["results"]["ir"]["results"]
     assert ir["all"]["aborted"] == 1  # the fixture's aborted episode
     assert "protocol faithful, variant tara (evaluation from 4.0 s)" in text
-    assert "dataset demo-v1" in text
+    assert f"dataset demo-v{demo.DEMO_VERSION}" in text
     assert (f"aborted episodes (low / high / all): T-araVLN[IR] (replay:early_stop) "
             f"{ir['low']['aborted']} / {ir['high']['aborted']} / 1") in text
     assert f"T-araVLN[IR] (replay:early_stop) {ir['low']['n']} / {ir['high']['n']} / 11" in text  # n differs per run
@@ -276,7 +276,8 @@ def test_unreadable_inputs_are_refused_with_one_line(built, tmp_path, capsys):
     assert cli("report", "--inputs", built["folders"]["random"], "--output_path", built["folders"]["random"]) == 2
 
 
-@pytest.mark.parametrize("flag", [("--protocol", "corrected"), ("--protocol_variant", "agrivln")])
+@pytest.mark.parametrize("flag", [("--protocol", "corrected"), ("--protocol_variant", "agrivln"),
+                                  ("--protocol_variant", "agrivln-2025")])
 def test_inputs_under_different_protocols_are_refused(built, tmp_path, capsys, flag):
     other = tmp_path / "other"
     assert cli("run", "--dataset", "demo", "--model", "random", "--bertscore", "off", "--progress", "off",
@@ -287,6 +288,11 @@ def test_inputs_under_different_protocols_are_refused(built, tmp_path, capsys, f
     word = "protocols" if flag[0] == "--protocol" else "protocol variants"
     assert len(err.splitlines()) == 1 and f"--inputs mix {word}" in err and flag[1] in err
     assert not (tmp_path / "r").exists()
+    if flag[1] == "agrivln-2025":  # alone it is reported, its rules in the caption
+        assert cli("report", "--inputs", other, "--output_path", tmp_path / "alone") == 0
+        text = (tmp_path / "alone" / "table_comparison.md").read_text()
+        assert "protocol faithful, variant agrivln-2025 (evaluation from 0.0 s, 2 s window all wrong, " \
+               "SR under 3 m)" in text
 
 
 def test_score_folder_missing_dataset_and_no_ablation(built, tmp_path, capsys):

@@ -271,9 +271,16 @@ translator = "off"
     assert sorted(call[0].name for call in loads) == ["tiny:qwen2", "tiny:qwen2.5-vl"]  # each model once
     sent = stage_counts(chats)
     assert (sent["translate"], sent["stl"]) == (1, 2)  # T-araVLN: 1 + 1; AgriVLN: its own subtask list
-    assert sent["decide"] == 3  # every row navigates itself (one decision: the tiny VLM breaks the format)
     assert len(scorers) == (1 if use_minilm else 0)  # one encoder for both rows with a translator
     out = tmp_path / "out"
+    # every row navigates itself: one decision where the tiny VLM's answer without <state> crashes the
+    # T-araVLN loop; the AgriVLN-2026 revision keeps the states on a missing <state> and goes on
+    calls = {slug: json.loads((out / slug / "samples_a2a.jsonl").read_text().splitlines()[0])
+             for slug in ("t-aravln", "t-aravln-agrivln-start", "agrivln")}
+    assert [calls[s]["n_decision_calls"] for s in ("t-aravln", "agrivln")] == [1, 1]
+    assert calls["t-aravln-agrivln-start"]["n_decision_calls"] > 1
+    assert all(st["state"] is None for st in calls["t-aravln-agrivln-start"]["steps"])
+    assert sent["decide"] == sum(c["n_decision_calls"] for c in calls.values())
     shared = json.loads((out / "t-aravln-agrivln-start" / "results.json").read_text())
     assert shared["profile"]["translate"]["cached_calls"] == 1 and shared["profile"]["translate"]["calls"] == 0
     assert shared["backends"]["navigator"]["stages"] == {"translate": "llm", "stl": "llm", "decide": "vlm"}

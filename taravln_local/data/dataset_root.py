@@ -4,7 +4,7 @@ It sits above both :mod:`.load` and :mod:`.demo` (the demo set is built with the
 neither of them imports the other's caller.
 
     >>> resolve_dataset_root("demo")            # builds the demo set once, then reuses the cache
-    PosixPath('/root/.cache/taravln_local/demo-v1')
+    PosixPath('/root/.cache/taravln_local/demo-v2')
 """
 
 from __future__ import annotations

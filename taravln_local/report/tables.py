@@ -22,7 +22,9 @@ from typing import Any
 
 from taravln_local.data.episode import SCENES
 from taravln_local.outputs.table import PAPER_TRANSLATION_S
-from taravln_local.protocol.judge import VARIANT_START
+from taravln_local.protocol.revisions import ALL_WRONG, REVISIONS, revision
+
+TARA = revision("tara")
 from taravln_local.report import names
 from taravln_local.report.inputs import RunInput
 from taravln_local.report.table_model import Column, Table
@@ -67,11 +69,20 @@ def _metric_cells(run: RunInput, group: str, metrics: list[str]) -> list[Any]:
 
 # --------------------------------------------------------------------------------------- captions
 def protocol_text(runs: list[RunInput]) -> str:
-    """``protocol faithful, variant tara (evaluation from 4.0 s)`` -- one for all runs (checked before)."""
+    """``protocol faithful, variant tara (evaluation from 4.0 s)`` -- one for all runs (checked before).
+
+    A revision whose window or SR threshold is not T-araVLN's says so too (docs/evaluator.md §5):
+    ``variant agrivln-2025 (evaluation from 0.0 s, 2 s window all wrong, SR under 3 m)``."""
     protocol, variant = runs[0].protocol
-    start = VARIANT_START.get(variant)
-    when = f" (evaluation from {start:.1f} s)" if start is not None else ""
-    return f"protocol {protocol}, variant {variant}{when}"
+    rev = REVISIONS.get(variant)
+    if rev is None:
+        return f"protocol {protocol}, variant {variant}"
+    rules = [f"evaluation from {rev.start:.1f} s"]
+    if (rev.window, rev.rule) != (TARA.window, TARA.rule):
+        rules.append(f"{rev.window:g} s window {'all wrong' if rev.rule == ALL_WRONG else 'accuracy < 0.5'}")
+    if rev.sr_threshold != TARA.sr_threshold:
+        rules.append(f"SR under {rev.sr_threshold:g} m")
+    return f"protocol {protocol}, variant {variant} ({', '.join(rules)})"
 
 
 def dataset_text(runs: list[RunInput]) -> str:
