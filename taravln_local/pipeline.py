@@ -325,12 +325,8 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
 
     try:
         Runner(stages, cfg.batch_size, on_record, profiler, progress.update, fail_fast=cfg.fail_fast).run(
-<<<<<<< HEAD
-            mine, load=lambda eid: load_episode(plan.root, eid, mode == "corrected", follow_links=cfg.follow_links))
-=======
-            todo, load=lambda eid: load_episode(plan.root, eid, mode == "corrected", follow_links=cfg.follow_links,
+            mine, load=lambda eid: load_episode(plan.root, eid, mode == "corrected", follow_links=cfg.follow_links,
                                                 horizon=rev.horizon, instruction_field=cfg.instruction_field))
->>>>>>> i-evaluator
     finally:
         progress.close()
         if backends is None:  # ours to close; handed-in backends are the caller's
