@@ -11,9 +11,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup_env.sh
 OUT="${DEMO_OUT:-out/demo}"
-report_of() {  # the report of the run in $1, beside it
+report_of() {  # the report of the run in $1, beside it (the command prints where its index.html is)
   python -m taravln_local.eval report --inputs "$1" --output_path "$1-report"
-  echo "report: $1-report/index.html"
 }
 if [ "${DEMO_MODEL:-hf}" = "random" ]; then
   python -m taravln_local.eval run --dataset demo --output_path "$OUT-random" --model random --resume off "$@"
