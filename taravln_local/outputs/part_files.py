@@ -28,7 +28,7 @@ import re
 from pathlib import Path
 from typing import Iterator
 
-from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile, _line
+from taravln_local.outputs.samples import SAMPLES_NAME, RecordQueries, SamplesFile, _line
 from taravln_local.record import EpisodeRecord
 
 log = logging.getLogger(__name__)
@@ -48,7 +48,7 @@ def part_paths(out: Path) -> list[Path]:
     return [p for _, p in sorted(found)]
 
 
-class RunLog:
+class RunLog(RecordQueries):
     """``samples_a2a.jsonl`` followed by the part files: the records of a folder, oldest first.
 
     Reads like :class:`SamplesFile` (``records``, ``latest_by_episode``, ``config_hashes``); with no part
@@ -62,16 +62,6 @@ class RunLog:
     def records(self) -> Iterator[EpisodeRecord]:
         for f in (self.samples, *self.parts):
             yield from f.records()
-
-    def latest_by_episode(self, config_hash: str | None = None) -> dict[str, EpisodeRecord]:
-        return {r.episode_id: r for r in self.records() if config_hash is None or r.config_hash == config_hash}
-
-    def config_hashes(self) -> dict[str, int]:
-        counts: dict[str, int] = {}
-        for r in self.records():
-            if isinstance(r.config_hash, str):
-                counts[r.config_hash] = counts.get(r.config_hash, 0) + 1
-        return counts
 
 
 def fold_part_files(out: Path) -> int:

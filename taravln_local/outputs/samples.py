@@ -35,7 +35,26 @@ def _short(exc: BaseException) -> str:
     return text if len(text) <= 200 else text[:200] + " ..."
 
 
-class SamplesFile:
+class RecordQueries:
+    """What a folder's records answer, for anything with ``records()`` (a samples file, a run's part files)."""
+
+    def records(self) -> Iterator[EpisodeRecord]:
+        raise NotImplementedError
+
+    def latest_by_episode(self, config_hash: str | None = None) -> dict[str, EpisodeRecord]:
+        """The last record of each episode (written under ``config_hash``, when given)."""
+        return {r.episode_id: r for r in self.records() if config_hash is None or r.config_hash == config_hash}
+
+    def config_hashes(self) -> dict[str, int]:
+        """How many records were written under each config hash (records without one are not counted)."""
+        counts: dict[str, int] = {}
+        for r in self.records():
+            if isinstance(r.config_hash, str):
+                counts[r.config_hash] = counts.get(r.config_hash, 0) + 1
+        return counts
+
+
+class SamplesFile(RecordQueries):
     def __init__(self, path: Path):
         self.path = Path(path)
         self._reported: set[int] = set()  # line numbers already warned about
@@ -73,18 +92,6 @@ class SamplesFile:
                         self._reported.add(lineno)
                         log.warning("%s:%d: unreadable line skipped, its episode will be run again (%s)",
                                     self.path, lineno, _short(exc))
-
-    def latest_by_episode(self, config_hash: str | None = None) -> dict[str, EpisodeRecord]:
-        """The last record of each episode (written under ``config_hash``, when given)."""
-        return {r.episode_id: r for r in self.records() if config_hash is None or r.config_hash == config_hash}
-
-    def config_hashes(self) -> dict[str, int]:
-        """How many records were written under each config hash (records without one are not counted)."""
-        counts: dict[str, int] = {}
-        for r in self.records():
-            if isinstance(r.config_hash, str):
-                counts[r.config_hash] = counts.get(r.config_hash, 0) + 1
-        return counts
 
     def append(self, record: EpisodeRecord) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
