@@ -46,7 +46,7 @@ from taravln_local.outputs.results import build_results, write_results
 from taravln_local.outputs.folder_identity import check_output_folder, claim_output_folder
 from taravln_local.outputs.folder_lock import LOCK_FILE, FolderLock, rank_lock_name
 from taravln_local.outputs.part_files import RunLog, fold_part_files, missing_episodes, part_path
-from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
+from taravln_local.outputs.samples import SAMPLES_NAME, RecordQueries, SamplesFile
 from taravln_local.outputs.table import format_table
 from taravln_local.profiling import Profiler, ranked_summary
 from taravln_local.record import EpisodeRecord
@@ -169,7 +169,7 @@ def plan_run(cfg: RunConfig) -> RunPlan:
     return RunPlan(root, all_ids, selected, prompts, prompt_hashes, run_hash)
 
 
-def episodes_to_run(plan: RunPlan, samples: SamplesFile | RunLog, resume: bool) -> list[str]:
+def episodes_to_run(plan: RunPlan, samples: RecordQueries, resume: bool) -> list[str]:
     """The selected episodes minus those already in the samples file; aborts a later run may not meet
     (a backend gave up, our code failed) are run again."""
     done = samples.latest_by_episode(plan.run_hash) if resume else {}
@@ -278,8 +278,9 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
     run_log = RunLog(out) if world.is_main else None  # samples_a2a.jsonl + what ranks of a killed run left
 
     def what_to_run() -> list[str]:
-        check_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume, run_log)
-        return episodes_to_run(plan, run_log, resume)
+        found = run_log.snapshot()  # one read of the folder's records for both questions
+        check_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume, found)
+        return episodes_to_run(plan, found, resume)
 
     todo = _on_main(world, what_to_run)  # one list, made once: every rank takes its slice of the same order
     mine = todo[world.rank::world.world]

@@ -14,9 +14,8 @@ call (the openai backend refuses the same names again, for callers that build ba
 from __future__ import annotations
 
 import re
-import urllib.parse
 
-from taravln_local.backends.credentials import looks_secret
+from taravln_local.backends.credentials import looks_secret, url_credentials
 from taravln_local.errors import UsageError
 
 # values shaped like a provider key, whatever the key is called
@@ -31,10 +30,8 @@ def secret_problems(items: dict[str, str]) -> list[str]:
             problems.append(f"{key}= names a secret")
         elif _SECRET_VALUE.match(value.strip()):
             problems.append(f"{key}= holds what looks like a key")
-        elif "://" in value:
-            parts = urllib.parse.urlsplit(value.strip())
-            if parts.username is not None or parts.password is not None:
-                problems.append(f"{key}= has credentials in its URL (user:pass@)")
+        elif "://" in value and (where := url_credentials(value.strip())) is not None:
+            problems.append(f"{key}= has credentials in its URL ({where})")
     return problems
 
 

@@ -80,15 +80,24 @@ def check_env_name(backend: str, name: str) -> str:
     return name
 
 
-def refuse_url_credentials(backend: str, url: str) -> None:
-    """BackendError for ``user:password@`` or a secret-looking query parameter in ``url`` (not echoed)."""
+def url_credentials(url: str) -> str | None:
+    """Where ``url`` carries credentials, without their values (``user:password@host``, ``query api_key=...``),
+    or None."""
     parts = urllib.parse.urlsplit(url)
     if "@" in parts.netloc:
+        return "user:password@host"
+    names = [k for k, _ in urllib.parse.parse_qsl(parts.query, keep_blank_values=True) if looks_secret(k)]
+    return f"query {', '.join(sorted(set(names)))}=..." if names else None
+
+
+def refuse_url_credentials(backend: str, url: str) -> None:
+    """BackendError for ``user:password@`` or a secret-looking query parameter in ``url`` (not echoed)."""
+    where = url_credentials(url)
+    if where == "user:password@host":
         raise BackendError(f"{backend}: base_url may not carry credentials (user:password@host); give the host "
                            f"alone and the key through api_key_env=NAME (an environment variable)")
-    names = [k for k, _ in urllib.parse.parse_qsl(parts.query, keep_blank_values=True) if looks_secret(k)]
-    if names:
-        raise BackendError(f"{backend}: base_url may not carry credentials (query {', '.join(sorted(set(names)))}=...); "
+    if where is not None:
+        raise BackendError(f"{backend}: base_url may not carry credentials ({where}); "
                            f"give the key through api_key_env=NAME (an environment variable)")
 
 

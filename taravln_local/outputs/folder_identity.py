@@ -26,7 +26,7 @@ from typing import Any
 
 from taravln_local.errors import UsageError
 from taravln_local.identity import config_diff
-from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
+from taravln_local.outputs.samples import SAMPLES_NAME, RecordQueries
 from taravln_local.text_safety import dumps
 
 CONFIG_NAME = "run_config.json"
@@ -43,7 +43,7 @@ def read_run_config(out: Path) -> dict[str, Any] | None:
 
 
 def check_output_folder(out: Path, config_hash: str, config: dict[str, Any], resume: bool,
-                        samples: SamplesFile) -> None:
+                        samples: RecordQueries) -> None:
     """Refuse to resume into a folder that belongs to another config (by its run_config.json or its records)."""
     if not resume:
         return  # the old run is discarded at claim time

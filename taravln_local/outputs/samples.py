@@ -38,8 +38,15 @@ def _short(exc: BaseException) -> str:
 class RecordQueries:
     """What a folder's records answer, for anything with ``records()`` (a samples file, a run's part files)."""
 
+    path: Path
+
     def records(self) -> Iterator[EpisodeRecord]:
         raise NotImplementedError
+
+    def snapshot(self) -> RecordSnapshot:
+        """The records read once, to ask several questions of (the folder check, what is done) without
+        reading a long run's file again for each."""
+        return RecordSnapshot(list(self.records()), self.path)
 
     def latest_by_episode(self, config_hash: str | None = None) -> dict[str, EpisodeRecord]:
         """The last record of each episode (written under ``config_hash``, when given)."""
@@ -52,6 +59,16 @@ class RecordQueries:
             if isinstance(r.config_hash, str):
                 counts[r.config_hash] = counts.get(r.config_hash, 0) + 1
         return counts
+
+
+class RecordSnapshot(RecordQueries):
+    """Records already read (see :meth:`RecordQueries.snapshot`); ``path`` names where they came from."""
+
+    def __init__(self, records: list[EpisodeRecord], path: Path):
+        self._records, self.path = records, path
+
+    def records(self) -> Iterator[EpisodeRecord]:
+        return iter(self._records)
 
 
 class SamplesFile(RecordQueries):
