@@ -12,7 +12,7 @@ import pytest
 
 from chat_server import ChatServer, Reply
 from taravln_local.actions import ACTIONS
-from taravln_local.answer_grammar import ANSWER_FORMATS, Alt, Lit, Opt, Seq, Text
+from taravln_local.answer_grammar import ANSWER_FORMATS, Alt, Lit, Seq, Text
 from taravln_local.backends.base import BackendError, GenerationConfig
 from taravln_local.messages import Conversation
 from taravln_local.roles import Navigator, PromptSet, SubtaskListBuilder, SubtaskTracker, Translator

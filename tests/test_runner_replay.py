@@ -43,7 +43,7 @@ def authors_decide(stl: list[dict], responses: dict[str, str], sst: float):
             m = re.search(rf"<{tag}>\s*(.*?)\s*</{tag}>", text, re.DOTALL)
             return m.group(1).strip() if m else None
 
-        action, state, thought = grab("action"), grab("state"), grab("thought")
+        action, state = grab("action"), grab("state")
         preds.append({"time": t, "action": action, "state": state})
         if "keep" in state:
             new_stl = merged
