@@ -31,7 +31,9 @@ sys.path.insert(0, str(HERE.parent))  # run from a checkout without installing
 from ceiling import matmul_flops  # noqa: E402  (bench/ is on sys.path when this script runs)
 from report import write_report  # noqa: E402
 
+from taravln_local.backends.hf_kv_reserve import reserved_cache  # noqa: E402
 from taravln_local.backends.hf_prefix import PrefixCache, cache_kwarg  # noqa: E402
+from taravln_local.backends.hf_vision import mrope_reuse_inputs, mrope_text_positions  # noqa: E402
 
 A2A_DECISIONS = 234_000  # ~1,560 episodes at the authors' horizon (design estimate, see bench/README.md)
 SHRINK_TEXT = {"hidden_size": 64, "intermediate_size": 128, "num_hidden_layers": 2, "num_attention_heads": 4,
@@ -77,12 +79,16 @@ def timed(fn, reps: int) -> float:
     return statistics.median(times)
 
 
-def decision_inputs(model, config, batch: int, text_tokens: int, grid_hw: tuple[int, int], device: str):
-    """One frame per row: text, <vision_start>, image pads, <vision_end>, text -- as the processor lays it out."""
+def decision_inputs(model, config, batch: int, text_tokens: int, shared_tokens: int, grid_hw: tuple[int, int],
+                    device: str):
+    """One frame per row: text, <vision_start>, image pads, <vision_end>, text -- as the processor lays it out.
+    The first ``shared_tokens`` are the same in every row (the system turn); the rest of the text before
+    the frame is each row's own (its episode's subtask list)."""
     h, w = grid_hw
     n_image = h * w // 4
     gen = torch.Generator().manual_seed(1)
     text = torch.randint(1000, 100_000, (batch, text_tokens), generator=gen)
+    text[:, :shared_tokens] = text[0, :shared_tokens].clone()
     image = torch.full((batch, n_image), config.image_token_id)
     ids = torch.cat([text[:, : text_tokens - 8], torch.full((batch, 1), config.vision_start_token_id), image,
                      torch.full((batch, 1), config.vision_end_token_id), text[:, text_tokens - 8:]], dim=1)
@@ -98,15 +104,35 @@ def decision_inputs(model, config, batch: int, text_tokens: int, grid_hw: tuple[
 
 
 def generate(model, inputs: dict, new_tokens: int, **extra):
+    """One ``generate`` as the hf backend runs it: its KV cache grows in place (hf_kv_reserve.py)."""
+    if not extra:
+        own = reserved_cache(model, new_tokens)
+        extra = {} if own is None else {cache_kwarg(model): own}
     with torch.inference_mode():
         return model.generate(**inputs, max_new_tokens=new_tokens, min_new_tokens=new_tokens, do_sample=False,
                               pad_token_id=0, **extra)
+
+
+def reused_decision(model, config, cache: PrefixCache, inputs: dict, shared: list[int], new_tokens: int):
+    """A decision batch with prefix reuse, as the hf backend lays it out: each row's prompt up to its
+    frame comes from the cache (built on the first call, hit afterwards), only the frame and the
+    assistant header are prefilled."""
+    rows = inputs["input_ids"].tolist()
+    ends = [row.index(config.vision_start_token_id) for row in rows]
+    plan = cache.plan(rows, shared, 0, reserve=new_tokens, row_ends=ends,
+                      positions=lambda ids: mrope_text_positions(model, ids))
+    device = inputs["input_ids"].device
+    plan.input_ids, plan.attention_mask = plan.input_ids.to(device), plan.attention_mask.to(device)
+    extra = mrope_reuse_inputs(model, inputs, plan)
+    return generate(model, {"input_ids": plan.input_ids, "attention_mask": plan.attention_mask, **extra},
+                    new_tokens, **{cache_kwarg(model): plan.cache})
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--batch_sizes", default="1,8,32,64")
     ap.add_argument("--decision_text_tokens", type=int, default=800, help="system turn + subtask list")
+    ap.add_argument("--decision_shared_tokens", type=int, default=600, help="the system turn, the same in every row")
     ap.add_argument("--decision_new_tokens", type=int, default=48, help="thought + action + state")
     ap.add_argument("--translation_prompt_tokens", type=int, default=900)
     ap.add_argument("--translation_shared_tokens", type=int, default=850, help="the system turn, reused")
@@ -123,7 +149,8 @@ def main() -> None:
     dtype = torch.bfloat16 if device == "cuda" else torch.float32
     batches = [int(b) for b in args.batch_sizes.split(",")]
     if args.smoke:
-        batches, args.decision_text_tokens, args.decision_new_tokens = batches[:2], 40, 4
+        batches, args.decision_new_tokens = batches[:2], 4
+        args.decision_text_tokens, args.decision_shared_tokens = 60, 20
         args.translation_prompt_tokens, args.translation_shared_tokens, args.translation_new_tokens = 60, 40, 4
     report: dict = {"device": torch.cuda.get_device_name(0) if device == "cuda" else "cpu", "dtype": str(dtype),
                     "torch": torch.__version__, "smoke": args.smoke, "skipped": [], "decide": [], "translate": []}
@@ -142,17 +169,29 @@ def main() -> None:
     vlm_cfg = load_config("qwen2.5-vl-7b-instruct", args.smoke)
     vlm = build(vlm_cfg, device, dtype)
     report["vlm_parameters"] = sum(p.numel() for p in vlm.parameters())
+    vlm_cache = PrefixCache(vlm, enabled=True, row_budget_mb=65536)  # every row of the largest batch stays
     for bs in batches:
-        if over_budget(f"decide batch {bs}"):
-            continue
-        try:
-            inputs, n_image = decision_inputs(vlm, vlm_cfg, bs, args.decision_text_tokens, (26, 46), device)
-            wall = timed(lambda m=vlm: generate(m, inputs, args.decision_new_tokens), args.reps)
-            report["decide"].append({"batch": bs, "wall_s": wall, "decisions_per_s": bs / wall,
-                                     "prompt_tokens": inputs["input_ids"].shape[1], "image_tokens": n_image})
-        except torch.OutOfMemoryError:
-            report["skipped"].append(f"decide batch {bs}: out of memory")
-            torch.cuda.empty_cache()
+        for reuse in (False, True):
+            if over_budget(f"decide batch {bs} reuse {reuse}"):
+                continue
+            try:
+                inputs, n_image = decision_inputs(vlm, vlm_cfg, bs, args.decision_text_tokens,
+                                                  args.decision_shared_tokens, (26, 46), device)
+                shared = inputs["input_ids"][0, :args.decision_shared_tokens].tolist()
+                if reuse:  # timed() warms up first: the rows' prefixes are built, then hit (steady state)
+                    def run(m=vlm, inputs=inputs, shared=shared):
+                        reused_decision(m, vlm_cfg, vlm_cache, inputs, shared, args.decision_new_tokens)
+                else:
+                    def run(m=vlm, inputs=inputs):
+                        generate(m, inputs, args.decision_new_tokens)
+                wall = timed(run, args.reps)
+                report["decide"].append({"batch": bs, "prefix_reuse": reuse, "wall_s": wall,
+                                         "decisions_per_s": bs / wall, "prompt_tokens": inputs["input_ids"].shape[1],
+                                         "image_tokens": n_image})
+            except torch.OutOfMemoryError:
+                report["skipped"].append(f"decide batch {bs} reuse {reuse}: out of memory")
+                torch.cuda.empty_cache()
+    report["decide_prefix_cache"] = vlm_cache.describe()
     del vlm
     if device == "cuda":
         report["peak_gpu_bytes_decide"] = torch.cuda.max_memory_allocated()
@@ -174,7 +213,7 @@ def main() -> None:
             try:
                 if reuse:
                     def run():
-                        plan = cache.plan(rows, shared, 0)
+                        plan = cache.plan(rows, shared, 0, reserve=args.translation_new_tokens)
                         generate(llm, {"input_ids": plan.input_ids.to(device),
                                        "attention_mask": plan.attention_mask.to(device)},
                                  args.translation_new_tokens, **{cache_kwarg(llm): plan.cache})
@@ -198,7 +237,8 @@ def main() -> None:
           f"{report['transformers']} | matmul ceiling {report['ceiling_tflops']:.1f} TFLOP/s")
     print(f"{'stage':<10} {'batch':>5} {'reuse':>5} {'wall_s':>8} {'per_s':>8} {'ms_each':>8}")
     for r in report["decide"]:
-        print(f"{'decide':<10} {r['batch']:>5} {'-':>5} {r['wall_s']:>8.3f} {r['decisions_per_s']:>8.1f} "
+        print(f"{'decide':<10} {r['batch']:>5} {str(r['prefix_reuse'])[0]:>5} {r['wall_s']:>8.3f} "
+              f"{r['decisions_per_s']:>8.1f} "
               f"{1000 / r['decisions_per_s']:>8.1f}")
     for r in report["translate"]:
         print(f"{'translate':<10} {r['batch']:>5} {str(r['prefix_reuse'])[0]:>5} {r['wall_s']:>8.3f} "

@@ -48,6 +48,7 @@ class StageStats:
     prompt_tokens: int = 0
     completion_tokens: int = 0
     prefix_cached_tokens: int = 0  # prompt tokens not prefilled again (hf prefix reuse)
+    prefix_built_tokens: int = 0  # tokens prefilled to build new per-episode prefixes (their one-time cost)
     call_latencies: list[float] = field(default_factory=list)
     measured_calls: int = 0  # calls whose latency the backend measured itself (a server request)
     batch_walls: list[float] = field(default_factory=list)
@@ -69,6 +70,7 @@ class StageStats:
             "prompt_tokens": self.prompt_tokens,
             "completion_tokens": self.completion_tokens,
             "prefix_cached_tokens": self.prefix_cached_tokens,
+            "prefix_built_tokens": self.prefix_built_tokens,
             # per call: measured by the backend for server requests, else the batch wall shared out
             "latency_s": _spread(self.call_latencies),
             "latency_kind": ("measured" if self.measured_calls == self.calls else
@@ -118,6 +120,7 @@ class _BatchRecord:
                 seen.add(id(timing))
                 self.stats.prefill_s += timing["prefill_s"]
                 self.stats.decode_s += timing["decode_s"]
+                self.stats.prefix_built_tokens += timing.get("built_tokens", 0)
                 self.stats.ttft.append(timing["prefill_s"])
 
 

@@ -59,7 +59,10 @@ def test_gpu_benchmark_runs_in_smoke_mode(tmp_path):
     """The real-architecture GPU benchmark, with shrunken configs on the CPU: same code path, seconds."""
     proc = _run("gpu.py", "--smoke", "--out", str(tmp_path / "g.json"))
     report = json.loads((tmp_path / "g.json").read_text())
-    assert [r["batch"] for r in report["decide"]] == [1, 8] and report["a2a_projection_minutes"] > 0
+    assert {(r["batch"], r["prefix_reuse"]) for r in report["decide"]} == {(1, False), (1, True), (8, False), (8, True)}
+    assert report["a2a_projection_minutes"] > 0
+    # each row prefix was built once (batch 8 starts with batch 1's row), then hit: only frames were prefilled
+    assert report["decide_prefix_cache"]["row_misses"] == 8 and report["decide_prefix_cache"]["row_hits"] > 0
     assert {(r["batch"], r["prefix_reuse"]) for r in report["translate"]} == {(1, False), (1, True), (8, False), (8, True)}
     assert report["decide"][0]["image_tokens"] == 299 and not report["skipped"]
     assert "full A2A" in proc.stdout

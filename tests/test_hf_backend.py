@@ -86,12 +86,14 @@ def warm(backend, convs) -> None:
 
 
 def assert_prefix_then_padding(mask) -> None:
-    """The prefix-reuse layout: the shared prefix in every row, then padding, then each row's own suffix."""
+    """The prefix-reuse layout: each row's cached prefix (at least the shared one), then padding, then the
+    row's own suffix -- never padding before the prefix, which would move it to other positions."""
     rows = mask.tolist()
     shared = min(row.index(0) if 0 in row else len(row) for row in rows)
     assert shared >= 16 and all(row[:shared] == [1] * shared for row in rows)
     for row in rows:
-        assert row[shared:] == sorted(row[shared:]), f"padding is not between prefix and suffix: {row}"
+        runs = [v for k, v in enumerate(row) if k == 0 or row[k - 1] != v]
+        assert runs in ([1], [1, 0, 1]), f"padding is not between prefix and suffix: {runs}"
 
 
 @pytest.fixture(scope="module")
@@ -128,6 +130,10 @@ def test_decide_batch_is_one_generate_and_matches_single_answers(kind, vlm_backe
         alone = [backend.chat([c], GREEDY)[0] for c in convs]
     assert len(calls) == 4
     tokens = VISUAL_TOKENS[kind][0]
+    # Asked again, each prompt reuses its own prefix up to the frame (system turn + subtask list).
+    system = len(backend.models["vlm"].shared_prefix(convs[0].system))
+    assert all(g.extra["prefix_cached_tokens"] > system for g in alone)
+    assert all(a.prompt_tokens - a.extra["prefix_cached_tokens"] < tokens + 16 for a in alone)
     for b, a in zip(batch, alone):
         assert b.error is None
         assert b.text == a.text and b.extra["raw"] == a.extra["raw"]  # padding and reuse change nothing

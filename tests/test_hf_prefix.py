@@ -112,3 +112,68 @@ def test_the_one_time_check_turns_reuse_off_when_answers_would_change(caplog):
     assert model.prefix_cache.enabled is False and "turned off" in caplog.text
     assert [g.text for g in got] == [g.text for g in plain.chat(batch, gen)]
     assert all("prefix_cached_tokens" not in g.extra for g in got)
+
+
+def _navigator_convs(tmp_path, lengths):
+    from PIL import Image
+
+    from taravln_local.roles import Navigator, PromptSet
+
+    nav = Navigator(PromptSet())
+    convs = []
+    for i, k in enumerate(lengths):
+        frame = tmp_path / f"f{i}.jpg"
+        Image.new("RGB", (640, 360), (60 + 40 * i, 140, 40)).save(frame)
+        stl = [{"step": 1, "subtask": "walk" + " far" * k, "start_condition": "always", "end_condition": "x",
+                "state": "doing"}]
+        convs.append(nav.conversation(f"farm_{i}", "0'0", stl, frame))
+    return convs
+
+
+def up_to_frame_of(vlm, conv) -> int:
+    row = vlm.encode([conv])[0]["input_ids"][0].tolist()
+    return row.index(vlm.model.config.vision_start_token_id)
+
+
+def test_navigator_steps_reuse_their_episode_prefix_up_to_the_frame(tmp_path):
+    """The next step of an episode repeats its prompt up to the frame: only the frame is prefilled again,
+    whether the row is cached already, built in this batch, or both kinds share a batch; the answers are
+    those of a run without reuse."""
+    from taravln_local.backends.hf import create
+
+    args = {"vlm": "tiny:qwen2.5-vl", "max_pixels": "57600"}
+    on = create({**args, "prefix_cache": "on"}, frozenset({"decide"}))
+    off = create({**args, "prefix_cache": "off"}, frozenset({"decide"}))
+    convs = _navigator_convs(tmp_path, [0, 2, 5, 9])
+    gen = GenerationConfig(max_new_tokens=12)
+    plain = [g.text for g in off.chat(convs, gen)]
+    vlm = on.models["vlm"]
+    first = on.chat(convs[:3], gen)
+    stats = dict(vlm.prefix_cache.stats)
+    assert stats["row_misses"] == 3
+    again = on.chat([convs[3], convs[1], convs[0]], gen)  # a new row beside two cached ones
+    assert [g.text for g in first] == plain[:3] and [g.text for g in again] == [plain[3], plain[1], plain[0]]
+    after = vlm.prefix_cache.stats
+    assert after["row_misses"] - stats["row_misses"] == 1 and after["row_hits"] - stats["row_hits"] == 2
+    up_to_frame = up_to_frame_of(vlm, convs[1])
+    assert again[1].extra["prefix_cached_tokens"] == up_to_frame  # a hit: everything before the frame
+    built_now = again[0].extra["prefix_cached_tokens"]  # its own prefix was prefilled in this call
+    assert 1000 < built_now <= len(vlm.shared_prefix(convs[3].system)) < up_to_frame - 16
+    assert vlm.prefix_cache.describe()["row_prefixes"] == 4
+    assert again[0].extra["timing"]["built_tokens"] == up_to_frame_of(vlm, convs[3]) - built_now
+
+
+def test_row_prefixes_are_evicted_least_recently_used_but_never_from_the_batch_using_them(tmp_path):
+    from taravln_local.backends.hf import create
+
+    on = create({"vlm": "tiny:qwen2.5-vl", "max_pixels": "57600"}, frozenset({"decide"}))
+    off = create({"vlm": "tiny:qwen2.5-vl", "max_pixels": "57600", "prefix_cache": "off"}, frozenset({"decide"}))
+    cache = on.models["vlm"].prefix_cache
+    cache.row_budget = 1  # bytes: nothing fits, so only the current batch's prefixes stay
+    convs = _navigator_convs(tmp_path, [0, 3, 6])
+    gen = GenerationConfig(max_new_tokens=8)
+    assert [g.text for g in on.chat(convs[:2], gen)] == [g.text for g in off.chat(convs[:2], gen)]
+    assert len(cache._rows) == 2 and cache.stats["row_evictions"] == 0
+    assert [g.text for g in on.chat(convs[2:], gen)] == [g.text for g in off.chat(convs[2:], gen)]
+    assert len(cache._rows) == 1 and cache.stats["row_evictions"] == 2
+    assert cache.row_bytes == sum(k.numel() * k.element_size() * 2 for k, _ in next(iter(cache._rows.values())))

@@ -19,7 +19,7 @@ def cfg(**kw) -> dict:
 def test_each_backend_declares_its_location_args():
     assert set(location_args("openai")) == {"base_url", "concurrency", "timeout", "max_retries", "backoff",
                                             "max_response_mb", "api_key_env", "server"}
-    assert set(location_args("hf")) == {"device_map", "batch_size", "prefix_cache"}
+    assert set(location_args("hf")) == {"device_map", "batch_size", "prefix_cache", "prefix_cache_mb"}
     assert location_args("replay") == () and location_args(None) == ()
 
 

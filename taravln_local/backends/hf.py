@@ -32,8 +32,8 @@ from taravln_local.backends.base import BackendError, Generation, GenerationConf
 from taravln_local.messages import Conversation
 from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STAGES
 
-# where the model sits, how many answers per generate(), whether the shared prefix is prefilled once
-LOCATION_ARGS = ("device_map", "batch_size", "prefix_cache")
+# where the model sits, how many answers per generate(), whether (and how much) prefix is prefilled once
+LOCATION_ARGS = ("device_map", "batch_size", "prefix_cache", "prefix_cache_mb")
 
 
 class HFBackend:
@@ -83,6 +83,7 @@ class HFBackend:
             "min_pixels": vision.get("min_pixels"),
             "batch_size": opts.batch_size,
             "prefix_cache": opts.prefix_cache,
+            "prefix_cache_mb": opts.prefix_cache_mb,
             "trust_remote_code": opts.trust_remote_code,
             "allow_pickle": opts.allow_pickle,
             "random_weights": any(d["random_weights"] for d in models.values()),

@@ -32,7 +32,7 @@ QUANTS = ("4bit", "8bit")
 #: Every key the hf backend understands; anything else in --model_args is a typo and an error.
 KNOWN_ARGS = frozenset({
     "llm", "vlm", "dtype", "device_map", "quant", "attn_implementation", "max_pixels", "min_pixels",
-    "gguf_file", "trust_remote_code", "batch_size", "prefix_cache", "allow_pickle",
+    "gguf_file", "trust_remote_code", "batch_size", "prefix_cache", "prefix_cache_mb", "allow_pickle",
 })
 _TRUE, _FALSE = {"1", "true", "yes", "on"}, {"0", "false", "no", "off", ""}
 _announced_random: set[str] = set()
@@ -71,6 +71,7 @@ class LoadOptions:
     allow_pickle: bool = False  # load pickled .bin weights too (hf_weights.py); off: safetensors / GGUF only
     batch_size: int | None = None
     prefix_cache: bool = True  # prefill the shared system turn once (text models; greedy outputs unchanged)
+    prefix_cache_mb: int | None = None  # the navigator's per-episode prefixes kept (hf_prefix.py); None: 20% of a GPU, 2 GiB on CPU
     cuda: bool = False
     resolved_dtype: str = field(init=False, default="float32")
 
@@ -114,6 +115,7 @@ class LoadOptions:
             allow_pickle=allow_pickle,
             batch_size=_int_arg(args, "batch_size"),
             prefix_cache=prefix in _TRUE,
+            prefix_cache_mb=_int_arg(args, "prefix_cache_mb"),
             cuda=torch.cuda.is_available(),
         )
 

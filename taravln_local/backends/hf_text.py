@@ -25,6 +25,7 @@ from taravln_local.backends.base import Generation, GenerationConfig
 from taravln_local.backends.hf_guidance import GrammarGuide
 from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_tokenizer, model_kwargs
 from taravln_local.backends.hf_oom import OOMBackoff
+from taravln_local.backends.hf_kv_reserve import reserved_cache
 from taravln_local.backends.hf_prefix import PrefixCache, ReusePlan, cache_kwarg, common_prefix
 from taravln_local.backends.hf_weights import load_weights
 from taravln_local.messages import Conversation
@@ -137,14 +138,26 @@ class HFModel:
         """Inputs besides ids and mask that the reused layout needs (vision models: pixels, positions)."""
         return {}
 
-    def reuse_plan(self, conversations: list[Conversation], inputs: Any) -> ReusePlan | None:
+    def row_prefix_end(self, row: list[int]) -> int | None:
+        """How much of one prompt may be cached as its own prefix for later calls (vision models: up to
+        the frame); None: only the shared system turn is worth keeping (every translation is new)."""
+        return None
+
+    def text_positions(self, ids: Any) -> Any | None:
+        """Position ids for text-only rows ``ids`` (a row prefix being built); None: the model's own."""
+        return None
+
+    def reuse_plan(self, conversations: list[Conversation], inputs: Any,
+                   reserve: int = 0) -> ReusePlan | None:
         """The encoded batch laid out to reuse its shared prefix's KV cache; None: prefill everything."""
         systems = {c.system for c in conversations}
         if self.prefix_cache is None or not self.prefix_cache.enabled or len(systems) != 1:
             return None
         ids, mask = inputs["input_ids"], inputs["attention_mask"]
         rows = [ids[i][mask[i] == 1].tolist() for i in range(ids.shape[0])]
-        plan = self.prefix_cache.plan(rows, self.shared_prefix(systems.pop()), self.tokenizer.pad_token_id)
+        plan = self.prefix_cache.plan(rows, self.shared_prefix(systems.pop()), self.tokenizer.pad_token_id,
+                                      reserve=reserve, row_ends=[self.row_prefix_end(r) for r in rows],
+                                      positions=self.text_positions)
         if plan is not None:
             plan.extra_inputs = self.reuse_inputs(inputs, plan)
         return plan
@@ -161,7 +174,8 @@ class HFModel:
         for i, e in enumerate(extras):
             if "error" in e:
                 results[i] = Generation(text="", error=e.pop("error"), extra=e)
-        plan = self.reuse_plan(conversations, inputs) if ok and len(ok) == len(conversations) else None
+        whole = ok and len(ok) == len(conversations)
+        plan = self.reuse_plan(conversations, inputs, gen.max_new_tokens) if whole else None
         if ok:
             if plan is not None and not self._reuse_checked:
                 plan = self._check_reuse(conversations, inputs, plan, gen)
@@ -171,7 +185,7 @@ class HFModel:
                 results[i] = self._finish(new[row], int(prompt_tokens[row]), stops, gen, extras[i])
                 results[i].extra["timing"] = timing  # one dict per batch: the profiler counts it once
                 if plan is not None:
-                    results[i].extra["prefix_cached_tokens"] = plan.prefix_tokens
+                    results[i].extra["prefix_cached_tokens"] = plan.cached_per_row[row]
         latency = (time.perf_counter() - t0) / len(conversations)
         for g in results:
             g.latency_s = latency
@@ -188,7 +202,8 @@ class HFModel:
         dtype, device = self.input_dtype(), self.input_device()
         if plan is None:
             batch = inputs.to(device=device, **({"dtype": dtype} if dtype is not None else {}))
-            reuse: dict[str, Any] = {}
+            own = reserved_cache(self.model, gen.max_new_tokens)  # grows in place (hf_kv_reserve.py)
+            reuse: dict[str, Any] = {} if own is None else {cache_kwarg(self.model): own}
         else:
             batch = {"input_ids": plan.input_ids, "attention_mask": plan.attention_mask, **plan.extra_inputs}
             batch = {k: v.to(device=device, dtype=dtype) if dtype is not None and v.is_floating_point()
@@ -208,8 +223,10 @@ class HFModel:
         t_end = time.perf_counter()
         first = clock.first or t_end
         new = sequences[:, batch["input_ids"].shape[1]:].tolist()
-        return new, batch["attention_mask"].sum(dim=1).tolist(), {"prefill_s": first - t_generate,
-                                                                   "decode_s": t_end - first}
+        # Building new row prefixes (hf_prefix.py) is prefill work too, done just before generate.
+        built_s, built = (plan.build_s, plan.built_tokens) if plan is not None else (0.0, 0)
+        return new, batch["attention_mask"].sum(dim=1).tolist(), {"prefill_s": first - t_generate + built_s,
+                                                                   "decode_s": t_end - first, "built_tokens": built}
 
     def select_rows(self, inputs: Any, rows: list[int]) -> Any:
         """The encoded batch restricted to some of its rows (vision models also slice their pixels)."""
@@ -231,7 +248,7 @@ class HFModel:
             sub = self.select_rows(inputs, rows)
         except ValueError:  # a batch we cannot split (not one frame per conversation): check a later one
             return None
-        sub_plan = self.reuse_plan([conversations[i] for i in rows], sub)
+        sub_plan = self.reuse_plan([conversations[i] for i in rows], sub, min(gen.max_new_tokens, 4))
         if sub_plan is None:
             self._reuse_checked = True
             return plan
@@ -300,7 +317,7 @@ class TextModel(HFModel):
         self.tokenizer = load_tokenizer(src, opts)
         self.model = load_weights(AutoModelForCausalLM, src, model_kwargs(opts, src), opts.allow_pickle).eval()
         self.load_s = time.perf_counter() - t0
-        self.prefix_cache = PrefixCache(self.model, enabled=opts.prefix_cache)
+        self.prefix_cache = PrefixCache(self.model, enabled=opts.prefix_cache, row_budget_mb=opts.prefix_cache_mb)
 
     def messages(self, conv: Conversation) -> list[dict[str, str]]:
         """Plain-string messages; a card with ``system_prompt: avoid`` (DeepSeek-R1 distills, whose authors

@@ -18,6 +18,7 @@ Per frame, visual tokens = (H / (patch * merge)) * (W / (patch * merge)) after r
 from __future__ import annotations
 
 import io
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -63,6 +64,41 @@ def visual_tokens_for(height: int, width: int, factor: int, budget: tuple[int, i
     return (h // factor) * (w // factor)
 
 
+def mrope_text_positions(model: Any, ids: Any) -> Any | None:
+    """Qwen-VL's 3D rotary positions for text-only rows ``ids`` (a row prefix being built), from the
+    model's own ``get_rope_index``; None for models that number positions themselves."""
+    import inspect
+
+    import torch
+
+    rope_index = getattr(getattr(model, "model", None), "get_rope_index", None)
+    if rope_index is None:
+        return None
+    accepted = inspect.signature(rope_index).parameters
+    kwargs: dict[str, Any] = {"attention_mask": torch.ones_like(ids)} if "attention_mask" in accepted else {}
+    if "mm_token_type_ids" in accepted:
+        kwargs["mm_token_type_ids"] = torch.zeros_like(ids)
+    return rope_index(ids, **kwargs)[0]
+
+
+def mrope_reuse_inputs(model: Any, inputs: Any, plan: Any) -> dict[str, Any]:
+    """The frames, and for Qwen-VL the multimodal rotary positions of the whole reused layout (prefix,
+    padding, suffix with the image): generate then continues them itself."""
+    import inspect
+
+    out = {k: inputs[k] for k in ("pixel_values", "image_grid_thw") if k in inputs}
+    if "mm_token_type_ids" in inputs:
+        out["mm_token_type_ids"] = (plan.input_ids == model.config.image_token_id).to(inputs["mm_token_type_ids"].dtype)
+    rope_index = getattr(getattr(model, "model", None), "get_rope_index", None)
+    if rope_index is not None:
+        accepted = inspect.signature(rope_index).parameters
+        kwargs = {k: v for k, v in {"image_grid_thw": out.get("image_grid_thw"), "attention_mask": plan.attention_mask,
+                                     "mm_token_type_ids": out.get("mm_token_type_ids")}.items()
+                  if k in accepted and v is not None}
+        out["position_ids"] = rope_index(plan.input_ids, **kwargs)[0]
+    return out
+
+
 class VisionModel(HFModel):
     """``AutoModelForImageTextToText`` + its processor; answers image and text-only conversations."""
 
@@ -78,13 +114,15 @@ class VisionModel(HFModel):
         self.model = load_weights(AutoModelForImageTextToText, src, model_kwargs(opts, src),
                                   opts.allow_pickle).eval()
         self.load_s = time.perf_counter() - t0
-        self.prefix_cache = PrefixCache(self.model, enabled=opts.prefix_cache)  # the text system turn
+        # the text system turn, and each episode's prompt up to its frame
+        self.prefix_cache = PrefixCache(self.model, enabled=opts.prefix_cache, row_budget_mb=opts.prefix_cache_mb)
         ip = self.processor.image_processor
         self.patch_size = int(getattr(ip, "patch_size", 14) or 14)
         self.merge_size = int(getattr(ip, "merge_size", 1) or 1)
         self.budget = pixel_budget(ip, opts)
         self.image_token_id = getattr(self.processor, "image_token_id", None)
         self.fetch_image = None
+        self._pool: Any = None  # threads that read a batch's frames (built on first use)
         if self.budget is not None:
             try:
                 from qwen_vl_utils import fetch_image
@@ -107,6 +145,29 @@ class VisionModel(HFModel):
                 ele = {"image": img, "min_pixels": self.budget[0], "max_pixels": self.budget[1]}
                 return self.fetch_image(ele, image_patch_size=self.patch_size)
             return img.convert("RGB")
+
+    def _frames_of(self, conv: Conversation) -> list[Any] | Exception:
+        try:
+            return [self.load_image(part.path) for part in conv.images]
+        except (OSError, ValueError) as exc:
+            return exc
+
+    def _load_frames(self, conversations: list[Conversation]) -> list[list[Any] | Exception]:
+        """Each conversation's frames, or the error that made one unreadable. A batch's frames are decoded
+        and resized on several threads (PIL releases the GIL): 3-4 ms per 640x360 frame on one core."""
+        if len(conversations) < 2:
+            return [self._frames_of(c) for c in conversations]
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=min(8, os.cpu_count() or 1), thread_name_prefix="frames")
+        return list(self._pool.map(self._frames_of, conversations))
+
+    def close(self) -> None:
+        pool, self._pool = getattr(self, "_pool", None), None
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
+        super().close()
 
     def images_kwargs(self) -> dict[str, Any]:
         """What the image processor is told: never resize a frame that fetch_image sized already.
@@ -140,32 +201,27 @@ class VisionModel(HFModel):
             out["image_grid_thw"] = grid[rows]
         return out
 
-    def reuse_inputs(self, inputs: Any, plan: Any) -> dict[str, Any]:
-        """The frames, and for Qwen-VL the multimodal rotary positions of the whole reused layout (prefix,
-        padding, suffix with the image): generate then continues them itself."""
-        out = {k: inputs[k] for k in ("pixel_values", "image_grid_thw") if k in inputs}
-        if "mm_token_type_ids" in inputs:
-            out["mm_token_type_ids"] = (plan.input_ids == self.model.config.image_token_id).to(
-                inputs["mm_token_type_ids"].dtype)
-        rope_index = getattr(getattr(self.model, "model", None), "get_rope_index", None)
-        if rope_index is not None:
-            import inspect
+    def row_prefix_end(self, row: list[int]) -> int | None:
+        """A navigator prompt is cached up to its frame: the system turn and the episode's subtask list,
+        which the next steps repeat until a subtask changes state."""
+        start = getattr(self.model.config, "vision_start_token_id", None)
+        marker = start if start is not None else self.image_token_id
+        if marker is None or marker not in row:
+            return None
+        return row.index(marker)
 
-            accepted = inspect.signature(rope_index).parameters
-            kwargs = {k: v for k, v in {"image_grid_thw": out.get("image_grid_thw"), "attention_mask": plan.attention_mask,
-                                         "mm_token_type_ids": out.get("mm_token_type_ids")}.items()
-                      if k in accepted and v is not None}
-            out["position_ids"] = rope_index(plan.input_ids, **kwargs)[0]
-        return out
+    def text_positions(self, ids: Any) -> Any | None:
+        return mrope_text_positions(self.model, ids)
+
+    def reuse_inputs(self, inputs: Any, plan: Any) -> dict[str, Any]:
+        return mrope_reuse_inputs(self.model, inputs, plan)
 
     # -- batch encoding -------------------------------------------------------------------------------
     def encode(self, conversations: list[Conversation]) -> tuple[Any, list[dict[str, Any]]]:
         texts, images, extras, counts = [], [], [], []
-        for conv in conversations:
-            try:
-                frames = [self.load_image(part.path) for part in conv.images]
-            except (OSError, ValueError) as exc:  # one unreadable frame fails its conversation, not the batch
-                extras.append({"error": f"hf: cannot read image: {exc}", "visual_tokens": []})
+        for conv, frames in zip(conversations, self._load_frames(conversations)):
+            if isinstance(frames, Exception):  # one unreadable frame fails its conversation, not the batch
+                extras.append({"error": f"hf: cannot read image: {frames}", "visual_tokens": []})
                 continue
             texts.append(self.processor.apply_chat_template(
                 conv.to_hf_messages(), tokenize=False, add_generation_prompt=True, **self.template_kwargs()))
