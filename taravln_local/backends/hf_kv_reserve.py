@@ -55,7 +55,7 @@ def _layer_class() -> Any:
         def lazy_initialization(self, key_states: Any, value_states: Any) -> None:
             import torch
 
-            self.device = key_states.device
+            self.dtype, self.device = key_states.dtype, key_states.device  # as DynamicLayer sets them
             self.keys = torch.empty((*key_states.shape[:-2], 0, key_states.shape[-1]),
                                     dtype=key_states.dtype, device=self.device)
             self.values = torch.empty((*value_states.shape[:-2], 0, value_states.shape[-1]),
@@ -97,7 +97,7 @@ def reserved_layer_class() -> Any:
 def seated_layer(kbuf: Any, vbuf: Any, length: int, reserve: int) -> Any:
     """A reserved layer over ready buffers whose first ``length`` positions hold the cached tokens."""
     layer = reserved_layer_class()(reserve)
-    layer.device = kbuf.device
+    layer.dtype, layer.device = kbuf.dtype, kbuf.device
     layer.is_initialized = True
     layer._kbuf, layer._vbuf, layer._length = kbuf, vbuf, length
     layer.keys, layer.values = kbuf[..., :length, :], vbuf[..., :length, :]
