@@ -177,3 +177,33 @@ def test_row_prefixes_are_evicted_least_recently_used_but_never_from_the_batch_u
     assert [g.text for g in on.chat(convs[2:], gen)] == [g.text for g in off.chat(convs[2:], gen)]
     assert len(cache._rows) == 1 and cache.stats["row_evictions"] == 2
     assert cache.row_bytes == sum(k.numel() * k.element_size() * 2 for k, _ in next(iter(cache._rows.values())))
+
+
+def test_out_of_memory_releases_the_row_prefixes_and_halves_their_budget(tmp_path):
+    import torch
+
+    from taravln_local.backends.hf import create
+
+    on = create({"vlm": "tiny:qwen2.5-vl", "max_pixels": "57600", "prefix_cache_mb": "64"}, frozenset({"decide"}))
+    vlm = on.models["vlm"]
+    convs = _navigator_convs(tmp_path, [0, 3, 6])
+    gen = GenerationConfig(max_new_tokens=6)
+    reference = [g.text for g in on.chat(convs, gen)]
+    assert len(vlm.prefix_cache._rows) == 3 and vlm.prefix_cache.row_budget == 64 * 2 ** 20
+    original = vlm.model.generate
+    calls = []
+
+    def generate(*args, **kwargs):
+        calls.append(kwargs["input_ids"].shape[0])
+        if len(calls) == 1:
+            raise torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 1.00 GiB")
+        return original(*args, **kwargs)
+
+    vlm.model.generate = generate
+    try:
+        again = on.chat(convs, gen)
+    finally:
+        del vlm.model.generate
+    assert calls == [3, 2, 1] and [g.text for g in again] == reference
+    assert vlm.prefix_cache.row_budget == 32 * 2 ** 20  # halved once, and rebuilt as needed
+    assert vlm.prefix_cache.stats["row_evictions"] == 3 and len(vlm.prefix_cache._rows) == 3

@@ -7,12 +7,13 @@ conversations at half the size, down to 1. The size it settles on is kept for ev
 that ran out at 8 starts the next batches at 4 instead of running out at every step. A conversation that
 does not fit even alone gets ``Generation.error`` ("out of memory at batch size 1 (...)") with
 ``error_transient=False`` -- retrying it on resume would only repeat it -- and its episode is aborted with
-that reason. Answers produced while a backoff is in effect carry ``extra["oom_batch_size"]`` (the size of
+that reason. Before each retry, ``release`` gives back what the model keeps between calls (the navigator's
+per-episode prefixes, ``hf_prefix.py``). Answers produced while a backoff is in effect carry ``extra["oom_batch_size"]`` (the size of
 the batch they came from: it lands in the records). Greedy answers are the same as without the backoff
 (answers do not depend on what else is in the batch, a test checks it); seeded sampling draws per batch,
 so a split batch samples differently, as any change of batch size does.
 
-    backoff = OOMBackoff(label="tiny:qwen2")
+    backoff = OOMBackoff(label="tiny:qwen2", release=prefix_cache.release_rows)
     gens = backoff.answer(conversations, cap=8, generate=lambda chunk: model._chat_chunk(chunk, gen))
     backoff.settled        # 4 after an out-of-memory at 8; None while none happened
 """
@@ -72,8 +73,9 @@ def _first_line(exc: BaseException) -> str:
 class OOMBackoff:
     """The batch size one model settled on after running out of memory, and the loop that finds it."""
 
-    def __init__(self, label: str = "hf") -> None:
+    def __init__(self, label: str = "hf", release: Callable[[], None] | None = None) -> None:
         self.label = label
+        self.release = release  # frees memory the model holds between calls, before a retry
         self.settled: int | None = None  # None: no out-of-memory yet
         self.events = 0  # out-of-memory errors caught
 
@@ -95,6 +97,8 @@ class OOMBackoff:
             if failure is not None:
                 # Outside the except block: the exception and the frames holding the batch's tensors are gone.
                 gens = None
+                if self.release is not None:
+                    self.release()
                 free_memory()
                 self.events += 1
                 if size > 1:

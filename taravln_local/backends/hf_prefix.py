@@ -12,6 +12,7 @@ Two kinds of prefix are kept, both as KV caches of batch 1:
   cached yet is built on top of the shared one, for all missing rows of the batch in one right-padded
   forward pass (no padding mask: each real token only sees the real ones before it). Row prefixes live
   in a least-recently-used store bounded by ``prefix_cache_mb``; the shared ones are never evicted.
+  Running out of memory drops them all and halves their budget (``release_rows``, via ``hf_oom.py``).
 
 Left padding would shift the prefix to a different position in every row, so a reused batch is laid
 out *prefix, padding, suffix*: row ``i``'s cached ``P_i`` tokens sit at positions 0..P_i-1, the padding
@@ -174,6 +175,16 @@ class PrefixCache:
             lengths = [len(k) if k is not None else shared for k in keys]
             return self._assemble(rows, lengths, [x or shared_layers for x in kv], pad_id, reserve,
                                   shared, built, build_s, fresh)
+
+    def release_rows(self) -> None:
+        """Out of memory: drop every row prefix and halve their budget, so they do not grow back to the
+        same size (they are rebuilt as episodes need them; the shared ones stay)."""
+        with self._lock:
+            if self._rows:
+                self.stats["row_evictions"] += len(self._rows)
+            self._rows.clear()
+            self.row_bytes = 0
+            self.row_budget = self.row_budget // 2
 
     # -- row prefixes -----------------------------------------------------------------------------------
     def _row_keys(self, rows: list[list[int]], shared: int,

@@ -74,7 +74,12 @@ class HFModel:
         self.prefix_cache: PrefixCache | None = None  # built by the subclass once the model is loaded
         self._prefix_ids: dict[str, list[int]] = {}
         self._reuse_checked = False
-        self.backoff = OOMBackoff(src.name)  # the batch size this model settled on after running out of memory
+        # the batch size this model settled on after running out of memory; its prefixes go first
+        self.backoff = OOMBackoff(src.name, release=self._release_prefixes)
+
+    def _release_prefixes(self) -> None:
+        if self.prefix_cache is not None:
+            self.prefix_cache.release_rows()
 
     @property
     def guide(self) -> GrammarGuide:
