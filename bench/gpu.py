@@ -33,7 +33,7 @@ from report import write_report  # noqa: E402
 
 from taravln_local.backends.hf_kv_reserve import reserved_cache  # noqa: E402
 from taravln_local.backends.hf_prefix import PrefixCache, cache_kwarg  # noqa: E402
-from taravln_local.backends.hf_vision import mrope_reuse_inputs, mrope_text_positions  # noqa: E402
+from taravln_local.backends.hf_vision import frame_start, mrope_reuse_inputs, mrope_text_positions  # noqa: E402
 
 A2A_DECISIONS = 234_000  # ~1,560 episodes at the authors' horizon (design estimate, see bench/README.md)
 SHRINK_TEXT = {"hidden_size": 64, "intermediate_size": 128, "num_hidden_layers": 2, "num_attention_heads": 4,
@@ -113,12 +113,12 @@ def generate(model, inputs: dict, new_tokens: int, **extra):
                               pad_token_id=0, **extra)
 
 
-def reused_decision(model, config, cache: PrefixCache, inputs: dict, shared: list[int], new_tokens: int):
+def reused_decision(model, cache: PrefixCache, inputs: dict, shared: list[int], new_tokens: int):
     """A decision batch with prefix reuse, as the hf backend lays it out: each row's prompt up to its
     frame comes from the cache (built on the first call, hit afterwards), only the frame and the
     assistant header are prefilled."""
     rows = inputs["input_ids"].tolist()
-    ends = [row.index(config.vision_start_token_id) for row in rows]
+    ends = [frame_start(model, row) for row in rows]
     plan = cache.plan(rows, shared, 0, reserve=new_tokens, row_ends=ends,
                       positions=lambda ids: mrope_text_positions(model, ids))
     device = inputs["input_ids"].device
@@ -180,7 +180,7 @@ def main() -> None:
                 shared = inputs["input_ids"][0, :args.decision_shared_tokens].tolist()
                 if reuse:  # timed() warms up first: the rows' prefixes are built, then hit (steady state)
                     def run(m=vlm, inputs=inputs, shared=shared):
-                        reused_decision(m, vlm_cfg, vlm_cache, inputs, shared, args.decision_new_tokens)
+                        reused_decision(m, vlm_cache, inputs, shared, args.decision_new_tokens)
                 else:
                     def run(m=vlm, inputs=inputs):
                         generate(m, inputs, args.decision_new_tokens)

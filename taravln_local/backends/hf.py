@@ -15,11 +15,13 @@ multimodal model) is loaded once and serves every stage. Names: a model card, a 
         --model_args llm=smollm2-135m-instruct-gguf,vlm=tiny:qwen2.5-vl
 
 Other keys (see ``hf_loading.KNOWN_ARGS``): dtype (auto|bfloat16|float16|float32; auto = bf16 on CUDA,
-fp32 on CPU), device_map (auto on CUDA -- cuda:<local_rank> under a launcher -- else cpu), quant (4bit|8bit, bitsandbytes), attn_implementation,
-max_pixels, min_pixels, gguf_file (for llm), trust_remote_code (default false), allow_pickle (default
-false: only safetensors / GGUF weights load, see ``hf_weights.py``), batch_size (a cap: bigger batches
-are split into chunks, one generate each), prefix_cache (on|off, default on: each model prefills its
-shared system turn once per run, see ``hf_prefix.py``).
+fp32 on CPU), device_map (auto on CUDA -- cuda:<local_rank> under a launcher -- else cpu), quant
+(4bit|8bit, bitsandbytes), attn_implementation, max_pixels, min_pixels, gguf_file (for llm),
+trust_remote_code (default false), allow_pickle (default false: only safetensors / GGUF weights load, see
+``hf_weights.py``), batch_size (a cap: bigger batches are split into chunks, one generate each),
+prefix_cache (on|off, default on: each model prefills its shared system turn once per run, and the
+navigator each episode's prompt up to its frame, see ``hf_prefix.py``), prefix_cache_mb (how much of
+those per-episode prefixes is kept; default a fifth of the GPU's memory, 2048 on CPU).
 
 Importing this module imports neither torch nor transformers: that happens in ``create``.
 """

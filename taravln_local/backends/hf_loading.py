@@ -71,7 +71,7 @@ class LoadOptions:
     allow_pickle: bool = False  # load pickled .bin weights too (hf_weights.py); off: safetensors / GGUF only
     batch_size: int | None = None
     prefix_cache: bool = True  # prefill the shared system turn once (text models; greedy outputs unchanged)
-    prefix_cache_mb: int | None = None  # the navigator's per-episode prefixes kept (hf_prefix.py); None: 20% of a GPU, 2 GiB on CPU
+    prefix_cache_mb: int | None = None  # navigator per-episode prefixes kept (hf_prefix.py); None: GPU/5, 2 GiB CPU
     cuda: bool = False
     resolved_dtype: str = field(init=False, default="float32")
 

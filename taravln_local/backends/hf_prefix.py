@@ -170,11 +170,13 @@ class PrefixCache:
             keys, fresh = self._row_keys(rows, shared, row_ends)
             built = self._build_missing(keys, fresh, base, shared, pad_id, positions)
             build_s = time.perf_counter() - t0 if built else 0.0
-            kv = [self._rows[k] if k is not None else None for k in keys]
             shared_layers = [(layer.keys, layer.values) for layer in base.layers]
             lengths = [len(k) if k is not None else shared for k in keys]
-            return self._assemble(rows, lengths, [x or shared_layers for x in kv], pad_id, reserve,
-                                  shared, built, build_s, fresh)
+            kv = [self._rows[k] if k is not None else shared_layers for k in keys]
+            ids, mask, cache = _assemble(rows, lengths, kv, pad_id, reserve)
+            # A row whose prefix was built in this call paid for it: only the shared part counts as saved.
+            cached = [shared if k is None or k in fresh else len(k) for k in keys]
+            return ReusePlan(ids, mask, cache, shared, cached, built, build_s)
 
     def release_rows(self) -> None:
         """Out of memory: drop every row prefix and halve their budget, so they do not grow back to the
@@ -248,47 +250,48 @@ class PrefixCache:
             self.row_bytes -= _kv_bytes(self._rows.pop(key))
             self.stats["row_evictions"] += 1
 
-    # -- layouts ----------------------------------------------------------------------------------------
-    def _assemble(self, rows: list[list[int]], lengths: list[int], kv: list[list[tuple[Any, Any]]], pad_id: int,
-                  reserve: int, shared: int, built: int, build_s: float, fresh: set[Any]) -> ReusePlan:
-        """One batch cache: row ``i``'s ``lengths[i]`` cached tokens, zeros up to the longest, and room for
-        the longest suffix plus the answer; ids and mask laid out to match."""
-        import torch
-        from transformers import DynamicCache
-
-        width_p = max(lengths)
-        suffixes = [row[n:] for row, n in zip(rows, lengths)]
-        width_s = max(len(s) for s in suffixes)
-        cache = DynamicCache()
-        for layer in range(len(kv[0])):
-            k0, v0 = kv[0][layer]
-            kbuf = k0.new_empty((len(rows), k0.shape[1], width_p + width_s + reserve, k0.shape[-1]))
-            vbuf = v0.new_empty((len(rows), v0.shape[1], width_p + width_s + reserve, v0.shape[-1]))
-            kbuf[:, :, :width_p].zero_()  # the padded part is masked out, but must not hold NaN garbage
-            vbuf[:, :, :width_p].zero_()
-            for i, entry in enumerate(kv):
-                k, v = entry[layer]
-                kbuf[i, :, :lengths[i]] = k[0, :, :lengths[i]]
-                vbuf[i, :, :lengths[i]] = v[0, :, :lengths[i]]
-            cache.layers.append(seated_layer(kbuf, vbuf, width_p, reserve))
-        ids = [row[:n] + [pad_id] * (width_p - n + width_s - len(s)) + s for row, n, s in zip(rows, lengths, suffixes)]
-        mask = [[1] * n + [0] * (width_p - n + width_s - len(s)) + [1] * len(s) for n, s in zip(lengths, suffixes)]
-        # A row whose prefix was built in this call paid for it: only the shared part counts as saved.
-        row_keys = [tuple(row[:n]) for row, n in zip(rows, lengths)]
-        cached = [shared if key in fresh else n for key, n in zip(row_keys, lengths)]
-        return ReusePlan(torch.tensor(ids), torch.tensor(mask), cache, shared, cached, built, build_s)
-
     def _plan_shared_only(self, rows: list[list[int]], head: list[int], base: Any, pad_id: int,
                           reserve: int) -> ReusePlan:
         """The shared prefix repeated for the batch (caches with special layers are copied as they are)."""
-        import torch
-
         shared = len(head)
         cache = copy.deepcopy(base)
         cache.batch_repeat_interleave(len(rows))
         reserve_in_place(cache, reserve)
-        suffixes = [row[shared:] for row in rows]
-        width = max(len(s) for s in suffixes)
-        ids = [list(head) + [pad_id] * (width - len(s)) + s for s in suffixes]
-        mask = [[1] * shared + [0] * (width - len(s)) + [1] * len(s) for s in suffixes]
-        return ReusePlan(torch.tensor(ids), torch.tensor(mask), cache, shared, [shared] * len(rows))
+        ids, mask = _layout(rows, [shared] * len(rows), pad_id)
+        return ReusePlan(ids, mask, cache, shared, [shared] * len(rows))
+
+
+# -- layouts ----------------------------------------------------------------------------------------------
+def _layout(rows: list[list[int]], lengths: list[int], pad_id: int) -> tuple[Any, Any]:
+    """Ids and mask of rows whose first ``lengths[i]`` tokens are cached: each row's cached part, padding up
+    to the longest cached part plus the longest rest, then the row's rest."""
+    import torch
+
+    width = max(lengths) + max(len(row) - n for row, n in zip(rows, lengths))
+    ids = [row[:n] + [pad_id] * (width - len(row)) + row[n:] for row, n in zip(rows, lengths)]
+    mask = [[1] * n + [0] * (width - len(row)) + [1] * (len(row) - n) for row, n in zip(rows, lengths)]
+    return torch.tensor(ids), torch.tensor(mask)
+
+
+def _assemble(rows: list[list[int]], lengths: list[int], kv: list[list[tuple[Any, Any]]], pad_id: int,
+              reserve: int) -> tuple[Any, Any, Any]:
+    """One batch cache: row ``i``'s ``lengths[i]`` cached tokens (``kv[i]``, per layer), zeros up to the
+    longest, and room for the longest rest plus the answer; ids and mask laid out to match."""
+    from transformers import DynamicCache
+
+    ids, mask = _layout(rows, lengths, pad_id)
+    width_p = max(lengths)
+    room = ids.shape[1] + reserve
+    cache = DynamicCache()
+    for layer in range(len(kv[0])):
+        k0, v0 = kv[0][layer]
+        kbuf = k0.new_empty((len(rows), k0.shape[1], room, k0.shape[-1]))
+        vbuf = v0.new_empty((len(rows), v0.shape[1], room, v0.shape[-1]))
+        kbuf[:, :, :width_p].zero_()  # the padded part is masked out, but must not hold NaN garbage
+        vbuf[:, :, :width_p].zero_()
+        for i, entry in enumerate(kv):
+            k, v = entry[layer]
+            kbuf[i, :, :lengths[i]] = k[0, :, :lengths[i]]
+            vbuf[i, :, :lengths[i]] = v[0, :, :lengths[i]]
+        cache.layers.append(seated_layer(kbuf, vbuf, width_p, reserve))
+    return ids, mask, cache

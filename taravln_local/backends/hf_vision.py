@@ -64,38 +64,42 @@ def visual_tokens_for(height: int, width: int, factor: int, budget: tuple[int, i
     return (h // factor) * (w // factor)
 
 
-def mrope_text_positions(model: Any, ids: Any) -> Any | None:
-    """Qwen-VL's 3D rotary positions for text-only rows ``ids`` (a row prefix being built), from the
-    model's own ``get_rope_index``; None for models that number positions themselves."""
+def _rope_positions(model: Any, ids: Any, **candidates: Any) -> Any | None:
+    """The model's own ``get_rope_index`` positions for ``ids`` (Qwen-VL's 3D ones), given whichever of
+    ``candidates`` its signature takes; None for models that number positions themselves."""
     import inspect
-
-    import torch
 
     rope_index = getattr(getattr(model, "model", None), "get_rope_index", None)
     if rope_index is None:
         return None
     accepted = inspect.signature(rope_index).parameters
-    kwargs: dict[str, Any] = {"attention_mask": torch.ones_like(ids)} if "attention_mask" in accepted else {}
-    if "mm_token_type_ids" in accepted:
-        kwargs["mm_token_type_ids"] = torch.zeros_like(ids)
-    return rope_index(ids, **kwargs)[0]
+    return rope_index(ids, **{k: v for k, v in candidates.items() if k in accepted and v is not None})[0]
+
+
+def frame_start(model: Any, row: list[int], image_token_id: int | None = None) -> int | None:
+    """Where a prompt's first frame starts (its vision-start token, else its first image token); None: no frame."""
+    start = getattr(model.config, "vision_start_token_id", None)
+    marker = start if start is not None else image_token_id
+    return row.index(marker) if marker is not None and marker in row else None
+
+
+def mrope_text_positions(model: Any, ids: Any) -> Any | None:
+    """Positions for text-only rows ``ids`` (a row prefix being built)."""
+    import torch
+
+    return _rope_positions(model, ids, attention_mask=torch.ones_like(ids), mm_token_type_ids=torch.zeros_like(ids))
 
 
 def mrope_reuse_inputs(model: Any, inputs: Any, plan: Any) -> dict[str, Any]:
     """The frames, and for Qwen-VL the multimodal rotary positions of the whole reused layout (prefix,
     padding, suffix with the image): generate then continues them itself."""
-    import inspect
-
     out = {k: inputs[k] for k in ("pixel_values", "image_grid_thw") if k in inputs}
     if "mm_token_type_ids" in inputs:
         out["mm_token_type_ids"] = (plan.input_ids == model.config.image_token_id).to(inputs["mm_token_type_ids"].dtype)
-    rope_index = getattr(getattr(model, "model", None), "get_rope_index", None)
-    if rope_index is not None:
-        accepted = inspect.signature(rope_index).parameters
-        kwargs = {k: v for k, v in {"image_grid_thw": out.get("image_grid_thw"), "attention_mask": plan.attention_mask,
-                                     "mm_token_type_ids": out.get("mm_token_type_ids")}.items()
-                  if k in accepted and v is not None}
-        out["position_ids"] = rope_index(plan.input_ids, **kwargs)[0]
+    positions = _rope_positions(model, plan.input_ids, image_grid_thw=out.get("image_grid_thw"),
+                                attention_mask=plan.attention_mask, mm_token_type_ids=out.get("mm_token_type_ids"))
+    if positions is not None:
+        out["position_ids"] = positions
     return out
 
 
@@ -204,11 +208,7 @@ class VisionModel(HFModel):
     def row_prefix_end(self, row: list[int]) -> int | None:
         """A navigator prompt is cached up to its frame: the system turn and the episode's subtask list,
         which the next steps repeat until a subtask changes state."""
-        start = getattr(self.model.config, "vision_start_token_id", None)
-        marker = start if start is not None else self.image_token_id
-        if marker is None or marker not in row:
-            return None
-        return row.index(marker)
+        return frame_start(self.model, row, self.image_token_id)
 
     def text_positions(self, ids: Any) -> Any | None:
         return mrope_text_positions(self.model, ids)
