@@ -313,8 +313,25 @@ def test_a_video_too_short_for_the_decision_loop_is_one_line(tmp_path, capsys):
     assert prepare(videos, labels, tmp_path / "ds") == 1
     lines = problem_lines(capsys.readouterr().err)
     assert lines == [("[taravln] problem: l.jsonl:1: farm_1: frames/frame_2'4.jpg: the video ends at 2.40 s, but "
-                      "the decision loop reads frames up to 2'8 (int(STOP start) + 0.8 s); record at least 1 s past "
-                      "the STOP start")]
+                      "the decision loop reads frames up to 2'8 (int(STOP start) + 0.8 s, or + 1.8 s when the STOP "
+                      "starts past x.6 s: the longest horizon, --protocol_variant agrivln's); record at least 1.2 s "
+                      "past the STOP start")]
+    assert not (tmp_path / "ds" / "farm_1").exists()
+
+
+def test_a_video_too_short_for_the_agrivln_horizon_is_refused(tmp_path, capsys):
+    """STOP at 6.8 s: T-araVLN reads up to 6'8, AgriVLN HEAD up to 7'8; a 7.0 s clip has no 7'0 .. 7'8."""
+    videos = tmp_path / "v"
+    videos.mkdir()
+    coded_video(videos / "seven.mp4", constant(25, 175), rate=25)  # 7.0 s: frames up to 6'8
+    late = [{"time_range": [0.0, 6.8], "action": "[FORWARD]"}, {"time_range": [6.8, 999], "action": "[STOP]"}]
+    labels = write_labels(tmp_path / "l.jsonl", [entry("farm_1", "seven.mp4", late)])
+    assert prepare(videos, labels, tmp_path / "ds") == 1
+    lines = problem_lines(capsys.readouterr().err)
+    assert lines == [("[taravln] problem: l.jsonl:1: farm_1: frames/frame_7'0.jpg: the video ends at 7.00 s, but "
+                      "the decision loop reads frames up to 7'8 (int(STOP start) + 0.8 s, or + 1.8 s when the STOP "
+                      "starts past x.6 s: the longest horizon, --protocol_variant agrivln's); record at least 1.2 s "
+                      "past the STOP start")]
     assert not (tmp_path / "ds" / "farm_1").exists()
 
 
@@ -454,3 +471,12 @@ def test_check_passes_what_prepare_made(grid_dataset, capsys):
     assert main(["prepare", "--output_path", str(grid_dataset), "--check"]) == 0
     assert "check: 5 episodes: 5 ok, 0 with problems; 77 frames, 15.4 s of video; 0 problems" \
         in capsys.readouterr().out
+
+
+def test_check_refuses_an_episode_without_the_agrivln_horizon(tmp_path, capsys):
+    """The authors' layout with frames to int(sst)'8 only: STOP at 6.8 s, AgriVLN HEAD reads 7'0 .. 7'8 too."""
+    ds = tmp_path / "authors"
+    write_episode(ds, "farm_1", [(0, 6.8, "[FORWARD]"), (6.8, 999, "[STOP]")])  # frames 0'0 .. 6'8
+    assert main(["prepare", "--output_path", str(ds), "--check"]) == 1
+    lines = [l.removeprefix("[taravln] problem: ") for l in problem_lines(capsys.readouterr().err)]
+    assert lines == ["farm_1: frames/frame_7'0.jpg: missing (the decision loop reads 0'0..7'8)"], lines

@@ -36,7 +36,7 @@ from taravln_local.data import render
 from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.instructions import DEMO_EPISODES, DemoEpisode, Landmark
 from taravln_local.data.load import discover_episodes, load_episode
-from taravln_local.protocol.revisions import REVISIONS
+from taravln_local.protocol.revisions import longest_horizon
 from taravln_local.timecode import Timecode
 
 DEMO_VERSION = 2  # 2: frames and oracle answers cover every variant's decision horizon
@@ -102,14 +102,8 @@ def demo_world(ep: DemoEpisode) -> render.World:
     return render.World(ep.scene, segs, list(placed.values()), seed=ep.episode_id)
 
 
-def longest_horizon(stop_start_time: float) -> list[Timecode]:
-    """The longest decision horizon of any ``--protocol_variant`` (AgriVLN HEAD's reaches ``int(sst)+1'8``
-    when the fraction of sst is above .6), so every variant runs on the demo set."""
-    return max((r.horizon(stop_start_time) for r in REVISIONS.values()), key=len)
-
-
 def frame_times(stop_start_time: float) -> list[Timecode]:
-    """The longest decision horizon plus :data:`EXTRA_FRAMES` more."""
+    """The longest decision horizon (every variant runs on the demo set) plus :data:`EXTRA_FRAMES` more."""
     times = longest_horizon(stop_start_time)
     for _ in range(EXTRA_FRAMES):
         times.append(times[-1].next())

@@ -18,15 +18,15 @@ from pathlib import Path
 from taravln_local.data.safe_files import Confinement, Refused
 from taravln_local.data.validate import check_frame_readable, validate_episode_dir
 from taravln_local.errors import EpisodeAborted
-from taravln_local.timecode import horizon_tara
+from taravln_local.protocol.revisions import longest_horizon
 
 UPSTREAM_CHECK = "upstream_label_check"
 
 
 def episode_problems(episode_dir: Path, inside: Confinement, frames: bool = True) -> tuple[list[str], list[str]]:
     """``(problems, warnings)`` of ``episode_dir``, one line each; ``frames`` checks the decision loop's frames
-    are there (listed, regular files, inside the root)."""
-    horizon = horizon_tara if frames else None
+    are there (listed, regular files, inside the root) for every ``--protocol_variant``'s horizon."""
+    horizon = longest_horizon if frames else None
     try:
         inside.check(episode_dir)
     except Refused as e:
@@ -47,7 +47,7 @@ def episode_problems(episode_dir: Path, inside: Confinement, frames: bool = True
 
 
 def unreadable_frame(episode_dir: Path, root: Path, follow_links: bool) -> str | None:
-    """The first frame of the decision horizon that does not decode (as ``run`` decodes it), or ``None``.
+    """The first frame of the longest decision horizon that does not decode (as ``run`` decodes it), or ``None``.
 
     Call it once :func:`episode_problems` found nothing: it reads ``label.json`` for the horizon again.
     """
@@ -56,7 +56,7 @@ def unreadable_frame(episode_dir: Path, root: Path, follow_links: bool) -> str |
     try:
         ep = load_episode(root, episode_dir.name, strict=True, follow_links=follow_links)
         assert ep.stop_start_time is not None  # validated: a [STOP] label exists
-        for t in horizon_tara(ep.stop_start_time):
+        for t in longest_horizon(ep.stop_start_time):
             check_frame_readable(ep.frame_path(str(t)), ep.episode_id, root=root, follow_links=follow_links)
     except EpisodeAborted as e:
         return e.reason

@@ -12,7 +12,8 @@ passed (:mod:`.staging`):
    faithful and strict (:mod:`.checks`);
 4. the video sampled every 0.2 s (:mod:`.frames`), boxed into 640x360 (:mod:`.fit`), written as
    ``frames/frame_{S}'{T}.jpg``; the labels must lie inside the video, and the video must reach the
-   last frame the decision loop reads (``int(STOP start)'8``);
+   last frame the longest variant's decision loop reads (agrivln: ``int(STOP start)'8``, one second
+   more when the STOP starts past x.6 s);
 5. validated again with the frames, then renamed into place with its ``.prepared.json``.
 
 A problem ends that episode with one line (``labels.jsonl:3: farm_903: ...``) and the others go on;
@@ -33,6 +34,7 @@ from taravln_local.config import _opt, check_fields
 from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.safe_files import Confinement
 from taravln_local.errors import UsageError
+from taravln_local.protocol.revisions import longest_horizon
 from taravln_local.recordings.checks import episode_problems, unreadable_frame
 from taravln_local.recordings.fingerprint import SIDECAR, VERSION, fingerprint, read_sidecar, same, write_sidecar
 from taravln_local.recordings.fit import FITS, HEIGHT, WIDTH
@@ -40,7 +42,6 @@ from taravln_local.recordings.labels import LabelEntry, past_video_end, read_lab
 from taravln_local.recordings.progress import PrepareProgress
 from taravln_local.recordings.report import Report
 from taravln_local.recordings.staging import JPEG_QUALITY, StagedEpisode, Staging
-from taravln_local.timecode import horizon_tara
 
 log = logging.getLogger(__name__)
 
@@ -228,13 +229,15 @@ class _Run:
 
     @staticmethod
     def _too_short(label: list[dict[str, Any]], end_s: float, n_frames: int) -> str | None:
-        """The decision loop reads ``0'0 .. int(sst)'8``: a video that stops earlier gives no frame to decide on."""
+        """The longest variant's decision loop (agrivln) reads ``0'0 .. int(sst)'8``, or ``int(sst)+1'8`` when
+        the fraction of sst is above .6: a video that stops earlier gives that variant no frame to decide on."""
         sst = first_stop_start([Segment(s["time_range"][0], s["time_range"][1], s["action"]) for s in label])
-        needed = horizon_tara(sst) if sst is not None else []
+        needed = longest_horizon(sst) if sst is not None else []
         if len(needed) <= n_frames:
             return None
         return (f"frames/frame_{needed[n_frames]}.jpg: the video ends at {end_s:.2f} s, but the decision loop "
-                f"reads frames up to {needed[-1]} (int(STOP start) + 0.8 s); record at least 1 s past the STOP start")
+                f"reads frames up to {needed[-1]} (int(STOP start) + 0.8 s, or + 1.8 s when the STOP starts past x.6 s: "
+                "the longest horizon, --protocol_variant agrivln's); record at least 1.2 s past the STOP start")
 
 
 def prepare_dataset(cfg: PrepareConfig) -> Report:

@@ -30,8 +30,8 @@ from typing import Callable, Sequence
 
 from PIL import Image
 
+from taravln_local.protocol.revisions import longest_horizon
 from taravln_local.recordings.frames import import_av
-from taravln_local.timecode import horizon_tara
 
 EPISODE = "greenhouse_1"
 VIDEO_NAME = "greenhouse_walk.mp4"
@@ -102,7 +102,7 @@ def write_example(folder: Path, fps: int = 30, size: tuple[int, int] = (1280, 72
     entry = example_entry()
     world = demo_world(_BY_ID[EPISODE])
     sst = next(s["time_range"][0] for s in entry["label"] if s["action"] == "[STOP]")
-    end = Fraction(horizon_tara(sst)[-1].seconds + 1)  # the decision loop reads up to int(sst)'8
+    end = Fraction(longest_horizon(sst)[-1].seconds + 1)  # the last frame any variant reads, 6'8
     times = [Fraction(i, fps) for i in range(int(end * fps))]
 
     def draw(i: int, t: Fraction) -> Image.Image:
