@@ -65,12 +65,14 @@ class Problem:
 
 @dataclass
 class Validation:
-    """Problems found in one folder, plus the parsed JSON so the loader need not read it twice."""
+    """Problems found in one folder, plus the parsed JSON (and the stop start time it gives) so the loader
+    need not read it twice."""
 
     episode_id: str
     problems: list[Problem] = field(default_factory=list)
     info: dict[str, Any] | None = None
     labels_raw: list[Any] | None = None
+    stop_start_time: float | None = None  # the first [STOP]'s start, once the labels' structure is valid
 
     @property
     def first_fatal(self) -> Problem | None:
@@ -213,7 +215,7 @@ def validate_episode_dir(
             for kind, msg, _ in semantics:
                 add("label.json", msg, strict, kind)
             segments = [Segment(e["time_range"][0], e["time_range"][1], e["action"]) for e in labels]
-            sst = first_stop_start(segments)
+            sst = v.stop_start_time = first_stop_start(segments)
             n_stops = sum(1 for seg in segments if seg.action == STOP)
             if sst is None:
                 add("label.json", "no [STOP] segment", True, "no_stop", "TypeError")  # Q23

@@ -23,9 +23,12 @@ from taravln_local.protocol.revisions import longest_horizon
 UPSTREAM_CHECK = "upstream_label_check"
 
 
-def episode_problems(episode_dir: Path, inside: Confinement, frames: bool = True) -> tuple[list[str], list[str]]:
+def episode_problems(episode_dir: Path, inside: Confinement, frames: bool = True,
+                     decode: bool = False) -> tuple[list[str], list[str]]:
     """``(problems, warnings)`` of ``episode_dir``, one line each; ``frames`` checks the decision loop's frames
-    are there (listed, regular files, inside the root) for every ``--protocol_variant``'s horizon."""
+    are there (listed, regular files, inside the root) for every ``--protocol_variant``'s horizon; ``decode``
+    then, when nothing else is wrong, decodes them as ``run`` does, the first one that does not decode being
+    the one problem."""
     horizon = longest_horizon if frames else None
     try:
         inside.check(episode_dir)
@@ -43,21 +46,12 @@ def episode_problems(episode_dir: Path, inside: Confinement, frames: bool = True
     for w in strict.warnings + faithful.warnings:
         if w not in problems and w not in warnings:
             warnings.append(w)
+    if frames and decode and not problems:
+        assert strict.stop_start_time is not None  # validated: a [STOP] label exists
+        try:
+            for t in longest_horizon(strict.stop_start_time):
+                check_frame_readable(episode_dir / "frames" / f"frame_{t}.jpg", strict.episode_id,
+                                     root=Path(inside.root), follow_links=inside.follow_links)
+        except EpisodeAborted as e:
+            problems = [e.reason]
     return problems, warnings
-
-
-def unreadable_frame(episode_dir: Path, root: Path, follow_links: bool) -> str | None:
-    """The first frame of the longest decision horizon that does not decode (as ``run`` decodes it), or ``None``.
-
-    Call it once :func:`episode_problems` found nothing: it reads ``label.json`` for the horizon again.
-    """
-    from taravln_local.data.load import load_episode
-
-    try:
-        ep = load_episode(root, episode_dir.name, strict=True, follow_links=follow_links)
-        assert ep.stop_start_time is not None  # validated: a [STOP] label exists
-        for t in longest_horizon(ep.stop_start_time):
-            check_frame_readable(ep.frame_path(str(t)), ep.episode_id, root=root, follow_links=follow_links)
-    except EpisodeAborted as e:
-        return e.reason
-    return None

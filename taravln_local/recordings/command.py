@@ -35,7 +35,7 @@ from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.safe_files import Confinement
 from taravln_local.errors import UsageError
 from taravln_local.protocol.revisions import longest_horizon
-from taravln_local.recordings.checks import episode_problems, unreadable_frame
+from taravln_local.recordings.checks import episode_problems
 from taravln_local.recordings.fingerprint import SIDECAR, VERSION, fingerprint, read_sidecar, same, write_sidecar
 from taravln_local.recordings.fit import FITS, HEIGHT, WIDTH
 from taravln_local.recordings.labels import LabelEntry, past_video_end, read_labels
@@ -284,10 +284,7 @@ def check_dataset(cfg: PrepareConfig) -> Report:
     for eid in ids:
         progress.start(eid)
         folder = root / eid
-        problems, warnings = episode_problems(folder, inside)
-        if not problems:
-            bad = unreadable_frame(folder, root, cfg.follow_links)
-            problems = [bad] if bad else []
+        problems, warnings = episode_problems(folder, inside, decode=True)
         progress.clear()
         for p in problems:
             log.warning("problem: %s", p)
