@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Callable
 
 from taravln_local.data.episode import SCENES, Episode, Segment, scene_of
-from taravln_local.data.safe_files import Confinement, Refused
+from taravln_local.data.safe_files import Confinement
 from taravln_local.data.validate import validate_episode_dir
 from taravln_local.errors import EpisodeAborted, UsageError
 from taravln_local.timecode import Timecode, horizon_tara
@@ -96,10 +96,6 @@ def load_episode(root: Path, episode_id: str, strict: bool = False, frames: bool
     if not episode_dir.is_dir():
         raise EpisodeAborted(f"{episode_id}: episode folder: not found under {root}", "FileNotFoundError")
     inside = Confinement.of(root, follow_links)
-    try:
-        inside.check(episode_dir)
-    except Refused as e:
-        raise EpisodeAborted(f"{episode_id}: episode folder: {e}", e.upstream) from None
     v = validate_episode_dir(episode_dir, strict=strict, horizon=horizon if frames else None, inside=inside)
     fatal = v.first_fatal
     if fatal is not None:

@@ -181,7 +181,8 @@ def validate_episode_dir(
     ``strict=False`` is the faithful mode: only what stops the authors' pipeline is fatal.
     ``horizon`` maps the stop start time to the frames the decision loop will read; ``None`` checks
     no frames (scoring reads labels, info and run files only, as the authors' evaluator does).
-    ``inside`` is the dataset root files must stay in (default: the folder holding ``episode_dir``).
+    ``inside`` is the dataset root files must stay in (default: the folder holding ``episode_dir``); an
+    episode folder that leads outside it is the one problem, nothing in it is read.
     """
     episode_id = episode_dir.name
     v = Validation(episode_id)
@@ -189,6 +190,13 @@ def validate_episode_dir(
 
     def add(file: str, message: str, fatal: bool, kind: str, upstream: str | None = None) -> None:
         v.problems.append(Problem(episode_id, file, message, fatal, kind, upstream))
+
+    # 0. the folder itself -- a link out of the dataset root is not followed (unless --follow_links)
+    try:
+        inside.check(episode_dir)
+    except Refused as e:
+        add("episode folder", str(e), True, "folder_outside", e.upstream)
+        return v
 
     # 1. scene -- home.get_api_key raises ValueError for an unknown place
     place = scene_of(episode_id)

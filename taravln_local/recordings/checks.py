@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from taravln_local.data.safe_files import Confinement, Refused
+from taravln_local.data.safe_files import Confinement
 from taravln_local.data.validate import check_frame_readable, validate_episode_dir
 from taravln_local.errors import EpisodeAborted
 from taravln_local.protocol.revisions import longest_horizon
@@ -30,10 +30,6 @@ def episode_problems(episode_dir: Path, inside: Confinement, frames: bool = True
     then, when nothing else is wrong, decodes them as ``run`` does, the first one that does not decode being
     the one problem."""
     horizon = longest_horizon if frames else None
-    try:
-        inside.check(episode_dir)
-    except Refused as e:
-        return [f"{episode_dir.name}: episode folder: {e}"], []
     strict = validate_episode_dir(episode_dir, strict=True, horizon=horizon, inside=inside)
     faithful = validate_episode_dir(episode_dir, strict=False, horizon=horizon, inside=inside)
     fatal = [p for p in strict.problems if p.fatal]
