@@ -243,6 +243,19 @@ def oracle_decide_texts(ep: DemoEpisode, labels: list[Segment]) -> dict[str, str
     return out
 
 
+def oracle_responses(ep: DemoEpisode, labels: list[Segment]) -> dict:
+    """One episode's replay responses: translator, subtask list, and :func:`oracle_decide_texts`."""
+    stl = [{"step": i + 1, "subtask": s.subtask, "start_condition": s.start_condition,
+            "end_condition": s.end_condition} for i, s in enumerate(ep.subtasks)]
+    return {
+        "translator": f"<thought> {ep.translator_thought} </thought>\n"
+                      f"<after_instruction> {ep.translation} </after_instruction>",
+        "stl": f"<thought> The instruction has {len(stl)} steps; only the last one stops. </thought>\n"
+               f"<subtask_list>\n{json.dumps(stl, indent=2, ensure_ascii=False)}\n</subtask_list>",
+        "decide": oracle_decide_texts(ep, labels),
+    }
+
+
 def demo_replay_responses(root: Path) -> dict[str, dict]:
     """Replay responses (the ``replay`` backend's file format) for the demo episodes found under ``root``."""
     out: dict[str, dict] = {}
@@ -250,14 +263,5 @@ def demo_replay_responses(root: Path) -> dict[str, dict]:
         ep = _BY_ID.get(episode_id)
         if ep is None:
             continue
-        labels = load_episode(root, episode_id, strict=True).labels
-        stl = [{"step": i + 1, "subtask": s.subtask, "start_condition": s.start_condition,
-                "end_condition": s.end_condition} for i, s in enumerate(ep.subtasks)]
-        out[episode_id] = {
-            "translator": f"<thought> {ep.translator_thought} </thought>\n"
-                          f"<after_instruction> {ep.translation} </after_instruction>",
-            "stl": f"<thought> The instruction has {len(stl)} steps; only the last one stops. </thought>\n"
-                   f"<subtask_list>\n{json.dumps(stl, indent=2, ensure_ascii=False)}\n</subtask_list>",
-            "decide": oracle_decide_texts(ep, labels),
-        }
+        out[episode_id] = oracle_responses(ep, load_episode(root, episode_id, strict=True).labels)
     return out

@@ -79,29 +79,24 @@ def example_entry() -> dict:
 
 def example_responses() -> dict:
     """Replay answers of a perfect agent for the example episode (the demo set's oracle)."""
-    from taravln_local.data.demo import _BY_ID, _segments, demo_labels, oracle_decide_texts
+    from taravln_local.data.demo import _BY_ID, _segments, demo_labels, oracle_responses
 
     ep = _BY_ID[EPISODE]
-    stl = [{"step": i + 1, "subtask": s.subtask, "start_condition": s.start_condition,
-            "end_condition": s.end_condition} for i, s in enumerate(ep.subtasks)]
-    return {EPISODE: {
-        "translator": f"<thought> {ep.translator_thought} </thought>\n"
-                      f"<after_instruction> {ep.translation} </after_instruction>",
-        "stl": f"<subtask_list>\n{json.dumps(stl, indent=2)}\n</subtask_list>",
-        "decide": oracle_decide_texts(ep, _segments(demo_labels(ep))),
-    }}
+    return {EPISODE: oracle_responses(ep, _segments(demo_labels(ep)))}
 
 
 def write_example(folder: Path, fps: int = 30, size: tuple[int, int] = (1280, 720)) -> dict[str, Path]:
     """Write the example video, its labels file and its replay answers into ``folder``."""
     from taravln_local.data import render
-    from taravln_local.data.demo import _BY_ID, demo_world
+    from taravln_local.data.demo import _BY_ID, _segments, demo_world
+    from taravln_local.data.episode import first_stop_start
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     entry = example_entry()
     world = demo_world(_BY_ID[EPISODE])
-    sst = next(s["time_range"][0] for s in entry["label"] if s["action"] == "[STOP]")
+    sst = first_stop_start(_segments(entry["label"]))
+    assert sst is not None  # the demo's labels end in [STOP]
     end = Fraction(longest_horizon(sst)[-1].seconds + 1)  # the last frame any variant reads, 6'8
     times = [Fraction(i, fps) for i in range(int(end * fps))]
 
