@@ -4,7 +4,7 @@ A2A itself is not public, so the demo set is what every command can run on: twel
 episodes (two per scene, one low- and one high-complexity each) written in the authors' exact
 layout, generated deterministically on first use and cached::
 
-    >>> root = ensure_demo_dataset()            # ~/.cache/taravln_local/demo-v2 (or $TARAVLN_CACHE/demo-v1)
+    >>> root = ensure_demo_dataset()            # ~/.cache/taravln_local/demo-v2 (or $TARAVLN_CACHE/demo-v2)
     >>> sorted(p.name for p in root.iterdir())[:3]
     ['farm_1', 'farm_2', 'forest_1']
     >>> responses = demo_replay_responses(root)  # also saved as root / "oracle_responses.json"

@@ -107,9 +107,8 @@ class VideoSource:
 
     def find(self, name: str) -> Path | None:
         p = Path(name).expanduser()
-        found = None
         if p.is_absolute():
-            found = p
+            found: Path | None = p
         else:
             found = next((d / p for d in self.dirs if (d / p).exists() or (d / p).is_symlink()), None)
             if found is None:

@@ -67,7 +67,6 @@ class StagedEpisode:
         self.dir = slot / episode_id
         self.frames = self.dir / "frames"
         self.frames.mkdir(parents=True)
-        self.n_frames = 0
 
     def write_json(self, info: dict[str, Any], label: list[Any]) -> None:
         """``info.json`` as an object, ``label.json`` one segment a line, as the authors lay them out."""
@@ -81,7 +80,6 @@ class StagedEpisode:
 
     def write_frame(self, t: Timecode, image: Image.Image, quality: int = JPEG_QUALITY) -> None:
         image.save(self.frames / f"frame_{t}.jpg", "JPEG", quality=quality)
-        self.n_frames += 1
 
     def commit(self) -> None:
         """Rename the staged folder to the episode's place, replacing a folder prepared before."""
