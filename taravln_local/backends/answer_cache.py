@@ -27,7 +27,6 @@ model call that took no time.
     llm = CachingBackend(create_backend("hf", {"llm": "qwen2.5-7b-instruct"}, LANGUAGE_STAGES), cache)
     llm.chat(translate_conversations, gen)      # asks the model
     llm.chat(translate_conversations, gen)      # the same answers, extra["cached"] == True, no model call
-    cache.hits, cache.misses                    # (n, n)
 
 Within one ``chat`` call nothing is deduplicated: the first variant's batches are the batches a plain
 ``run`` sends. A greedy batched answer can differ in the last bits from the same prompt in another batch;
@@ -54,8 +53,6 @@ class AnswerCache:
 
     def __init__(self) -> None:
         self._answers: dict[str, Generation] = {}
-        self.hits = 0
-        self.misses = 0
 
     def get(self, key: str) -> Generation | None:
         return self._answers.get(key)
@@ -63,9 +60,6 @@ class AnswerCache:
     def put(self, key: str, generation: Generation) -> None:
         # a snapshot: the runner cleans the text and the profiler fills in latencies on the object it got
         self._answers[key] = copy.deepcopy(generation)
-
-    def __len__(self) -> int:
-        return len(self._answers)
 
 
 def _part(part: Any) -> Any:
@@ -116,8 +110,6 @@ class CachingBackend:
                 ask.append(i)
             else:
                 out[i] = reused(hit)
-        self.cache.hits += len(conversations) - len(ask)
-        self.cache.misses += len(ask)
         if ask:
             answers = self.inner.chat([conversations[i] for i in ask], generation)
             for i, gen in zip(ask, answers):

@@ -45,7 +45,6 @@ from taravln_local.pipeline import BackendRequest, backend_requests
 log = logging.getLogger(__name__)
 
 PoolKey = tuple[str, tuple[tuple[str, str], ...]]
-_MODEL_KEYS = ("llm", "vlm")  # hf: the model names one backend loads
 
 
 def pool_key(request: BackendRequest) -> PoolKey:
@@ -69,13 +68,13 @@ class ModelPool:
     def __init__(self, configs: list[RunConfig]):
         self.cache = AnswerCache()
         self._stages: dict[PoolKey, set[str]] = {}
-        self._users: dict[PoolKey, list[str]] = {}
+        self._users: dict[PoolKey, int] = {}  # how many variants use each backend
         self._last: dict[PoolKey, int] = {}
         for i, cfg in enumerate(configs):
             for request in _requests(cfg):
                 key = pool_key(request)
                 self._stages.setdefault(key, set()).update(request.stages)
-                self._users.setdefault(key, []).append(cfg.label or cfg.output_path)
+                self._users[key] = self._users.get(key, 0) + 1
                 self._last[key] = i
         self._built: dict[PoolKey, CachingBackend | BackendError] = {}
         self._built_args: dict[PoolKey, dict[str, str]] = {}
@@ -100,9 +99,9 @@ class ModelPool:
             self._note_location(key, request.args)
             return built
         stages = frozenset(self._stages.get(key, set()) | request.stages)
-        users = self._users.get(key, [])
+        users = self._users.get(key, 0)
         log.info("building backend %s for %s (used by %d variant%s)", _describe(key), ", ".join(sorted(stages)),
-                 len(users), "" if len(users) == 1 else "s")
+                 users, "" if users == 1 else "s")
         try:
             inner = create_backend(request.name, request.args, stages)
         except BackendError as exc:

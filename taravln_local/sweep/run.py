@@ -35,7 +35,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -68,15 +68,11 @@ class SweepConfig:
     def variant_list(self) -> list[str] | None:
         return [v.strip() for v in self.variants.split(",") if v.strip()] if self.variants else None
 
-    def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
 
 @dataclass
 class VariantOutcome:
     variant: Variant
     status: str  # "ran" | "kept" (already finished) | "incomplete" (internal errors) | "failed"
-    message: str | None = None
 
     @property
     def has_results(self) -> bool:
@@ -181,13 +177,13 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
         try:
             kept = finished_results(v.config)
         except (UsageError, BackendError) as exc:
-            outcomes[v.slug] = VariantOutcome(v, "failed", str(exc))
+            outcomes[v.slug] = VariantOutcome(v, "failed")
             _error(f"variant {v.name!r}: {exc}")
             continue
         if kept is None:
             todo.append(v)
             continue
-        outcomes[v.slug] = VariantOutcome(v, "kept", f"all {kept['n-samples']['selected']} episodes done")
+        outcomes[v.slug] = VariantOutcome(v, "kept")
         log.info("variant %r: already finished in %s (config %s): nothing to run, results.json kept",
                  v.name, v.config.output_path, kept["config"]["hash"])
         print(f"== {v.name} ({v.config.output_path}, finished earlier)")
@@ -204,10 +200,10 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
                 if line:
                     print(line)
             except (UsageError, BackendError) as exc:
-                outcomes[v.slug] = VariantOutcome(v, "failed", str(exc))
+                outcomes[v.slug] = VariantOutcome(v, "failed")
                 _error(f"variant {v.name!r}: {exc}")
             except IncompleteRun as exc:
-                outcomes[v.slug] = VariantOutcome(v, "incomplete", str(exc))
+                outcomes[v.slug] = VariantOutcome(v, "incomplete")
                 _error(f"variant {v.name!r}: {exc}")
             finally:
                 pool.done_with(i)
