@@ -42,10 +42,15 @@ def output_config(config: dict[str, Any]) -> dict[str, Any]:
              if k not in NON_OUTPUT_FIELDS and not (k in LATER_FIELDS and v == LATER_FIELDS[k])}
     for backend_key, args_key in _MODEL_ARGS:
         if args_key in keyed:
-            args = parse_model_args(keyed[args_key])
-            drop = location_args(config.get(backend_key))
-            keyed[args_key] = {k: v for k, v in sorted(args.items()) if k not in drop}
+            keyed[args_key] = output_model_args(config.get(backend_key), parse_model_args(keyed[args_key]))
     return keyed
+
+
+def output_model_args(backend: str | None, args: dict[str, str]) -> dict[str, str]:
+    """A backend's parsed ``--model_args`` without its location/speed-only keys, sorted by key: the part
+    that decides outputs (hashed here; also what makes two sweep backends one, ``sweep.models.pool_key``)."""
+    drop = location_args(backend)
+    return {k: v for k, v in sorted(args.items()) if k not in drop}
 
 
 def config_hash(config: dict[str, Any], extra: dict[str, Any]) -> str:

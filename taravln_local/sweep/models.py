@@ -38,8 +38,9 @@ from typing import Any
 
 from taravln_local.backends.answer_cache import AnswerCache, CachingBackend
 from taravln_local.backends.base import Backend, BackendError
-from taravln_local.backends.registry import create_backend, location_args
+from taravln_local.backends.registry import create_backend
 from taravln_local.config import RunConfig
+from taravln_local.identity import output_model_args
 from taravln_local.pipeline import BackendRequest, backend_requests
 
 log = logging.getLogger(__name__)
@@ -49,8 +50,7 @@ PoolKey = tuple[str, tuple[tuple[str, str], ...]]
 
 def pool_key(request: BackendRequest) -> PoolKey:
     """What makes two backends the same backend: the registry name and the output-determining model_args."""
-    drop = set(location_args(request.name))
-    return request.name, tuple(sorted((k, v) for k, v in request.args.items() if k not in drop))
+    return request.name, tuple(output_model_args(request.name, request.args).items())
 
 
 def _requests(cfg: RunConfig) -> list[BackendRequest]:
