@@ -181,26 +181,30 @@ class RunConfig:
         return asdict(self)
 
 
-def read_config_table(path: Path) -> Any:
-    """A ``--config`` file's content (TOML, or JSON by extension); unreadable or unparsable is one line."""
+def read_config_table(path: Path) -> dict[str, Any]:
+    """A ``--config`` file's top-level table (TOML, or JSON by extension); unreadable, unparsable or not a
+    table (a JSON list) is one line."""
     try:
         text = Path(path).read_text(encoding="utf-8")
-        return json.loads(text) if Path(path).suffix == ".json" else tomllib.loads(text)
+        data = json.loads(text) if Path(path).suffix == ".json" else tomllib.loads(text)
     except FileNotFoundError:
         raise UsageError(f"--config: file not found: {path}") from None
     except OSError as exc:
         raise UsageError(f"--config: {path}: cannot read ({exc.strerror or exc})") from None
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"--config: {path}: cannot parse ({exc})") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"--config: {path}: the top level must be a table of options (an object in JSON); "
+                         f"got {type(data).__name__}")
+    return data
 
 
 def load_config_file(path: str, cls: type | None = None) -> dict[str, Any]:
     """Read ``--config FILE`` (TOML, or JSON by extension); keys are RunConfig field names."""
     data = read_config_table(Path(path))
-    if isinstance(data, dict):
-        data = data.get("run", data)  # allow a [run] table
+    data = data.get("run", data)  # allow a [run] table
     if not isinstance(data, dict):
-        raise UsageError(f"--config: {path}: the top level must be a table of options (an object in JSON); "
+        raise UsageError(f"--config: {path}: run must be a table of options (an object in JSON); "
                          f"got {type(data).__name__}")
     known = {f.name for f in fields(cls or RunConfig)}
     unknown = sorted(set(data) - known)

@@ -222,6 +222,14 @@ def test_a_bad_experiment_file_is_one_line_exit_2_and_nothing_runs(tmp_path, cap
     assert not (tmp_path / "out").exists()
 
 
+def test_an_experiment_file_that_is_not_a_table_is_one_line(tmp_path, capsys):
+    exp = write(tmp_path / "exp.json", '[{"name": "A", "model": "random"}]')
+    assert main(["sweep", "--config", str(exp), "--output_path", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "the top level must be a table of options (an object in JSON); got list" in err[0], err
+    assert not (tmp_path / "out").exists()
+
+
 def test_unknown_variants_and_missing_output_path_are_usage_errors(tmp_path, capsys):
     exp = write(tmp_path / "exp.toml", 'dataset = "demo"\n[[variant]]\nname = "A"\nmodel = "random"\n')
     assert main(["sweep", "--config", str(exp)]) == 2

@@ -79,13 +79,6 @@ def slug(name: str) -> str:
     return re.sub(r"-{2,}", "-", out).strip("-.")
 
 
-def _read(path: Path) -> dict[str, Any]:
-    data = read_config_table(path)
-    if not isinstance(data, dict):
-        raise UsageError(f"--config: {path}: the top level must be a table of options; got {type(data).__name__}")
-    return data
-
-
 def _check_keys(where: str, table: dict[str, Any], known: set[str]) -> None:
     unknown = sorted(set(table) - known)
     if unknown:
@@ -99,7 +92,7 @@ def load_experiment(path: str | Path, output_path: str | Path | None = None,
                     overrides: dict[str, Any] | None = None) -> Experiment:
     """Read and validate an experiment file; ``output_path`` and ``overrides`` come from the command line."""
     path = Path(path)
-    data = _read(path)
+    data = read_config_table(path)
     if "run" in data and VARIANT_TABLE not in data:
         raise UsageError(f"--config: {path} is a single run's config (a [run] table, no [[variant]] tables); "
                          f"run it with: python -m taravln_local.eval run --config {path}")
