@@ -63,12 +63,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     report = sub.add_parser("report", help="tables, charts and episode timelines of finished output folders")
     add_arguments(report, ReportConfig)
-    from taravln_local.sweep.run import SweepConfig
+    from taravln_local.sweep.run import NOT_FOR_VARIANTS, SweepConfig
 
     sweep = sub.add_parser("sweep", help="run every variant of an experiment file, each model loaded once, "
                            "then the report", description="run's other options apply to every variant")
     add_arguments(sweep, SweepConfig)
-    add_arguments(sweep, RunConfig, skip=tuple(SWEEP_OWN))
+    add_arguments(sweep, RunConfig, skip=NOT_FOR_VARIANTS)
     from taravln_local.recordings.command import PrepareConfig
 
     prepare = sub.add_parser("prepare", help="videos + time-stamped labels -> A2A episodes (--check: validate a dataset)")
@@ -76,18 +76,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-#: options of ``sweep`` itself; every other RunConfig option given to ``sweep`` applies to all its variants
-SWEEP_OWN = ("config", "output_path", "variants", "report", "label")
-
-
 def _sweep(ns: argparse.Namespace) -> None:
     from dataclasses import fields
 
-    from taravln_local.sweep.run import SweepConfig, run_sweep
+    from taravln_local.sweep.run import NOT_FOR_VARIANTS, SWEEP_OPTIONS, SweepConfig, run_sweep
 
-    own = {f.name for f in fields(SweepConfig)}
-    run_names = {f.name for f in fields(RunConfig)} - set(SWEEP_OWN)
-    run_sweep(SweepConfig(**{k: v for k, v in vars(ns).items() if k in own}),
+    run_names = {f.name for f in fields(RunConfig)} - set(NOT_FOR_VARIANTS)
+    run_sweep(SweepConfig(**{k: v for k, v in vars(ns).items() if k in SWEEP_OPTIONS}),
               {k: v for k, v in vars(ns).items() if k in run_names})
 
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +44,7 @@ from taravln_local.config import _opt, check_fields
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
-from taravln_local.sweep.experiment import REPORT_FOLDER, Variant, load_experiment
+from taravln_local.sweep.experiment import DERIVED, REPORT_FOLDER, Variant, load_experiment
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +67,13 @@ class SweepConfig:
     @property
     def variant_list(self) -> list[str] | None:
         return [v.strip() for v in self.variants.split(",") if v.strip()] if self.variants else None
+
+
+#: ``sweep``'s own options (SweepConfig's fields)
+SWEEP_OPTIONS = tuple(f.name for f in fields(SweepConfig))
+#: RunConfig options ``sweep`` does not take for its variants: its own, and those a variant's name sets
+#: (``label``); every other RunConfig option given to ``sweep`` applies to all its variants
+NOT_FOR_VARIANTS = tuple(dict.fromkeys(SWEEP_OPTIONS + tuple(DERIVED)))
 
 
 @dataclass
