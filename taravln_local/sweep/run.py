@@ -44,7 +44,7 @@ from taravln_local.config import _opt, check_fields
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
-from taravln_local.sweep.experiment import REPORT_FOLDER, Variant, load_experiment
+from taravln_local.sweep.experiment import DERIVED, REPORT_FOLDER, Variant, load_experiment
 
 log = logging.getLogger(__name__)
 
@@ -68,15 +68,18 @@ class SweepConfig:
     def variant_list(self) -> list[str] | None:
         return [v.strip() for v in self.variants.split(",") if v.strip()] if self.variants else None
 
-    def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+#: ``sweep``'s own options (SweepConfig's fields)
+SWEEP_OPTIONS = tuple(f.name for f in fields(SweepConfig))
+#: RunConfig options ``sweep`` does not take for its variants: its own, and those a variant's name sets
+#: (``label``); every other RunConfig option given to ``sweep`` applies to all its variants
+NOT_FOR_VARIANTS = tuple(dict.fromkeys(SWEEP_OPTIONS + tuple(DERIVED)))
 
 
 @dataclass
 class VariantOutcome:
     variant: Variant
     status: str  # "ran" | "kept" (already finished) | "incomplete" (internal errors) | "failed"
-    message: str | None = None
 
     @property
     def has_results(self) -> bool:
@@ -181,13 +184,13 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
         try:
             kept = finished_results(v.config)
         except (UsageError, BackendError) as exc:
-            outcomes[v.slug] = VariantOutcome(v, "failed", str(exc))
+            outcomes[v.slug] = VariantOutcome(v, "failed")
             _error(f"variant {v.name!r}: {exc}")
             continue
         if kept is None:
             todo.append(v)
             continue
-        outcomes[v.slug] = VariantOutcome(v, "kept", f"all {kept['n-samples']['selected']} episodes done")
+        outcomes[v.slug] = VariantOutcome(v, "kept")
         log.info("variant %r: already finished in %s (config %s): nothing to run, results.json kept",
                  v.name, v.config.output_path, kept["config"]["hash"])
         print(f"== {v.name} ({v.config.output_path}, finished earlier)")
@@ -204,10 +207,10 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
                 if line:
                     print(line)
             except (UsageError, BackendError) as exc:
-                outcomes[v.slug] = VariantOutcome(v, "failed", str(exc))
+                outcomes[v.slug] = VariantOutcome(v, "failed")
                 _error(f"variant {v.name!r}: {exc}")
             except IncompleteRun as exc:
-                outcomes[v.slug] = VariantOutcome(v, "incomplete", str(exc))
+                outcomes[v.slug] = VariantOutcome(v, "incomplete")
                 _error(f"variant {v.name!r}: {exc}")
             finally:
                 pool.done_with(i)
