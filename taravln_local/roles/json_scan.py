@@ -11,10 +11,10 @@ This module keeps all three bounded:
   backend edge makes to raw text, because a surrogate in a prompt makes the HTTP client's UTF-8 encoding fail;
 * :func:`too_deep` says, in one pass over the text, from which brackets a decoder would nest deeper than
   the limit, so those are never handed to ``json`` (no ``RecursionError``, whatever the stack depth);
-* :func:`first_list_or_object` is the corrected parser's search, in time linear in the answer times the
-  depth limit: it tries only brackets that can start what it accepts, decodes each with one slice (not
-  the re-substitution over the whole rest of the text that took 30 s on 32,000 characters), and counts
-  brackets once.
+* :func:`first_list_or_object` is the corrected parser's search: it tries only brackets that can start
+  what it accepts, decodes each in place from its bracket (no copy of the rest of the text per candidate,
+  nor the re-substitution over the whole rest of the text that took 30 s on 32,000 characters), removes
+  trailing commas once for the whole text, and counts brackets once.
 
     >>> first_list_or_object('I pick [FORWARD], then [{"step": 1}]')
     ([{'step': 1}], 0)
@@ -176,14 +176,14 @@ def first_list_or_object(body: str, limit: int = MAX_JSON_DEPTH) -> tuple[Any, i
 
     def decode(start: int) -> Any:
         try:
-            return _DECODER.raw_decode(body[start:])[0]
+            return _DECODER.raw_decode(body, start)[0]
         except json.JSONDecodeError:
             pass
         before = bisect_left(removed, start)  # commas removed before ``start``
         if before == len(removed):
             return None  # nothing removed from here on: the same text, the same failure
         try:
-            return _DECODER.raw_decode(without_commas[start - before:])[0]
+            return _DECODER.raw_decode(without_commas, start - before)[0]
         except json.JSONDecodeError:
             return None
 
