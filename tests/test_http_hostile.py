@@ -93,6 +93,16 @@ def test_the_deadline_holds_between_reads_without_the_network_hook():
     assert sent[0] < drip_total(server)
 
 
+def test_a_budget_is_spent_once_its_time_is_up():
+    from taravln_local.backends.http_deadline import Budget
+
+    budget = Budget(0.05)
+    assert budget.ends is None and not budget.spent() and budget.ends is not None  # the first ask starts it
+    assert budget.spent(1.0)  # within the margin
+    time.sleep(0.06)
+    assert budget.spent() and budget.left() <= 0
+
+
 def test_the_deadline_also_binds_requests_through_a_proxy(monkeypatch):
     """A remote base_url goes through HTTP(S)_PROXY; the proxy's connections are bounded as well.
     The chat server doubles as a forward proxy: it answers ``POST http://host/v1/chat/completions``."""

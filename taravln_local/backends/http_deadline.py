@@ -17,7 +17,7 @@ Only name resolution (``getaddrinfo``) is outside it; nothing in the standard li
     install(client)                       # once; False if this httpx is laid out differently
     with deadline(5.0) as budget:
         response = client.post(url, json=body)   # about 5 s at most, however the server paces its bytes
-    budget.expired                        # True when the deadline is what ended it
+    budget.spent()                        # True when its time is up, i.e. the deadline is what ended it
 
 Why thread-local: a sync httpx request does all its socket work on the thread that made it, and one
 connection serves one request at a time, so "the request on this thread" is exactly the request
@@ -42,13 +42,16 @@ class Budget:
     def __init__(self, seconds: float):
         self.seconds = seconds
         self.ends: float | None = None
-        self.expired = False
 
     def left(self) -> float:
         now = time.monotonic()
         if self.ends is None:
             self.ends = now + self.seconds
         return self.ends - now
+
+    def spent(self, margin: float = 0.0) -> bool:
+        """True once at most ``margin`` seconds are left (like :meth:`left`, this starts the clock)."""
+        return self.left() <= margin
 
 
 @contextmanager
@@ -75,7 +78,6 @@ def _bounded(timeout: float | None, kind: str) -> float | None:
     if left <= 0:
         import httpcore
 
-        budget.expired = True
         raise getattr(httpcore, kind)(f"the request's {budget.seconds:g} s deadline passed")
     return left if timeout is None else min(timeout, left)
 

@@ -158,8 +158,7 @@ def read_capped(response: Any, limit: int, budget: Budget | None = None) -> tupl
         data += chunk
         if len(data) > limit:
             return bytes(data[:limit]), True
-        if budget is not None and budget.left() <= 0:
-            budget.expired = True
+        if budget is not None and budget.spent():
             raise httpx.ReadTimeout(f"the request's {budget.seconds:g} s deadline passed")
     return bytes(data), False
 
@@ -203,7 +202,7 @@ def post_json(
                     headers = response.headers
         except httpx.TimeoutException as exc:
             status = None
-            if budget is not None and (budget.expired or budget.left() <= 1e-3):
+            if budget is not None and budget.spent(1e-3):
                 reason = f"timeout ({type(exc).__name__}: the request's {deadline_s:g} s deadline passed)"
             else:
                 reason = f"timeout ({type(exc).__name__}: {_short(str(exc)) or 'timed out'})"
