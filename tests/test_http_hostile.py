@@ -219,16 +219,27 @@ def test_a_key_in_model_args_is_refused(arg):
 
 @pytest.mark.parametrize("args", [
     {"base_url": f"http://user:{SECRET}@127.0.0.1:9/v1"},
+    {"base_url": f"https://k:{SECRET}@api.example/v1"},
+    {"base_url": f"https://{SECRET}@api.example/v1"},
     {"base_url": f"https://api.example/v1?api_key={SECRET}"},
     {"extra_body": json.dumps({"headers": {"Authorization": f"Bearer {SECRET}"}})},
     {"api_key_env": SECRET},
-], ids=["url-userinfo", "url-query", "extra-body", "key-as-env-name"])
+], ids=["url-userinfo", "url-userinfo-https", "url-user-only", "url-query", "extra-body", "key-as-env-name"])
 def test_credentials_anywhere_in_model_args_are_refused_without_echo(args):
     with pytest.raises(BackendError) as info:
         create({"model": "m", **args}, frozenset({"translate"}))
     message = str(info.value)
     assert SECRET not in message and "\n" not in message
     assert "api_key_env" in message
+
+
+@pytest.mark.parametrize("url", [f"https://k:{SECRET}@api.example/v1", f"https://api.example/v1?token={SECRET}"])
+def test_settings_made_without_create_are_refused_credentials_in_the_url_too(url):
+    """Every URL the backend prints is its base_url as given, so the backend itself refuses one with credentials."""
+    settings = openai_chat.OpenAISettings(base_url=url, models={"translate": "m"})
+    with pytest.raises(BackendError, match="may not carry credentials") as info:
+        openai_chat.OpenAIChatBackend(settings, None)
+    assert SECRET not in str(info.value)
 
 
 def test_secret_names_and_honest_names():

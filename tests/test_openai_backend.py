@@ -19,7 +19,7 @@ import pytest
 from chat_server import ChatServer, Reply, echo_user
 from taravln_local.backends.base import BackendError, GenerationConfig
 from taravln_local.backends.http_retry import RetryPolicy, parse_retry_after
-from taravln_local.backends.openai_chat import create, redact_url
+from taravln_local.backends.openai_chat import create
 from taravln_local.reasoning import strip_think
 from taravln_local.messages import Conversation, ImagePart, TextPart
 
@@ -273,7 +273,6 @@ def test_retry_policy_and_retry_after_parsing():
     assert parse_retry_after({"retry-after-ms": "250", "retry-after": "9"}) == 0.25
     assert parse_retry_after({"retry-after": "Wed, 21 Oct 2015 07:28:00 GMT"}, now=0.0) > 1e9
     assert parse_retry_after({"retry-after": "soon"}) is None and parse_retry_after({}) is None
-    assert redact_url("https://k:s@api.example/v1") == "https://***@api.example/v1"
 
 
 def test_import_does_not_load_httpx():

@@ -129,7 +129,7 @@ class OpenAISettings:
         parsed = urllib.parse.urlsplit(base_url)
         refuse_url_credentials(NAME, base_url)
         if parsed.scheme not in ("http", "https") or not parsed.netloc:
-            raise BackendError(f"openai: base_url {redact_url(base_url)!r} is not an http(s) URL")
+            raise BackendError(f"openai: base_url {base_url!r} is not an http(s) URL")
 
         models: dict[str, str] = {}
         for stage in sorted(stages):
@@ -198,15 +198,6 @@ def _extra_body(text: str | None) -> dict[str, Any]:
     return body
 
 
-def redact_url(url: str) -> str:
-    """Drop ``user:password@`` from a URL so that it can be logged and put in results (such a base_url
-    is refused anyway; this keeps the refusal itself and any other URL we print clean)."""
-    parts = urllib.parse.urlsplit(url)
-    if "@" not in parts.netloc:
-        return url
-    return urllib.parse.urlunsplit(parts._replace(netloc="***@" + parts.netloc.rsplit("@", 1)[1]))
-
-
 # ----------------------------------------------------------------------------------- answer parsing
 def parse_completion(payload: Any) -> tuple[str, int, int, dict[str, Any]] | str:
     """A chat-completions JSON -> (text, prompt_tokens, completion_tokens, extra), or a reason string."""
@@ -251,6 +242,7 @@ class OpenAIChatBackend:
     def __init__(self, settings: OpenAISettings, api_key: str | None):
         import httpx  # lazy: importing taravln_local must not import an HTTP client
 
+        refuse_url_credentials(NAME, settings.base_url)  # settings made by hand too: the URLs we print stay clean
         self.settings = settings
         self._api_key = api_key or None
         if self._api_key:
@@ -286,7 +278,7 @@ class OpenAIChatBackend:
 
     def describe(self) -> dict[str, Any]:
         s = self.settings
-        return {"backend": NAME, "base_url": redact_url(s.base_url), "models": dict(s.models),
+        return {"backend": NAME, "base_url": s.base_url, "models": dict(s.models),
                 "concurrency": s.concurrency, "timeout_s": s.timeout_s, "max_retries": s.retry.max_retries,
                 "backoff_s": s.retry.backoff_s, "max_response_bytes": s.max_response_bytes,
                 "extra_body": dict(s.extra_body), "server": self._server or s.server}
@@ -347,7 +339,7 @@ class OpenAIChatBackend:
             raise BackendError(
                 f"openai: the server refused guided decoding ({FIELD_NAMES[kind]} for server={kind}): "
                 f"{gen.error}; set --model_args server=vllm|sglang|llamacpp|openai to the engine at "
-                f"{redact_url(self.settings.base_url)}, or run with --guided off")
+                f"{self.settings.base_url}, or run with --guided off")
 
     def _one(self, conv: Conversation, generation: GenerationConfig) -> Generation:
         """One conversation's answer. Only failures of the exchange become error Generations; anything
@@ -371,7 +363,7 @@ class OpenAIChatBackend:
         extra: dict[str, Any] = {"tries": outcome.tries, "wall_s": outcome.total_s, "status": outcome.status}
         if outcome.retry_reasons:
             extra["retry_reasons"] = list(outcome.retry_reasons)
-        where = redact_url(self._url)
+        where = self._url
         if not outcome.ok:
             tries = f"{outcome.tries} {'try' if outcome.tries == 1 else 'tries'}"
             return Generation(text="", latency_s=outcome.last_try_s, extra=extra, error_transient=outcome.transient,
