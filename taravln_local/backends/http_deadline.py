@@ -129,7 +129,7 @@ def install(client: Any) -> bool:
     transports = [getattr(client, "_transport", None)]
     transports += [t for t in (getattr(client, "_mounts", None) or {}).values() if t is not None]
     pools = [getattr(t, "_pool", None) for t in transports]
-    if not pools or any(getattr(p, "_network_backend", None) is None for p in pools):
+    if any(getattr(p, "_network_backend", None) is None for p in pools):
         return False
     for pool in pools:
         if not isinstance(pool._network_backend, _Backend):

@@ -45,9 +45,9 @@ import email.utils
 import json
 import random
 import time
-from contextlib import contextmanager
+from contextlib import nullcontext
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 from taravln_local.backends.http_deadline import Budget, deadline
 
@@ -194,7 +194,7 @@ def post_json(
         retry_after: float | None = None
         budget: Budget | None = None
         try:
-            with _try_deadline(deadline_s) as budget:
+            with nullcontext() if deadline_s is None else deadline(deadline_s) as budget:
                 with client.stream("POST", url, json=body) as response:
                     status = response.status_code
                     ok = 200 <= status < 300
@@ -214,12 +214,12 @@ def post_json(
                                time.perf_counter() - t_try, time.perf_counter() - t_start, reasons)
         else:
             last_try_s = time.perf_counter() - t_try
-            text = _text(data, response)
             if ok and over:
                 return PostOutcome(False, attempt + 1, status, None,
                                    f"response too large (HTTP {status}, body over the {_mib(max_bytes)} cap; "
                                    f"not read further)", last_try_s, time.perf_counter() - t_start, reasons,
                                    transient=False)
+            text = _text(data, response)
             if ok:
                 try:
                     payload = json.loads(text)
@@ -239,12 +239,3 @@ def post_json(
             sleep(policy.delay(attempt, retry_after, rng))
     return PostOutcome(False, policy.max_tries, status, None, reasons[-1], time.perf_counter() - t_try,
                        time.perf_counter() - t_start, reasons)
-
-
-@contextmanager
-def _try_deadline(seconds: float | None) -> Iterator[Budget | None]:
-    if seconds is None:
-        yield None
-    else:
-        with deadline(seconds) as budget:
-            yield budget
