@@ -72,9 +72,13 @@ def _as_int(value: Any) -> int | None:
         return None
 
 
-def _brief(value: Any, limit: int = 120) -> str:
-    text = repr(value)
+def _cut(text: str, limit: int) -> str:
+    """``text``, or its first ``limit - 3`` characters and ``...`` when it is longer than ``limit``."""
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _brief(value: Any, limit: int = 120) -> str:
+    return _cut(repr(value), limit)
 
 
 def _is_nan(value: Any) -> bool:
@@ -221,6 +225,5 @@ class SubtaskTracker:
         return current
 
     def _reject(self, time_str: str, state: str | None, reason: str) -> None:
-        if state is not None and len(state) > REJECTED_TEXT_CHARS:
-            state = state[: REJECTED_TEXT_CHARS - 3] + "..."
+        state = None if state is None else _cut(state, REJECTED_TEXT_CHARS)
         self.rejections.append({"time": time_str, "state": state, "reason": reason})
