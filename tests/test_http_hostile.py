@@ -93,6 +93,16 @@ def test_the_deadline_holds_between_reads_without_the_network_hook():
     assert sent[0] < drip_total(server)
 
 
+def test_a_budget_is_spent_once_its_time_is_up():
+    from taravln_local.backends.http_deadline import Budget
+
+    budget = Budget(0.05)
+    assert budget.ends is None and not budget.spent() and budget.ends is not None  # the first ask starts it
+    assert budget.spent(1.0)  # within the margin
+    time.sleep(0.06)
+    assert budget.spent() and budget.left() <= 0
+
+
 def test_the_deadline_also_binds_requests_through_a_proxy(monkeypatch):
     """A remote base_url goes through HTTP(S)_PROXY; the proxy's connections are bounded as well.
     The chat server doubles as a forward proxy: it answers ``POST http://host/v1/chat/completions``."""
@@ -209,16 +219,27 @@ def test_a_key_in_model_args_is_refused(arg):
 
 @pytest.mark.parametrize("args", [
     {"base_url": f"http://user:{SECRET}@127.0.0.1:9/v1"},
+    {"base_url": f"https://k:{SECRET}@api.example/v1"},
+    {"base_url": f"https://{SECRET}@api.example/v1"},
     {"base_url": f"https://api.example/v1?api_key={SECRET}"},
     {"extra_body": json.dumps({"headers": {"Authorization": f"Bearer {SECRET}"}})},
     {"api_key_env": SECRET},
-], ids=["url-userinfo", "url-query", "extra-body", "key-as-env-name"])
+], ids=["url-userinfo", "url-userinfo-https", "url-user-only", "url-query", "extra-body", "key-as-env-name"])
 def test_credentials_anywhere_in_model_args_are_refused_without_echo(args):
     with pytest.raises(BackendError) as info:
         create({"model": "m", **args}, frozenset({"translate"}))
     message = str(info.value)
     assert SECRET not in message and "\n" not in message
     assert "api_key_env" in message
+
+
+@pytest.mark.parametrize("url", [f"https://k:{SECRET}@api.example/v1", f"https://api.example/v1?token={SECRET}"])
+def test_settings_made_without_create_are_refused_credentials_in_the_url_too(url):
+    """Every URL the backend prints is its base_url as given, so the backend itself refuses one with credentials."""
+    settings = openai_chat.OpenAISettings(base_url=url, models={"translate": "m"})
+    with pytest.raises(BackendError, match="may not carry credentials") as info:
+        openai_chat.OpenAIChatBackend(settings, None)
+    assert SECRET not in str(info.value)
 
 
 def test_secret_names_and_honest_names():

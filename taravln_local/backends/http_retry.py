@@ -45,9 +45,9 @@ import email.utils
 import json
 import random
 import time
-from contextlib import contextmanager
+from contextlib import nullcontext
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 from taravln_local.backends.http_deadline import Budget, deadline
 
@@ -158,8 +158,7 @@ def read_capped(response: Any, limit: int, budget: Budget | None = None) -> tupl
         data += chunk
         if len(data) > limit:
             return bytes(data[:limit]), True
-        if budget is not None and budget.left() <= 0:
-            budget.expired = True
+        if budget is not None and budget.spent():
             raise httpx.ReadTimeout(f"the request's {budget.seconds:g} s deadline passed")
     return bytes(data), False
 
@@ -195,7 +194,7 @@ def post_json(
         retry_after: float | None = None
         budget: Budget | None = None
         try:
-            with _try_deadline(deadline_s) as budget:
+            with nullcontext() if deadline_s is None else deadline(deadline_s) as budget:
                 with client.stream("POST", url, json=body) as response:
                     status = response.status_code
                     ok = 200 <= status < 300
@@ -203,7 +202,7 @@ def post_json(
                     headers = response.headers
         except httpx.TimeoutException as exc:
             status = None
-            if budget is not None and (budget.expired or budget.left() <= 1e-3):
+            if budget is not None and budget.spent(1e-3):
                 reason = f"timeout ({type(exc).__name__}: the request's {deadline_s:g} s deadline passed)"
             else:
                 reason = f"timeout ({type(exc).__name__}: {_short(str(exc)) or 'timed out'})"
@@ -215,12 +214,12 @@ def post_json(
                                time.perf_counter() - t_try, time.perf_counter() - t_start, reasons)
         else:
             last_try_s = time.perf_counter() - t_try
-            text = _text(data, response)
             if ok and over:
                 return PostOutcome(False, attempt + 1, status, None,
                                    f"response too large (HTTP {status}, body over the {_mib(max_bytes)} cap; "
                                    f"not read further)", last_try_s, time.perf_counter() - t_start, reasons,
                                    transient=False)
+            text = _text(data, response)
             if ok:
                 try:
                     payload = json.loads(text)
@@ -240,12 +239,3 @@ def post_json(
             sleep(policy.delay(attempt, retry_after, rng))
     return PostOutcome(False, policy.max_tries, status, None, reasons[-1], time.perf_counter() - t_try,
                        time.perf_counter() - t_start, reasons)
-
-
-@contextmanager
-def _try_deadline(seconds: float | None) -> Iterator[Budget | None]:
-    if seconds is None:
-        yield None
-    else:
-        with deadline(seconds) as budget:
-            yield budget
