@@ -20,6 +20,7 @@ from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.demo import RESPONSES_FILE
 from taravln_local.eval.cli import main
 from taravln_local.pipeline import run_evaluation
+from taravln_local.report import inputs as report_inputs
 
 EPISODES = "farm_1,farm_2,garden_1"
 RUN_FIELDS = {f.name for f in fields(RunConfig)}
@@ -139,7 +140,9 @@ def test_a_sweep_shares_backends_and_answers_and_a_second_sweep_asks_nothing(tmp
     for calls in (*creates.values(), replay_chat, policy_chat):
         calls.clear()
     capsys.readouterr()
+    reads = spy(monkeypatch, report_inputs, "read_input")
     assert main(["sweep", "--config", str(exp)]) == 0
+    assert sorted(Path(a[0]).name for a in reads) == sorted(slugs)  # each folder read once for all reports
     assert not any(creates.values()) and replay_chat == [] and policy_chat == []
     assert {s: (out / s / "results.json").read_bytes() for s in slugs} == before
     printed = capsys.readouterr()

@@ -66,7 +66,12 @@ def _check_output(out: Path, runs: list[RunInput]) -> None:
 def build_report(inputs: list[Path], output_path: Path, episodes: list[str] | None = None) -> Path:
     """Write the report of ``inputs`` into ``output_path``; returns the path of its ``index.html``."""
     charts.require_matplotlib()
-    runs = read_inputs([Path(p) for p in inputs])
+    return write_report(read_inputs([Path(p) for p in inputs]), output_path, episodes)
+
+
+def write_report(runs: list[RunInput], output_path: Path, episodes: list[str] | None = None) -> Path:
+    """:func:`build_report` for inputs already read with :func:`~.inputs.read_inputs`."""
+    charts.require_matplotlib()
     check_comparable(runs)
     tables.assign_names(runs)
     out = Path(output_path)

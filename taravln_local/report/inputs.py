@@ -176,14 +176,17 @@ def read_inputs(paths: list[Path]) -> list[RunInput]:
     return [read_input(Path(p)) for p in paths]
 
 
+def comparable_key(run: RunInput) -> tuple[Any, Any, Any]:
+    """``(protocol, protocol_variant, dataset_path)``: runs with equal keys can share one table."""
+    return (*run.protocol, run.dataset_path)
+
+
 def check_comparable(runs: list[RunInput]) -> None:
     """One table holds one protocol, one protocol variant and one dataset; anything else is refused."""
-    for what, key in (("protocols", lambda r: r.config.get("protocol")),
-                      ("protocol variants", lambda r: r.config.get("protocol_variant")),
-                      ("datasets", lambda r: r.dataset_path)):
+    for i, what in enumerate(("protocols", "protocol variants", "datasets")):
         values = {}
         for r in runs:
-            values.setdefault(key(r), []).append(str(r.path))
+            values.setdefault(comparable_key(r)[i], []).append(str(r.path))
         if len(values) > 1:
             listed = "; ".join(f"{v}: {', '.join(ps)}" for v, ps in values.items())
             raise UsageError(f"--inputs mix {what} ({listed}); numbers under different {what} are not "

@@ -128,22 +128,21 @@ def write_reports(inputs: list[Path], output_path: Path) -> list[Path]:
     """``report`` over the variants' folders: one report when they share a protocol, variant and dataset (the
     report refuses to mix them in one table), else one per group in ``output_path/<protocol>-<variant>[-k]``.
     Returns the ``index.html`` paths. (Imported here: matplotlib loads only when a report is written.)"""
-    from taravln_local.report import build_report
-    from taravln_local.report.inputs import read_input
+    from taravln_local.report.build import write_report
+    from taravln_local.report.inputs import comparable_key, read_inputs
 
-    groups: dict[tuple, list[Path]] = {}
-    for path in inputs:
-        run = read_input(path)
-        groups.setdefault((*run.protocol, run.dataset_path), []).append(path)
+    groups: dict[tuple, list] = {}
+    for run in read_inputs(inputs) if inputs else []:
+        groups.setdefault(comparable_key(run), []).append(run)
     if len(groups) == 1:
-        return [build_report(inputs, output_path)]
+        return [write_report(next(iter(groups.values())), output_path)]
     names: dict[str, int] = {}
     out = []
-    for (protocol, variant, _), paths in groups.items():
+    for (protocol, variant, _), runs in groups.items():
         name = f"{protocol}-{variant}"
         names[name] = names.get(name, 0) + 1
         folder = name if names[name] == 1 else f"{name}-{names[name]}"
-        out.append(build_report(paths, output_path / folder))
+        out.append(write_report(runs, output_path / folder))
     return out
 
 
