@@ -59,11 +59,12 @@ class Track:
     run: RunInput
     record: EpisodeRecord
 
-    @property
+    @functools.cached_property
     def actions(self) -> dict[float, tuple[str, str | None, str | None]]:
         """seconds -> (S'T, action, judge)"""
         return {to_seconds(s.time): (s.time, s.action, s.judge) for s in self.record.steps}
 
+    @functools.cached_property
     def states(self) -> list[tuple[float, dict[int, str]]]:
         """``state_log`` as (seconds, {subtask number: state}), in time order."""
         out = []
@@ -99,7 +100,7 @@ def pivotal_times(tracks: list[Track]) -> list[float]:
         for (_, (_, prev, _)), (t, (_, act, _)) in zip(acts, acts[1:]):
             if act != prev:
                 times.add(t)
-        states = tr.states()
+        states = tr.states
         step_times = {t for t, _ in acts}
         for (_, prev), (t, cur) in zip(states, states[1:]):
             if prev != cur:  # the log entry at t holds the state after the decision before t
@@ -223,7 +224,7 @@ def _draw_actions(ax: Any, tracks: list[Track], source: EpisodeSource, times: li
 def _draw_states(ax: Any, tracks: list[Track], x_max: float) -> None:
     rows = []
     for tr in tracks:
-        states = tr.states()
+        states = tr.states
         numbers = sorted({n for _, s in states for n in s})
         rows += [(tr, n, states) for n in numbers]
     labels = []
@@ -240,7 +241,7 @@ def _draw_states(ax: Any, tracks: list[Track], x_max: float) -> None:
     ax.set_xlim(0, x_max)
     ax.set_xlabel("time (s)", fontsize=8)
     ax.tick_params(axis="x", labelsize=8)
-    without = [tr.letter for tr in tracks if not any(s for _, s in tr.states())]
+    without = [tr.letter for tr in tracks if not any(s for _, s in tr.states)]
     ax.set_title("subtask states over time (state_log)" + (f"; {' and '.join(without)}: no subtask list"
                                                            if without else ""), fontsize=8.5, loc="left")
     ax.spines[["top", "right"]].set_visible(False)
@@ -307,7 +308,7 @@ def draw_timeline(episode_id: str, runs: list[RunInput], path: Path) -> tuple[Pa
     strip_h = 0.22 + frame_h + 0.08 + 0.17 * text_lines + 0.15
     n_rows = (1 if source.labels is not None else 0) + len(tracks)
     actions_h = 0.34 * n_rows + 0.75
-    n_states = sum(len({n for _, s in tr.states() for n in s}) for tr in tracks)
+    n_states = sum(len({n for _, s in tr.states for n in s}) for tr in tracks)
     states_h = (0.2 * n_states + 0.7) if n_states else 0.0
     font_pt = 8.5
     char_w_in = mono_char_width_in(font_pt)
