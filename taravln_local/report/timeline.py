@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.actions import FORWARD, LEFT_ROTATE, RIGHT_ROTATE, STOP, WAIT
+from taravln_local.data.episode import first_stop_start
 from taravln_local.protocol.judge import VARIANT_START
 from taravln_local.record import EpisodeRecord
 from taravln_local.report import names
@@ -298,7 +299,7 @@ def draw_timeline(episode_id: str, runs: list[RunInput], path: Path) -> tuple[Pa
     source = open_episode(cfg.get("dataset_path"), episode_id, bool(cfg.get("follow_links")))
     times = pivotal_times(tracks)
     last = max((t for tr in tracks for t in tr.actions), default=0.0)
-    stop_label = next((s.start for s in source.labels or [] if s.action == STOP), None)
+    stop_label = first_stop_start(source.labels or [])
     x_max = max(last + STEP_S, (stop_label or 0) + 1.0) + 0.2
     eval_start = VARIANT_START.get(cfg.get("protocol_variant"))
 
