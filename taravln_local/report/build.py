@@ -86,7 +86,7 @@ def write_report(runs: list[RunInput], output_path: Path, episodes: list[str] | 
 
     ablation_rows = tables.ablation_runs(runs)
     if ablation_rows:
-        ablation = tables.ablation_table(runs)
+        ablation = tables.ablation_table(ablation_rows)
         files = _table_files(out, ablation, "tab:ablation")
         chart = charts.ablation_chart(ablation_rows, out / "ablation.png").name
         body = html.table_html(ablation) + html.files_html(files) + html.image_html(chart, "ablation chart")

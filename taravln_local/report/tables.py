@@ -53,11 +53,13 @@ def _metrics_present(runs: list[RunInput], groups: list[str]) -> list[str]:
     return out
 
 
-def _metric_columns(prefix: str, group: str | None, metrics: list[str]) -> list[Column]:
+def _metric_columns(prefix: str, group: str | None, metrics: list[str],
+                    headers: dict[str, str] | None = None) -> list[Column]:
+    """A column per metric (``headers`` overrides :data:`METRICS`' header of some), then n and aborted (CSV)."""
     cols = []
     for m in metrics:
         header, better, fmt, tex_fmt = METRICS[m]
-        cols.append(Column(f"{prefix}_{m}", header, group, better, fmt, tex_fmt))
+        cols.append(Column(f"{prefix}_{m}", (headers or {}).get(m, header), group, better, fmt, tex_fmt))
     return cols + [Column(f"{prefix}_n", "n", group, forms=CSV_ONLY),
                    Column(f"{prefix}_aborted", "aborted", group, forms=CSV_ONLY)]
 
@@ -178,19 +180,14 @@ def ablation_labels(rows: list[RunInput]) -> list[str]:
     return [s if sets.count(s) == 1 else f"{s} -- {r.name}" for s, r in zip(sets, rows)]
 
 
-def ablation_table(runs: list[RunInput]) -> Table:
-    rows_in = ablation_runs(runs)
+def ablation_table(rows_in: list[RunInput]) -> Table:
+    """Table 2 over :func:`ablation_runs`' rows (computed once by the caller, who also charts them)."""
     metrics = ["SR", "NE", "bertscore_f1"]
     columns = [Column("index", "#"), Column("principles", "Translation Principle"),
                Column("method", "Run", forms=NOT_TEX), Column("folder", "folder", forms=CSV_ONLY)]
-    for m in metrics:
-        header, better, fmt, tex_fmt = METRICS[m]
-        columns.append(Column(f"all_{m}", "BERTScore" if m == "bertscore_f1" else header, None, better, fmt, tex_fmt))
-    columns += [Column("all_n", "n", forms=CSV_ONLY), Column("all_aborted", "aborted", forms=CSV_ONLY)]
-    rows = []
-    for i, (r, label) in enumerate(zip(rows_in, ablation_labels(rows_in)), 1):
-        g = r.group("all") or {}
-        rows.append([i, label, r.name, str(r.path)] + [g.get(m) for m in metrics] + [g.get("n"), g.get("aborted")])
+    columns += _metric_columns("all", None, metrics, headers={"bertscore_f1": "BERTScore"})
+    rows = [[i, label, r.name, str(r.path)] + _metric_cells(r, "all", metrics)
+            for i, (r, label) in enumerate(zip(rows_in, ablation_labels(rows_in)), 1)]
     caption = (f"Ablation of the translation principles on the whole of the {dataset_text(rows_in)}; "
                f"{protocol_text(rows_in)}; {counts_text(rows_in, ['all'], ['all'])}. "
                "'+' adds one principle to the baseline (the translator off).")
