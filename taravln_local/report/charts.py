@@ -8,7 +8,7 @@ state, no display, no backend switch, so a report can be built in any process, a
 - :func:`latency_chart`: per-call p50 per stage and variant (a bar, the p95 as a whisker) on a log
   axis with the paper's 0.8-2.5 s translation cost as a shaded band, and decisions per second.
 
-    ablation_chart(rows, labels, baseline, Path("report/ablation.png"))
+    ablation_chart(tables.ablation_runs(runs), Path("report/ablation.png"))
     latency_chart(runs, Path("report/latency.png"))   # None when no run has a profile
 """
 
@@ -56,21 +56,21 @@ def save(fig: Any, path: Path) -> Path:
 
 def short_principle_label(config: dict[str, Any]) -> str:
     """An x tick: ``Baseline``, ``+IR``, ``+IR+ER``, ``All five``."""
-    if not names.translates(config):
+    kind = names.principle_set_name(config)
+    if kind == names.BASELINE:
         return "Baseline"
-    ps = names.principle_list(config)
-    if len(ps) == 5:
+    if kind == names.ALL_PRINCIPLES:
         return "All five"
-    return "".join(f"+{p}" for p in ps) or "none"
+    return "".join(f"+{p}" for p in names.principle_list(config)) or "none"
 
 
 def ablation_chart(rows: list[RunInput], path: Path) -> Path:
     """Figure 3: SR and NE per principle set; ``rows`` in table order (baseline first)."""
     ticks = [short_principle_label(r.model_config) for r in rows]
     ticks = [t if ticks.count(t) == 1 else f"{t}\n{r.name}" for t, r in zip(ticks, rows)]
-    baseline = next((r for r in rows if not names.translates(r.model_config)), None)
-    colors = [BASELINE_COLOR if not names.translates(r.model_config)
-              else ALL_COLOR if len(names.principle_list(r.model_config)) == 5 else PRINCIPLE_COLOR for r in rows]
+    kinds = [names.principle_set_name(r.model_config) for r in rows]
+    baseline = next((r for r, k in zip(rows, kinds) if k == names.BASELINE), None)
+    colors = [{names.BASELINE: BASELINE_COLOR, names.ALL_PRINCIPLES: ALL_COLOR}.get(k, PRINCIPLE_COLOR) for k in kinds]
     fig = new_figure(max(7.5, 1.3 * len(rows) + 2.5), 3.8)
     axes = fig.subplots(1, 2)
     for ax, (key, title, ylabel) in zip(axes, (("SR", "Success Rate ↑", "SR"),
