@@ -32,8 +32,3 @@ def diff_words(before: str, after: str) -> tuple[list[tuple[str, bool]], list[tu
             added[block.b + k] = False
     return list(zip(a, removed)), list(zip(b, added))
 
-
-def changed_share(before: str, after: str) -> float:
-    """Share of the original's words that the translation dropped or replaced (0 = kept every word)."""
-    words, _ = diff_words(before, after)
-    return sum(1 for _, c in words if c) / len(words) if words else 0.0

@@ -60,9 +60,6 @@ class Table:
     def visible(self, form: str) -> list[tuple[int, Column]]:
         return [(i, c) for i, c in enumerate(self.columns) if form in c.forms]
 
-    def column(self, key: str) -> int:
-        return next(i for i, c in enumerate(self.columns) if c.key == key)
-
 
 def fmt_value(value: Any, spec: str | None) -> str:
     """A cell for people: ``-`` for a missing value, numbers by ``spec``."""
