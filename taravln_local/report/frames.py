@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taravln_local.data.episode import Segment
+from taravln_local.data.episode import Episode, Segment
 from taravln_local.data.frame_image import MAX_FRAME_BYTES, BadFrame, decode_frame
 from taravln_local.data.load import load_episode
 from taravln_local.data.safe_files import Confinement
@@ -32,10 +32,15 @@ THUMBNAIL = (320, 180)
 
 @dataclass
 class EpisodeSource:
-    labels: list[Segment] | None
-    frames_dir: Path | None
+    """The dataset's episode (None when it cannot be read, ``note`` says why) and how to read its frames."""
+
+    episode: Episode | None
     confinement: Confinement | None
     note: str | None = None
+
+    @property
+    def labels(self) -> list[Segment] | None:
+        return self.episode.labels if self.episode is not None else None
 
     def label_at(self, t: float) -> str | None:
         """The labelled action at ``t`` (the first segment with start <= t < end), None if unknown."""
@@ -46,11 +51,11 @@ class EpisodeSource:
 
     def frame(self, time: str) -> Any:
         """The frame at ``S'T`` as a small RGB image, or None when it is missing or refused."""
-        if self.frames_dir is None or self.confinement is None:
+        if self.episode is None or self.confinement is None:
             return None
         from PIL import Image
 
-        path = self.frames_dir / f"frame_{time}.jpg"
+        path = self.episode.frame_path(time)
         try:
             data = self.confinement.read(path, MAX_FRAME_BYTES)
             decode_frame(data)
@@ -64,13 +69,13 @@ class EpisodeSource:
 
 def open_episode(dataset_path: str | None, episode_id: str, follow_links: bool = False) -> EpisodeSource:
     if not dataset_path:
-        return EpisodeSource(None, None, None, "the run does not say where its dataset is: "
-                                               "no frames, no labelled actions")
+        return EpisodeSource(None, None, "the run does not say where its dataset is: "
+                                         "no frames, no labelled actions")
     root = Path(dataset_path)
     if not root.is_dir():
-        return EpisodeSource(None, None, None, f"dataset not found at {root}: no frames, no labelled actions")
+        return EpisodeSource(None, None, f"dataset not found at {root}: no frames, no labelled actions")
     try:
         ep = load_episode(root, episode_id, strict=False, frames=False, follow_links=follow_links)
     except EpisodeAborted as exc:
-        return EpisodeSource(None, None, None, f"{exc.reason}: no frames, no labelled actions")
-    return EpisodeSource(ep.labels, ep.root / "frames", Confinement.of(root, follow_links))
+        return EpisodeSource(None, None, f"{exc.reason}: no frames, no labelled actions")
+    return EpisodeSource(ep, Confinement.of(root, follow_links))

@@ -304,7 +304,7 @@ def draw_timeline(episode_id: str, runs: list[RunInput], path: Path) -> tuple[Pa
     eval_start = VARIANT_START.get(cfg.get("protocol_variant"))
 
     frame_w = min(2.3, (WIDTH_IN - LEFT_IN - RIGHT_IN - 0.12 * (max(len(times), 1) - 1)) / max(len(times), 1))
-    frame_h = frame_w * 9 / 16 if source.frames_dir is not None else 0.3  # no dataset: a slim "no frame" row
+    frame_h = frame_w * 9 / 16 if source.episode is not None else 0.3  # no dataset: a slim "no frame" row
     text_lines = (1 if source.labels is not None else 0) + len(tracks)
     strip_h = 0.22 + frame_h + 0.08 + 0.17 * text_lines + 0.15
     n_rows = (1 if source.labels is not None else 0) + len(tracks)
