@@ -16,7 +16,7 @@ import html
 import re
 from dataclasses import dataclass
 
-from taravln_local.report.table_model import Table, fmt_value, ranks
+from taravln_local.report.table_model import Table, column_groups, fmt_value, ranks
 
 CSS = """
 body{font-family:-apple-system,"Segoe UI",Helvetica,Arial,sans-serif;margin:24px auto;max-width:1340px;
@@ -52,14 +52,9 @@ def table_html(table: Table) -> str:
     marks = {i: ranks(table, i, c.fmt) for i, c in cols}
     out = ['<div class="scroll"><table>']
     if any(c.group for _, c in cols):
-        cells, k = [], 0
-        while k < len(cols):
-            group = cols[k][1].group
-            span = 1
-            while group and k + span < len(cols) and cols[k + span][1].group == group:
-                span += 1
-            cells.append(f'<th class="group" colspan="{span}">{esc(group)}</th>' if group else "<th></th>")
-            k += span
+        spans = [(group, last - first + 1) for group, first, last in column_groups(cols)]
+        cells = [f'<th class="group" colspan="{n}">{esc(group)}</th>' if group else "<th></th>" * n
+                 for group, n in spans]
         out.append("<tr>" + "".join(cells) + "</tr>")
     heads = "".join(f'<th class="{"" if c.fmt else "text"}">{esc(c.title)}</th>' for _, c in cols)
     out.append(f"<tr>{heads}</tr>")

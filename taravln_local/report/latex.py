@@ -12,7 +12,13 @@ value, so equal-looking numbers get equal marks), and the table's caption and no
 
 from __future__ import annotations
 
-from taravln_local.report.table_model import Column, Table, fmt_value, ranks
+from taravln_local.report.table_model import (
+    Column,
+    Table,
+    column_groups,
+    fmt_value,
+    ranks,
+)
 
 _ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
             "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
@@ -27,17 +33,6 @@ def escape(text: str) -> str:
 
 def _head(c: Column) -> str:
     return rf"\textbf{{{escape(c.header)}}}" + _ARROWS.get(c.better or "", "")
-
-
-def _groups(cols: list[tuple[int, Column]]) -> list[tuple[str | None, int, int]]:
-    """Runs of equal ``group`` as (group, first position, last position), 1-based like \\cmidrule."""
-    out: list[tuple[str | None, int, int]] = []
-    for pos, (_, c) in enumerate(cols, 1):
-        if out and out[-1][0] == c.group and c.group is not None:
-            out[-1] = (c.group, out[-1][1], pos)
-        else:
-            out.append((c.group, pos, pos))
-    return out
 
 
 def column_spec(cols: list[tuple[int, Column]]) -> str:
@@ -70,7 +65,7 @@ def to_latex(table: Table, label: str, wide: bool = False) -> str:
              f"\\begin{{{env}}}[t]", "\\centering",
              f"\\caption{{{escape(' '.join([table.caption] + table.notes + _legend(marks)))}}}",
              f"\\label{{{label}}}", f"\\begin{{tabular}}{{{column_spec(cols)}}}", "\\toprule"]
-    groups = _groups(cols)
+    groups = column_groups(cols)
     if any(g for g, _, _ in groups):
         cells = []
         for g, first, last in groups:

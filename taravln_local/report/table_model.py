@@ -61,6 +61,18 @@ class Table:
         return [(i, c) for i, c in enumerate(self.columns) if form in c.forms]
 
 
+def column_groups(cols: list[tuple[int, Column]]) -> list[tuple[str | None, int, int]]:
+    """Runs of equal ``group`` as (group, first position, last position), 1-based like \\cmidrule; each
+    column without a group is a run of its own."""
+    out: list[tuple[str | None, int, int]] = []
+    for pos, (_, c) in enumerate(cols, 1):
+        if out and out[-1][0] == c.group and c.group is not None:
+            out[-1] = (c.group, out[-1][1], pos)
+        else:
+            out.append((c.group, pos, pos))
+    return out
+
+
 def fmt_value(value: Any, spec: str | None) -> str:
     """A cell for people: ``-`` for a missing value, numbers by ``spec``."""
     if value is None:
