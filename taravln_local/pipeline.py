@@ -46,7 +46,7 @@ from taravln_local.outputs.results import build_results, write_results
 from taravln_local.outputs.folder_identity import check_output_folder, claim_output_folder
 from taravln_local.outputs.folder_lock import LOCK_FILE, FolderLock, rank_lock_name
 from taravln_local.outputs.part_files import RunLog, fold_part_files, missing_episodes, part_path
-from taravln_local.outputs.samples import SAMPLES_NAME, RecordQueries, SamplesFile
+from taravln_local.outputs.samples import RecordQueries, SamplesFile
 from taravln_local.outputs.table import format_table
 from taravln_local.profiling import Profiler, ranked_summary
 from taravln_local.record import EpisodeRecord
@@ -337,10 +337,8 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
     profiles = world.gather((profiler.stages, profiler.summary()))
 
     def finish() -> dict[str, Any]:
-        if world.world > 1:
-            fold_part_files(out)
-        done = SamplesFile(out / SAMPLES_NAME).latest_by_episode(plan.run_hash) if world.world > 1 \
-            else samples.latest_by_episode(plan.run_hash)
+        fold_part_files(out)  # none with one process; SamplesFile reads its path afresh, so this sees the fold
+        done = run_log.samples.latest_by_episode(plan.run_hash)
         missing = missing_episodes(selected, done) if world.world > 1 else []
         if missing:
             raise IncompleteRun(f"after merging the ranks' part files {len(missing)} selected episodes have no "
@@ -351,7 +349,7 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
         config = {**cfg.to_dict(), "dataset_path": str(plan.root), "hash": plan.run_hash, "command": "run"}
         results = build_results(
             records, config=config, prompt_hashes=plan.prompt_hashes,
-            profile=profiler.summary() if world.world == 1 else ranked_summary(profiles), started=started,
+            profile=profiles[0][1] if world.world == 1 else ranked_summary(profiles), started=started,
             complexity=cfg.complexity, limit=cfg.limit,
             backends={"navigator": navigator_backend.describe(),
                       "llm": llm_backend.describe() if llm_backend is not None else None},
