@@ -278,6 +278,8 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
     run_log = RunLog(out) if world.is_main else None  # samples_a2a.jsonl + what ranks of a killed run left
 
     def what_to_run() -> list[str]:
+        if not resume:  # the folder's old run is discarded at claim time: nothing to check, nothing done
+            return list(plan.selected)
         found = run_log.snapshot()  # one read of the folder's records for both questions
         check_output_folder(out, plan.run_hash, plan.folder_config(cfg), resume, found)
         return episodes_to_run(plan, found, resume)
