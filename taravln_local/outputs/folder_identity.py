@@ -20,14 +20,14 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from pathlib import Path
 from typing import Any
 
 from taravln_local.errors import UsageError
 from taravln_local.identity import config_diff
+from taravln_local.outputs.part_files import part_paths
+from taravln_local.outputs.results import write_json
 from taravln_local.outputs.samples import SAMPLES_NAME, RecordQueries
-from taravln_local.text_safety import dumps
 
 CONFIG_NAME = "run_config.json"
 log = logging.getLogger(__name__)
@@ -77,8 +77,6 @@ def claim_output_folder(out: Path, config_hash: str, config: dict[str, Any], res
     if not resume:
         for name in (SAMPLES_NAME, "results.json", "profile.json"):
             (out / name).unlink(missing_ok=True)
-        for part in Path(out).glob("samples.rank*.jsonl"):  # a launched run's part files (part_files.py)
+        for part in part_paths(out):  # a launched run's part files
             part.unlink()
-    tmp = out / (CONFIG_NAME + ".tmp")
-    tmp.write_text(dumps({"config_hash": config_hash, "config": config}, indent=2), encoding="utf-8")
-    os.replace(tmp, out / CONFIG_NAME)
+    write_json(out / CONFIG_NAME, {"config_hash": config_hash, "config": config})

@@ -125,7 +125,8 @@ def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], promp
     }
 
 
-def _write_json(path: Path, data: Any) -> None:
+def write_json(path: Path, data: Any) -> None:
+    """``data`` as indented JSON at ``path``, written beside it and renamed into place (atomic)."""
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(dumps(data, indent=2, default=str), encoding="utf-8")
     os.replace(tmp, path)
@@ -133,6 +134,6 @@ def _write_json(path: Path, data: Any) -> None:
 
 def write_results(out: Path, results: dict[str, Any]) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    _write_json(out / "results.json", results)
+    write_json(out / "results.json", results)
     if results.get("profile") is not None:
-        _write_json(out / "profile.json", results["profile"])
+        write_json(out / "profile.json", results["profile"])
