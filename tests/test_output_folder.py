@@ -90,6 +90,23 @@ def test_a_lost_run_config_does_not_let_another_config_into_the_folder(ds, tmp_p
     assert len(_lines(out)) == 3 and json.loads(config.read_text())["config_hash"] == _lines(out)[0]["config_hash"]
 
 
+def test_records_of_another_config_are_refused_even_when_run_config_matches(ds, tmp_path, capsys):
+    """run_config.json is this config's, yet a line of another config is in the samples file: the refusal says
+    so (not that run_config.json is unreadable) and names the records' hash."""
+    out = tmp_path / "o"
+    assert _run(ds, out) == 0
+    capsys.readouterr()
+    stray = {**_lines(out)[0], "config_hash": "0123456789abcdef"}
+    with open(out / "samples_a2a.jsonl", "a", encoding="utf-8") as f:
+        f.write(json.dumps(stray) + "\n")
+    assert _run(ds, out) == 2
+    err = capsys.readouterr().err
+    assert "different config (hash 0123456789abcdef != " in err
+    assert "its run_config.json matches this config" in err and "1 records" in err
+    assert "unreadable" not in err and "missing" not in err and "no readable config" not in err
+    assert len(_lines(out)) == 4
+
+
 # ------------------------------------------------------- item 7: a failed start claims nothing
 def test_a_command_that_fails_to_start_leaves_the_folder_free(ds, tmp_path, capsys):
     out = tmp_path / "o"

@@ -61,13 +61,20 @@ def check_output_folder(out: Path, config_hash: str, config: dict[str, Any], res
         return
     other = previous["config_hash"] if previous is not None and previous["config_hash"] != config_hash \
         else max(foreign, key=foreign.get)
-    witness = (f"its {CONFIG_NAME} says {other}" if previous is not None and previous["config_hash"] == other
-               else f"{CONFIG_NAME} is {'unreadable' if (out / CONFIG_NAME).exists() else 'missing'}")
+    if previous is None:
+        witness = f"{CONFIG_NAME} is {'unreadable' if (out / CONFIG_NAME).exists() else 'missing'}"
+        differs = "unknown (no readable config to compare)"
+    elif previous["config_hash"] == other:
+        witness = f"its {CONFIG_NAME} says {other}"
+        differs = ", ".join(config_diff(previous.get("config", {}), config)) \
+            or "unknown (no readable config to compare)"
+    else:  # run_config.json is this config's, but records of another config are in the samples file
+        witness = f"its {CONFIG_NAME} matches this config"
+        differs = f"unknown (records carry only the hash; {CONFIG_NAME} names no other config)"
     records = f"; {sum(foreign.values())} records in {SAMPLES_NAME} were written under other configs" if foreign else ""
-    diff = config_diff(previous.get("config", {}), config) if previous is not None else []
     raise UsageError(
         f"{out} holds a run with a different config (hash {other} != {config_hash}: {witness}{records}; "
-        f"differs in: {', '.join(diff) or 'unknown (no readable config to compare)'}). "
+        f"differs in: {differs}). "
         "Use a new --output_path, or --resume off to discard that run."
     )
 
