@@ -63,16 +63,13 @@ def default_cuda_device_map() -> str:
 class SingleProcess:
     """World of one: the collectives return what they are given."""
 
-    rank, world, local_rank, is_main = 0, 1, 0, True
+    rank, world, is_main = 0, 1, True
 
     def broadcast(self, obj: Any) -> Any:
         return obj
 
     def gather(self, obj: Any) -> list[Any]:
         return [obj]
-
-    def barrier(self) -> None:
-        pass
 
 
 class TorchRanks:
@@ -91,9 +88,7 @@ class TorchRanks:
         atexit.register(_leave_group)
         self.rank = self._state.process_index
         self.world = self._state.num_processes
-        self.local_rank = self._state.local_process_index
         self.is_main = self._state.is_main_process
-        self.device = str(self._state.device)
 
     def broadcast(self, obj: Any) -> Any:
         """Rank 0's ``obj`` on every rank (any picklable object)."""
@@ -110,9 +105,6 @@ class TorchRanks:
         out: list[Any] = [None] * self.world
         dist.all_gather_object(out, obj)
         return out
-
-    def barrier(self) -> None:
-        self._state.wait_for_everyone()
 
 
 def _leave_group() -> None:

@@ -31,7 +31,6 @@ from taravln_local.timecode import to_seconds
 INTERVAL = 0.2  # grid step of the evaluation loop, seconds
 THRESHOLD = 4.0  # window length ("time range"), and the T-araVLN loop start
 SPEED = FORWARD_SPEED  # 1.3 m/s, NE fallback when the path length is unknown
-SR_THRESHOLD = 2.0  # metres, success when the unrounded NE is strictly below (June 2025: 3.0, per Revision)
 ACCURACY_THRESHOLD = 0.5  # deviation when the window accuracy is strictly below
 
 # Loop start per variant (T-araVLN 4.0, AgriVLN HEAD/IMAC/MDE 2.0, June 2025 0.0); the rest of each
@@ -45,10 +44,6 @@ class Judged(NamedTuple):
     time: float
     action: str | None
     judge: str
-
-
-def variant_start(variant: str) -> float:
-    return revision(variant).start
 
 
 def required_stop_start(labels: Sequence[Segment]) -> float:

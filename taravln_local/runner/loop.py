@@ -13,8 +13,8 @@ Two kinds of abort are kept apart. :class:`EpisodeAborted` is the model or the d
 bad (an unparsable answer, a missing frame, a server that gave up): the episode's outcome. Any other
 exception -- raised by a parser, the tracker, a backend's ``chat`` -- is our code failing: the episode (or
 the whole batch, when a backend call raised) is recorded as an *internal* abort with the traceback in the
-log, :attr:`Runner.internal_errors` counts it, and the command exits 3 at the end; with ``fail_fast`` the
-exception is raised at once, after the record is written.
+log, ``results.json`` counts it (``n-samples.internal_errors``), and the command exits 3 at the end; with
+``fail_fast`` the exception is raised at once, after the record is written.
 
     runner = Runner(stages, batch_size=8, on_record=samples.append)
     runner.run(episode_ids, load=lambda eid: load_episode(root, eid, strict=True))
@@ -97,7 +97,6 @@ class Runner:
         self.profiler = profiler or Profiler()
         self.progress = progress or (lambda record: None)
         self.fail_fast = fail_fast
-        self.internal_errors = 0  # episodes our code failed on (see the module docstring)
         self._episodes: dict[str, Episode] = {}  # loaded and not yet emitted: their labelled subtask counts
 
     # ----------------------------------------------------------------- records
@@ -123,7 +122,6 @@ class Runner:
                   stage, ids, exc_info=exc)
         reason = sanitize(cap(f"internal error: {type(exc).__name__}: {exc}", 500)[0])[0]
         for record in records:
-            self.internal_errors += 1
             record.abort(EpisodeAborted(reason, internal=True), stage)
             self._emit(record)
         if self.fail_fast:
