@@ -1,7 +1,6 @@
 """``run``: wire a RunConfig into data, backends, roles, the runner and the outputs.
 
     from taravln_local.config import RunConfig
-from taravln_local.data_parallel import SingleProcess, TorchRanks, ranks
     from taravln_local.pipeline import run_evaluation
     results = run_evaluation(RunConfig(dataset="demo", output_path="out/demo", model="random"))
 
