@@ -36,6 +36,7 @@ geometry in A2A), SR is decided on the unrounded NE and NE is rounded to 3 decim
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import cache
 from typing import Any, Sequence
 
 from taravln_local.data.episode import Segment
@@ -60,6 +61,7 @@ GRID_START = 0.0  # Q1/Q2: STOPs are looked for from the first frame on
 MISSING_LENGTH = -1.0  # Q13: a missing length means "unknown", as the -1.0 template value does
 
 
+@cache  # asked per decided frame; a Revision is frozen, so every caller may share one
 def corrected_revision(variant: str) -> Revision:
     """The variant's rules with June 2025's empty-window deviation and negative stop time fixed."""
     rev = revision(variant)
