@@ -32,6 +32,9 @@ INTERVAL = 0.2  # grid step of the evaluation loop, seconds
 THRESHOLD = 4.0  # window length ("time range"), and the T-araVLN loop start
 SPEED = FORWARD_SPEED  # 1.3 m/s, NE fallback when the path length is unknown
 ACCURACY_THRESHOLD = 0.5  # deviation when the window accuracy is strictly below
+#: how far before its detection a deviation's stop_t lies, 2.0 s exactly in every revision whatever its window
+#: (Q5; ``4.0 * 0.5`` is exactly ``2.0``, so the values are those of ``round(t - 2.0, 1)`` and ``t - 2.0``)
+STOP_T_BACK = THRESHOLD * 0.5
 
 # Loop start per variant (T-araVLN 4.0, AgriVLN HEAD/IMAC/MDE 2.0, June 2025 0.0); the rest of each
 # revision's rules is its Revision (revisions.py).
@@ -149,12 +152,12 @@ class JudgedIndex:
 
 
 def deviation_stop_t(t: float, rev: Revision = TARA) -> float:
-    """Where a deviation is assumed to have started: 2 s before detection (Q5) in every revision. T-araVLN
-    and AgriVLN HEAD round it, ``round(t - 4.0 * 0.5, 1)``; June 2025 keeps ``t - 2.0`` as is (§5.1), so it
-    is negative for a deviation found before 2.0 s and carries the float noise (``2.2 - 2.0``)."""
+    """Where a deviation is assumed to have started: :data:`STOP_T_BACK` (2 s) before detection (Q5) in every
+    revision. T-araVLN and AgriVLN HEAD round it, ``round(t - 2.0, 1)``; June 2025 keeps ``t - 2.0`` as is
+    (§5.1), so it is negative for a deviation found before 2.0 s and carries the float noise (``2.2 - 2.0``)."""
     if rev.round_stop_t:
-        return round(t - THRESHOLD * 0.5, 1)
-    return t - 2.0
+        return round(t - STOP_T_BACK, 1)
+    return t - STOP_T_BACK
 
 
 # --- navigation error --------------------------------------------------------------------------------

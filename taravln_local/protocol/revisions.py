@@ -40,7 +40,7 @@ class Revision:
     name: str
     paper: str  # what its numbers reproduce (README, reports)
     start: float  # first t of the evaluation loop
-    window: float  # the deviation window is [t - window, t]; stop_t = t - window / 2
+    window: float  # the deviation window is [t - window, t]; stop_t is 2 s before t whatever the window
     rule: str  # ACCURACY | ALL_WRONG
     sr_threshold: float  # SR = 1 iff the unrounded NE is strictly below, metres
     round_stop_t: bool  # deviation stop_t = round(t - 2, 1) (Q5) or the unrounded t - 2.0
