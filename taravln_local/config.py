@@ -1,12 +1,15 @@
 """Run configuration: one dataclass, validated in ``__post_init__``, exposed through argparse,
-loadable from a TOML/JSON file (``--config``), and written into results. Which of its fields make a
-run's identity (the config hash) is :mod:`taravln_local.identity`'s business.
+loadable from a TOML/JSON file (``--config``), and written into results. How each field is declared
+(help, choices, identity role, written form) is :mod:`taravln_local.config_fields`'s; the options
+``run`` shares with ``score`` and ``sweep`` are declared once in :mod:`taravln_local.config_sections`;
+which fields make a run's identity (the config hash) :mod:`taravln_local.identity` derives from them.
 
-The choices of ``--model``, ``--protocol``, ``--protocol_variant`` and ``--complexity`` are read from
-their owners (the backend registry, the protocols, the aggregation), never repeated here.
+    cfg = RunConfig(dataset="demo", output_path="out/demo", model="random", guided="on")
+    cfg.guided, cfg.to_dict()["guided"]   # (True, 'on'): a real bool, written as it always was
 
-    cfg = RunConfig(dataset="demo", output_path="out/demo", model="random")
-    cfg.to_dict()["protocol"]   # 'faithful'
+The switches (``translator``, ``early_stop``, ``resume``, ``bertscore``, ``guided``) are bools:
+``--guided`` / ``--no-guided`` on the command line, also ``--guided on|off``; ``true`` or ``"on"`` in a
+file. The generation settings are one argument per role (:mod:`taravln_local.gen_kwargs`).
 """
 
 from __future__ import annotations
@@ -14,142 +17,79 @@ from __future__ import annotations
 import argparse
 import json
 import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import InitVar, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence, TypeVar
 
 from taravln_local.backends.registry import LANGUAGE_BACKENDS, MODEL_MAPPING
+from taravln_local.config_fields import (LOCATION, ON_OFF, OUTPUT, OnOff, alias_clashes, check_fields,
+                                         fold_aliases, input_keys, merge_layers, option, spec_of, split_list,
+                                         written_config)
+from taravln_local.config_sections import (DatasetOptions, GenerationOptions, OutputOptions, ScoringOptions,
+                                           SelectionOptions)
 from taravln_local.data.episode import SCENES as SCENE_NAMES
-from taravln_local.data.load import INSTRUCTION_FIELDS
+from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import UsageError
-from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
-from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS
+from taravln_local.gen_kwargs import GenKwargs
 from taravln_local.roles.prompt_set import PRINCIPLES as PRINCIPLE_NAMES
-from taravln_local.runner.prepare import STL_FALLBACKS
 from taravln_local.secret_args import refuse_secrets
+from taravln_local.stages import STL_FALLBACKS
 
-
-def _opt(default: Any, help: str, choices: tuple[str, ...] | None = None, takes: str | None = None) -> Any:
-    """A config field. ``takes="list"``: a comma-separated flag, also written as a list in a config file;
-    ``takes="table"``: ``k=v,k=v`` options, also written as a table (TOML) or an object (JSON);
-    ``takes="paths"``: one or more values after the flag (``--inputs A B``), kept as a list of strings."""
-    return field(default=default, metadata={"help": help, "choices": choices, "takes": takes})
-
-
-def check_fields(obj: Any, required: tuple[str, ...]) -> None:
-    """Shared ``__post_init__`` checks: value types (config files can hold any), required fields set,
-    values within their declared choices."""
-    for f in fields(obj):
-        setattr(obj, f.name, coerce_value(f, getattr(obj, f.name)))
-    for name in required:
-        if not getattr(obj, name):
-            raise UsageError(f"--{name} is required")
-    for f in fields(obj):
-        choices = f.metadata.get("choices")
-        value = getattr(obj, f.name)
-        if choices and value is not None and value not in choices:
-            raise UsageError(f"--{f.name} must be one of {', '.join(choices)}; got {value!r}")
-
-
-_TYPE_WORDS = {"str": "a string", "int": "an integer", "bool": "true or false"}
-
-
-def coerce_value(f: Any, value: Any) -> Any:
-    """``value`` checked against field ``f``'s declared type; lists and tables joined where the flag takes them.
-
-    The command line already gives the right types; a config file can give anything (``batch_size = "abc"``,
-    ``principles = 5``), and each wrong type is one line naming the key, not a traceback later.
-
-        scenes = ["farm", "forest"]          -> "farm,forest"
-        model_args = {dtype = "bfloat16"}    -> "dtype=bfloat16"
-    """
-    base = str(f.type).replace(" | None", "").strip()
-    if value is None:
-        if "None" in str(f.type) or f.default is None:
-            return None
-        raise UsageError(f"{f.name}: a value is required (got null)")
-    takes = f.metadata.get("takes")
-    if takes == "paths":
-        items = [value] if isinstance(value, str) else value
-        if not isinstance(items, (list, tuple)) or not items or not all(isinstance(v, str) and v for v in items):
-            raise UsageError(f"{f.name} must be one or more paths; got {value!r}")
-        return list(items)
-    if takes == "list" and isinstance(value, (list, tuple)):
-        if not all(isinstance(v, str) and "," not in v for v in value):
-            raise UsageError(f"{f.name}: a list must hold strings without commas; got {value!r}")
-        return ",".join(v.strip() for v in value)
-    if takes == "table" and isinstance(value, dict):
-        return _join_table(f.name, value)
-    ok = {"str": isinstance(value, str), "bool": isinstance(value, bool),
-          "int": isinstance(value, int) and not isinstance(value, bool)}.get(base, True)
-    if not ok:
-        also = {"list": " or a list of strings", "table": " or a table of options"}.get(takes or "", "")
-        raise UsageError(f"{f.name} must be {_TYPE_WORDS.get(base, base)}{also}; got {value!r} "
-                         f"({type(value).__name__})")
-    return value
-
-
-def _join_table(name: str, table: dict[str, Any]) -> str:
-    items = []
-    for key, v in table.items():
-        if isinstance(v, bool):
-            v = "1" if v else "0"
-        if not isinstance(v, (str, int, float)) or "," in str(v) or "=" in str(key) or "," in str(key):
-            raise UsageError(f"{name}.{key}: option values must be strings or numbers without commas; got {v!r}")
-        items.append(f"{key}={v}")
-    return ",".join(items)
+Config = TypeVar("Config")
 
 
 @dataclass
 class RunConfig:
-    dataset: str = _opt(None, "A2A dataset folder ({place}_{id}/...) or 'demo' for the bundled synthetic set")
-    output_path: str = _opt(None, "output folder (samples_a2a.jsonl, results.json, profile.json)")
-    model: str = _opt(None, "backend for the navigator (and for translator/STL unless --llm_model)",
-                      tuple(MODEL_MAPPING))
-    model_args: str = _opt("", "backend options k=v,k=v (e.g. llm=...,vlm=...,dtype=bfloat16,quant=4bit)",
-                           takes="table")
-    llm_model: str | None = _opt(None, "separate backend for the translator and the subtask list",
-                                 LANGUAGE_BACKENDS)
-    llm_model_args: str = _opt("", "options of --llm_model, k=v,k=v", takes="table")
-    translator: str = _opt("on", "'off' gives the AgriVLN baseline (instruction straight to the subtask list)",
-                           ("on", "off"))
-    principles: str = _opt(",".join(PRINCIPLE_NAMES), "translation principles, any subset of IR,ER,HL,RR,RM "
-                           "(empty string: none)", takes="list")
-    protocol: str = _opt("faithful", "evaluation protocol: the authors' code bit-exact, or the corrected one",
-                         PROTOCOLS)
-    protocol_variant: str = _opt("tara", "evaluator revision: tara (T-araVLN), agrivln (AgriVLN 2026), imac "
-                                 "(IMAC/MDE-AgriVLN), agrivln-2025 (AgriVLN v1) -- its scoring and decide horizon",
-                                 VARIANTS)
-    instruction_field: str = _opt("instruction", "info.json field the model reads: the instruction, or an A2A-MI "
-                                  "mistake-injected copy (MIa, MIn, MIv)", INSTRUCTION_FIELDS)
-    early_stop: str = _opt("on", "stop calling the VLM once an episode's outcome is decided (same metrics)",
-                           ("on", "off"))
-    batch_size: int = _opt(8, "episodes stepped together; one backend batch per step")
-    scenes: str | None = _opt(None, "comma-separated scenes to run (default: all)", takes="list")
-    episodes: str | None = _opt(None, "comma-separated episode ids to run (default: all)", takes="list")
-    limit: int | None = _opt(None, "run only the first N episodes -- for testing only, recorded in results")
-    seed: int = _opt(0, "seed for sampling backends and the random baseline")
-    resume: str = _opt("on", "skip episodes already in samples_a2a.jsonl under the same config", ("on", "off"))
-    bertscore_model: str | None = _opt(None, "BERTScore encoder id or local path (default: bert-score's English default)")
-    bertscore_layers: int | None = _opt(None, "encoder layer for BERTScore (required for a local path)")
-    bertscore: str = _opt("on", "compute BERTScore of original vs translated instruction", ("on", "off"))
-    complexity: str = _opt("auto", "subtask count for low/high: labelled (info.json subtask_count), "
-                           "STL length, or auto (labelled where the episode has it)", COMPLEXITY_CHOICES)
-    stl_fallback: str = _opt("abort", "an unparsable subtask list aborts the episode (as upstream), or becomes "
-                             "one subtask holding the whole instruction (recorded per episode)", STL_FALLBACKS)
-    guided: str = _opt("off", "grammar-constrained answers for the translator, the subtask list and the navigator, "
-                       "in each backend's native form (hf: xgrammar; openai: per server=)", ("off", "on"))
-    max_new_tokens: int = _opt(256, "generation budget of one navigator decision")
-    llm_max_new_tokens: int = _opt(1024, "generation budget of the translator and the subtask list")
-    export_upstream: bool = _opt(False, "also write runs/<exp>/<episode>/*.json in the authors' layout under OUT")
-    progress: str = _opt("auto", "progress bar on stderr (auto: only on a TTY outside CI)", ("auto", "on", "off"))
-    offline: bool = _opt(False, "set the Hugging Face offline variables before any model library loads")
-    label: str | None = _opt(None, "the name of this run in reports and tables (default: made from the config)")
-    fail_fast: bool = _opt(False, "stop at the first internal error (a bug) with its traceback, instead of "
-                           "recording the episode, going on, and exiting 3 at the end")
-    follow_links: bool = _opt(False, "follow symlinks that leave the dataset root (default: the episode aborts)")
+    dataset: str = DatasetOptions.dataset.field()
+    output_path: str = OutputOptions.output_path.field()
+    model: str = option(None, "backend for the navigator (and for translator/STL unless --llm_model)",
+                        tuple(MODEL_MAPPING), role=OUTPUT)
+    model_args: str = option("", "backend options k=v,k=v (e.g. llm=...,vlm=...,dtype=bfloat16,quant=4bit)",
+                             takes="table", role=OUTPUT)
+    llm_model: str | None = option(None, "separate backend for the translator and the subtask list",
+                                   LANGUAGE_BACKENDS, role=OUTPUT)
+    llm_model_args: str = option("", "options of --llm_model, k=v,k=v", takes="table", role=OUTPUT)
+    translator: bool = option(True, "off gives the AgriVLN baseline (instruction straight to the subtask list)",
+                              role=OUTPUT, form=ON_OFF)
+    principles: str = option(",".join(PRINCIPLE_NAMES), "translation principles, any subset of IR,ER,HL,RR,RM "
+                             "(empty string: none)", takes="list", role=OUTPUT)
+    protocol: str = ScoringOptions.protocol.field()
+    protocol_variant: str = ScoringOptions.protocol_variant.field()
+    instruction_field: str = DatasetOptions.instruction_field.field()
+    early_stop: bool = option(True, "stop calling the VLM once an episode's outcome is decided (same metrics)",
+                              role=OUTPUT, form=ON_OFF)
+    batch_size: int = option(8, "episodes stepped together; one backend batch per step", role=LOCATION)
+    scenes: str | None = SelectionOptions.scenes.field()
+    episodes: str | None = SelectionOptions.episodes.field()
+    limit: int | None = SelectionOptions.limit.field()
+    seed: int = GenerationOptions.seed.field()
+    resume: bool = OutputOptions.resume.field()
+    bertscore_model: str | None = ScoringOptions.bertscore_model.field()
+    bertscore_layers: int | None = ScoringOptions.bertscore_layers.field()
+    bertscore: bool = ScoringOptions.bertscore.field()
+    complexity: str = ScoringOptions.complexity.field()
+    stl_fallback: str = option("abort", "an unparsable subtask list aborts the episode (as upstream), or becomes "
+                               "one subtask holding the whole instruction (recorded per episode)", STL_FALLBACKS,
+                               role=OUTPUT)
+    guided: bool = GenerationOptions.guided.field()
+    gen_kwargs: GenKwargs = GenerationOptions.gen_kwargs.field()
+    llm_gen_kwargs: GenKwargs = GenerationOptions.llm_gen_kwargs.field()
+    export_upstream: bool = OutputOptions.export_upstream.field()
+    progress: str = OutputOptions.progress.field()
+    offline: bool = option(False, "set the Hugging Face offline variables before any model library loads",
+                           role=LOCATION)
+    label: str | None = OutputOptions.label.field()
+    fail_fast: bool = OutputOptions.fail_fast.field()
+    follow_links: bool = DatasetOptions.follow_links.field()
+    # the budgets' keywords from before --gen_kwargs, for Python callers: folded into the two fields above
+    max_new_tokens: InitVar[int | None] = None
+    llm_max_new_tokens: InitVar[int | None] = None
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, max_new_tokens: int | None, llm_max_new_tokens: int | None) -> None:
+        legacy = {"max_new_tokens": max_new_tokens, "llm_max_new_tokens": llm_max_new_tokens}
+        folded = fold_aliases(RunConfig, {"gen_kwargs": self.gen_kwargs, "llm_gen_kwargs": self.llm_gen_kwargs,
+                                          **{k: v for k, v in legacy.items() if v is not None}})
+        self.gen_kwargs, self.llm_gen_kwargs = folded["gen_kwargs"], folded["llm_gen_kwargs"]
         check_fields(self, ("dataset", "output_path", "model"))
         if self.batch_size < 1:
             raise UsageError(f"--batch_size must be >= 1; got {self.batch_size}")
@@ -166,21 +106,38 @@ class RunConfig:
 
     @property
     def principle_list(self) -> list[str]:
-        items = [p.strip().upper() for p in (self.principles or "").split(",") if p.strip()]
+        items = [p.upper() for p in split_list(self.principles)]
         return [p for p in PRINCIPLE_NAMES if p in items] + [p for p in items if p not in PRINCIPLE_NAMES]
 
     @property
     def scene_list(self) -> list[str] | None:
-        return [s.strip() for s in self.scenes.split(",") if s.strip()] if self.scenes else None
+        return split_list(self.scenes) or None
 
     @property
     def episode_list(self) -> list[str] | None:
-        return [e.strip() for e in self.episodes.split(",") if e.strip()] if self.episodes else None
+        return split_list(self.episodes) or None
+
+    @property
+    def selection(self) -> EpisodeSelection:
+        return EpisodeSelection.of(self.scenes, self.episodes, self.limit)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The written config: the switches as "on"/"off", the generation settings as their flat keys."""
+        return written_config(self)
 
 
+# a generation setting written under a run option's name (``seed``) would overwrite it in the config block
+if alias_clashes(RunConfig):
+    raise TypeError(f"generation settings named like run options: {alias_clashes(RunConfig)}")
+
+
+def config_block(cfg: Any, dataset_path: Path | str, **extra: Any) -> dict[str, Any]:
+    """What a folder's ``results.json`` ``config`` and ``run_config.json`` ``config`` hold: the written
+    config, the resolved dataset folder, then ``extra`` in the order given (hash, command, prompt hashes)."""
+    return {**cfg.to_dict(), "dataset_path": str(dataset_path), **extra}
+
+
+# ----------------------------------------------------------------------------------------- files
 def read_config_table(path: Path) -> dict[str, Any]:
     """A ``--config`` file's top-level table (TOML, or JSON by extension); unreadable, unparsable or not a
     table (a JSON list) is one line."""
@@ -200,41 +157,64 @@ def read_config_table(path: Path) -> dict[str, Any]:
 
 
 def load_config_file(path: str, cls: type | None = None) -> dict[str, Any]:
-    """Read ``--config FILE`` (TOML, or JSON by extension); keys are RunConfig field names."""
+    """Read ``--config FILE`` (TOML, or JSON by extension); keys are the config class's field names (and the
+    written keys they are read back from, e.g. ``max_new_tokens``)."""
     data = read_config_table(Path(path))
     data = data.get("run", data)  # allow a [run] table
     if not isinstance(data, dict):
         raise UsageError(f"--config: {path}: run must be a table of options (an object in JSON); "
                          f"got {type(data).__name__}")
-    known = {f.name for f in fields(cls or RunConfig)}
-    unknown = sorted(set(data) - known)
+    unknown = sorted(set(data) - input_keys(cls or RunConfig))
     if unknown:
         raise UsageError(f"--config: {path}: unknown keys {unknown}")
     return data
 
 
+# -------------------------------------------------------------------------------------- argparse
+class OnOffAction(argparse.Action):
+    """``--guided`` / ``--no-guided``, and ``--guided on|off``, the spelling from before it was a bool."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs="?", choices=("on", "off"), metavar="on|off", **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        if option_string is not None and option_string.startswith("--no-"):
+            if values is not None:
+                parser.error(f"{option_string} takes no value")
+            setattr(namespace, self.dest, False)
+        else:
+            setattr(namespace, self.dest, values != "off")
+
+
 def add_arguments(parser: argparse.ArgumentParser, cls: type = RunConfig, skip: tuple[str, ...] = ()) -> None:
-    """One ``--name`` per dataclass field (but those in ``skip``), help and choices from the field metadata."""
+    """One ``--name`` per dataclass field (but those in ``skip``), help and choices from its declaration;
+    a form's aliases (``--max_new_tokens``) are read but not listed."""
     for f in fields(cls):
         if f.name in skip:
             continue
-        kwargs: dict[str, Any] = {"help": f.metadata.get("help"), "default": argparse.SUPPRESS}
-        if f.metadata.get("choices"):
-            kwargs["choices"] = f.metadata["choices"]
-        if f.metadata.get("takes") == "paths":
+        spec = spec_of(f)
+        kwargs: dict[str, Any] = {"help": spec.help, "default": argparse.SUPPRESS}
+        flags = [f"--{f.name}"]
+        if spec.choices:
+            kwargs["choices"] = spec.choices
+        if spec.takes == "paths":
             kwargs["nargs"] = "+"
-        if f.type in ("bool", bool):
+        if isinstance(spec.form, OnOff):
+            flags.append(f"--no-{f.name}")
+            kwargs["action"] = OnOffAction
+        elif f.type in ("bool", bool):
             kwargs["action"] = "store_true"
         elif f.type in ("int", "int | None", int):
             kwargs["type"] = int
-        parser.add_argument(f"--{f.name}", **kwargs)
+        parser.add_argument(*flags, **kwargs)
+        for alias in spec.form.aliases(f.name) if spec.form is not None else ():
+            parser.add_argument(f"--{alias}", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
 
 
-def config_from_args(ns: argparse.Namespace, cls: type = RunConfig) -> Any:
+def config_from_args(ns: argparse.Namespace, cls: type[Config] = RunConfig) -> Config:  # type: ignore[assignment]
     """Defaults < --config file < command line."""
-    values: dict[str, Any] = {}
-    if getattr(ns, "config", None):
-        values.update(load_config_file(ns.config, cls))
-    names = {f.name for f in fields(cls)}
-    values.update({k: v for k, v in vars(ns).items() if k in names})
-    return cls(**values)
+    from_file = load_config_file(ns.config, cls) if getattr(ns, "config", None) else {}
+    keys = input_keys(cls)
+    given = {k: v for k, v in vars(ns).items() if k in keys}
+    return cls(**merge_layers(cls, from_file, given))

@@ -6,7 +6,8 @@ episodes run or *where and how fast* (batch size, scenes, ``--limit``, a server'
 timeout). So a run can be resumed with another batch size, extended to more episodes, or pointed at a
 vLLM server on a new port; a change that would change outputs is refused with the differing keys.
 
-Which ``--model_args`` keys are location/speed-only is each backend's own declaration
+Which config fields are location/speed-only is each field's own declaration (its identity role, in
+:mod:`taravln_local.config_sections` or ``config.py``); which ``--model_args`` keys are is each backend's
 (``LOCATION_ARGS`` in its module, read through the registry).
 
     h = config_hash(cfg, {"dataset_path": "/data/A2A", "prompt_hashes": prompts.hashes(cfg.principle_list)})
@@ -22,14 +23,18 @@ from typing import Any
 
 from taravln_local.backends.base import parse_model_args
 from taravln_local.backends.registry import location_args
+from taravln_local.config import RunConfig
+from taravln_local.config_fields import LATER, LOCATION, identity_roles, written_defaults
 
-# RunConfig fields that never change what an episode's outputs are
-NON_OUTPUT_FIELDS = ("output_path", "batch_size", "scenes", "episodes", "limit", "resume",
-                     "export_upstream", "progress", "offline", "config", "fail_fast", "label")
+# Each RunConfig field declares its role where it is declared (config_fields.OUTPUT / LOCATION / LATER);
+# the two lists below follow from those declarations, in field order.
+_ROLES = identity_roles(RunConfig)
+#: RunConfig fields that never change what an episode's outputs are: where, which episodes, how fast
+NON_OUTPUT_FIELDS = tuple(name for name, role in _ROLES.items() if role == LOCATION)
+#: fields added after runs already existed, with the (written) default that reproduces those runs: hashed only
+#: when set to something else, so adding an option never makes an existing folder "a different config"
+LATER_FIELDS = written_defaults(RunConfig, LATER)
 _MODEL_ARGS = (("model", "model_args"), ("llm_model", "llm_model_args"))
-# Fields added after runs already existed, with the default that reproduces those runs: hashed only when set
-# to something else, so adding an option never makes an existing folder "a different config".
-LATER_FIELDS = {"follow_links": False, "instruction_field": "instruction"}
 
 
 def _digest(blob: Any) -> str:

@@ -36,9 +36,8 @@ from typing import Any, Callable
 
 from taravln_local.backends.base import Backend, BackendError, GenerationConfig, parse_model_args
 from taravln_local.backends.registry import create_backend
-from taravln_local.config import RunConfig
+from taravln_local.config import RunConfig, config_block
 from taravln_local.data_parallel import SingleProcess, TorchRanks, ranks
-from taravln_local.data.episode import scene_of
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.identity import config_hash
 from taravln_local.outputs.results import build_results, write_results
@@ -65,19 +64,13 @@ OFFLINE_VARS = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE")
 
 
 def select_episodes(all_ids: list[str], cfg: RunConfig) -> list[str]:
-    ids = list(all_ids)
-    if cfg.scene_list:
-        ids = [e for e in ids if scene_of(e) in cfg.scene_list]
-    if cfg.episode_list:
-        missing = [e for e in cfg.episode_list if e not in all_ids]
-        if missing:
-            raise UsageError(f"--episodes: not in the dataset: {', '.join(missing)}")
-        wanted = set(cfg.episode_list)
-        ids = [e for e in ids if e in wanted]
+    missing = cfg.selection.missing(all_ids)
+    if missing:
+        raise UsageError(f"--episodes: not in the dataset: {', '.join(missing)}")
     if cfg.limit is not None:
         log.warning("WARNING: --limit %d runs only the first %d episodes. "
                     "Use it for testing only; the results are NOT comparable to the paper.", cfg.limit, cfg.limit)
-        ids = ids[: cfg.limit]
+    ids = cfg.selection.choose(all_ids)
     if not ids:
         raise UsageError("no episodes selected (check --scenes / --episodes)")
     return ids
@@ -101,7 +94,7 @@ def backend_requests(cfg: RunConfig) -> tuple[BackendRequest, BackendRequest | N
     if cfg.llm_model:
         return (BackendRequest(cfg.model, nav_args, frozenset({DECIDE})),
                 BackendRequest(cfg.llm_model, parse_model_args(cfg.llm_model_args), LANGUAGE_STAGES))
-    stages = frozenset({DECIDE, STL} | ({TRANSLATE} if cfg.translator == "on" else set()))
+    stages = frozenset({DECIDE, STL} | ({TRANSLATE} if cfg.translator else set()))
     return BackendRequest(cfg.model, nav_args, stages), None
 
 
@@ -115,18 +108,19 @@ def build_backends(cfg: RunConfig) -> tuple[Backend, Backend | None]:
 
 
 def generation_configs(cfg: RunConfig) -> dict[str, GenerationConfig]:
-    """Per stage: the token budget, the seed, and with ``--guided on`` the stage's answer grammar."""
+    """Per stage: its role's ``--gen_kwargs`` (the token budget), the seed, and with ``--guided`` the stage's
+    answer grammar."""
     from taravln_local.answer_grammar import ANSWER_FORMATS
 
-    budget = {TRANSLATE: cfg.llm_max_new_tokens, STL: cfg.llm_max_new_tokens, DECIDE: cfg.max_new_tokens}
-    return {stage: GenerationConfig(max_new_tokens=n, seed=cfg.seed,
-                                    answer_format=ANSWER_FORMATS[stage] if cfg.guided == "on" else None)
-            for stage, n in budget.items()}
+    settings = {TRANSLATE: cfg.llm_gen_kwargs, STL: cfg.llm_gen_kwargs, DECIDE: cfg.gen_kwargs}
+    return {stage: GenerationConfig(**gen.settings(), seed=cfg.seed,
+                                    answer_format=ANSWER_FORMATS[stage] if cfg.guided else None)
+            for stage, gen in settings.items()}
 
 
 def _bertscorer(cfg: RunConfig, uses_translator: bool,
                 source: BertScorerSource | None = None) -> tuple[Any, dict[str, Any]]:
-    if not uses_translator or cfg.bertscore == "off":
+    if not uses_translator or not cfg.bertscore:
         return None, {"enabled": False, "reason": "translator off" if not uses_translator else "--bertscore off"}
     if source is None:
         from taravln_local.bertscore import load_bertscorer as source
@@ -151,7 +145,7 @@ class RunPlan:
 
     def folder_config(self, cfg: RunConfig) -> dict[str, Any]:
         """What ``run_config.json`` holds."""
-        return {**cfg.to_dict(), "dataset_path": str(self.root), "prompt_hashes": self.prompt_hashes}
+        return config_block(cfg, self.root, prompt_hashes=self.prompt_hashes)
 
 
 def plan_run(cfg: RunConfig) -> RunPlan:
@@ -273,7 +267,7 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
     from taravln_local.roles.translator import Translator
 
     world = world or SingleProcess()
-    resume = cfg.resume == "on"
+    resume = cfg.resume
     run_log = RunLog(out) if world.is_main else None  # samples_a2a.jsonl + what ranks of a killed run left
 
     def what_to_run() -> list[str]:
@@ -297,7 +291,7 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
     _on_main(world, claim)
     mode, prompts = cfg.protocol, plan.prompts
     rev = revision(cfg.protocol_variant)  # its decide horizon and missing-state rule (docs/evaluator.md §5)
-    translator = Translator(prompts, cfg.principle_list, mode) if cfg.translator == "on" else None
+    translator = Translator(prompts, cfg.principle_list, mode) if cfg.translator else None
     uses_translator = llm_backend is not None and translator is not None
     bertscorer, bertscore_info = _bertscorer(cfg, uses_translator, bertscorers)
     stages = Stages(
@@ -307,7 +301,7 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
         tracker_factory=lambda stl, eid: SubtaskTracker(stl, mode, episode_id=eid, none_keeps=rev.state_none_keeps),
         check_frame=lambda path: check_frame_readable(path, root=plan.root, follow_links=cfg.follow_links),
         generation=generation_configs(cfg),
-        protocol=cfg.protocol, variant=cfg.protocol_variant, early_stop=cfg.early_stop == "on",
+        protocol=cfg.protocol, variant=cfg.protocol_variant, early_stop=cfg.early_stop,
         bertscorer=bertscorer, complexity=cfg.complexity, stl_fallback=cfg.stl_fallback,
     )
     profiler = Profiler()
@@ -347,7 +341,7 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
                                 "the same command runs them")
         wanted = set(selected)
         records = [r for eid, r in done.items() if eid in wanted]
-        config = {**cfg.to_dict(), "dataset_path": str(plan.root), "hash": plan.run_hash, "command": "run"}
+        config = config_block(cfg, plan.root, hash=plan.run_hash, command="run")
         results = build_results(
             records, config=config, prompt_hashes=plan.prompt_hashes,
             profile=profiles[0][1] if world.world == 1 else ranked_summary(profiles), started=started,

@@ -22,12 +22,15 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taravln_local.config import _opt, check_fields
+from taravln_local.config import config_block
+from taravln_local.config_fields import check_fields, option, split_list, written_config
+from taravln_local.config_sections import DatasetOptions, OutputOptions, ScoringOptions, SelectionOptions
 from taravln_local.data.episode import SCENES, scene_of
+from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import EpisodeAborted, UsageError
 from taravln_local.identity import score_hash
 from taravln_local.outputs.results import build_results, write_results
@@ -35,8 +38,7 @@ from taravln_local.outputs.folder_identity import CONFIG_NAME, read_run_config
 from taravln_local.outputs.folder_lock import FolderLock
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
-from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
-from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS, score_record
+from taravln_local.protocol.scoring import score_record
 from taravln_local.record import EpisodeRecord
 from taravln_local.runner.prepare import score_translations
 from taravln_local.stages import LOAD
@@ -46,34 +48,36 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class ScoreConfig:
-    dataset: str = _opt(None, "A2A dataset folder with {place}_{id}/{info,label}.json ('demo' for the demo set)")
-    runs: str = _opt(None, "the authors' runs/<exp> folder, or an output folder of ours (samples_a2a.jsonl)")
-    output_path: str = _opt(None, "where results.json and samples_a2a.jsonl are written (not the --runs folder)")
-    protocol: str = _opt("faithful", "evaluation protocol", PROTOCOLS)
-    protocol_variant: str = _opt("tara", "evaluator revision: tara, agrivln, imac, agrivln-2025 (README, "
-                                 "docs/evaluator.md §5)", VARIANTS)
-    complexity: str = _opt("auto", "subtask count for low/high", COMPLEXITY_CHOICES)
-    scenes: str | None = _opt(None, "comma-separated scenes", takes="list")
-    episodes: str | None = _opt(None, "comma-separated episode ids", takes="list")
-    bertscore: str = _opt("off", "BERTScore of before vs after instruction when the runs hold them", ("on", "off"))
-    bertscore_model: str | None = _opt(None, "BERTScore encoder id or local path")
-    bertscore_layers: int | None = _opt(None, "BERTScore encoder layer")
-    follow_links: bool = _opt(False, "follow symlinks that leave the dataset root (default: the episode aborts)")
-    config: str | None = _opt(None, "TOML/JSON file with these keys")
+    dataset: str = DatasetOptions.dataset.field()
+    runs: str = option(None, "the authors' runs/<exp> folder, or an output folder of ours (samples_a2a.jsonl)")
+    output_path: str = OutputOptions.output_path.field()
+    protocol: str = ScoringOptions.protocol.field()
+    protocol_variant: str = ScoringOptions.protocol_variant.field()
+    complexity: str = ScoringOptions.complexity.field()
+    scenes: str | None = SelectionOptions.scenes.field()
+    episodes: str | None = SelectionOptions.episodes.field()
+    # off unless asked: scoring runs on a CPU from the files alone, and an encoder is a download
+    bertscore: bool = ScoringOptions.bertscore.field(default=False)
+    bertscore_model: str | None = ScoringOptions.bertscore_model.field()
+    bertscore_layers: int | None = ScoringOptions.bertscore_layers.field()
+    follow_links: bool = DatasetOptions.follow_links.field()
+    config: str | None = option(None, "TOML/JSON file with these keys")
 
     def __post_init__(self) -> None:
         check_fields(self, ("dataset", "runs", "output_path"))
-        for s in (self.scenes or "").split(","):
-            if s.strip() and s.strip() not in SCENES:
-                raise UsageError(f"--scenes: unknown scene {s.strip()!r}")
+        for s in split_list(self.scenes):
+            if s not in SCENES:
+                raise UsageError(f"--scenes: unknown scene {s!r}")
+
+    @property
+    def selection(self) -> EpisodeSelection:
+        return EpisodeSelection.of(self.scenes, self.episodes)
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return written_config(self)
 
     def wants(self, episode_id: str) -> bool:
-        scenes = {s.strip() for s in (self.scenes or "").split(",") if s.strip()}
-        ids = {e.strip() for e in (self.episodes or "").split(",") if e.strip()}
-        return (not scenes or scene_of(episode_id) in scenes) and (not ids or episode_id in ids)
+        return self.selection.wants(episode_id)
 
 
 # ------------------------------------------------------------------------------------------ sources
@@ -209,8 +213,7 @@ def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: fl
         records.append(record)
 
     SamplesFile.write_all(out / SAMPLES_NAME, records)
-    config = {**cfg.to_dict(), "dataset_path": str(root), "hash": out_hash, "command": "score",
-              "source": source.description}
+    config = config_block(cfg, root, hash=out_hash, command="score", source=source.description)
     results = build_results(records, config=config, prompt_hashes=source.prompt_hashes or {}, profile=None,
                             started=started, complexity=cfg.complexity, n_selected=len(ids),
                             n_in_dataset=len(dataset_ids))
@@ -221,7 +224,7 @@ def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: fl
 
 
 def _bertscorer(cfg: ScoreConfig) -> Any:
-    if cfg.bertscore != "on":
+    if not cfg.bertscore:
         return None
     from taravln_local.bertscore import load_bertscorer
 

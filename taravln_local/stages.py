@@ -21,6 +21,9 @@ DECIDE = "decide"
 STAGES = (TRANSLATE, STL, DECIDE)
 LANGUAGE_STAGES = frozenset({TRANSLATE, STL})  # served by the LLM (``llm=``, or ``--llm_model``)
 
+# --stl_fallback: an unusable subtask list drops the episode (as upstream), or becomes one subtask
+STL_FALLBACKS = ("abort", "single")
+
 # where an episode can be aborted: before its stages, in one of them, or when it is scored
 LOAD = "load"
 SCORE = "score"

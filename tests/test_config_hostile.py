@@ -29,7 +29,11 @@ def _write(tmp_path, body: str, name: str = "c.toml"):
     ("limit = true", "limit must be an integer; got True (bool)"),
     ("seed = 1.5", "seed must be an integer; got 1.5 (float)"),
     ('export_upstream = "yes"', "export_upstream must be true or false; got 'yes' (str)"),
-    ("early_stop = true", "early_stop must be a string; got True (bool)"),
+    ("early_stop = 1", 'early_stop must be true or false (or "on"/"off"); got 1 (int)'),
+    ('guided = "yes"', 'guided must be true or false (or "on"/"off"); got \'yes\' (str)'),
+    ('gen_kwargs = "max_new_tokens=many"', "--gen_kwargs max_new_tokens must be an integer; got 'many'"),
+    ("gen_kwargs = {max_tokens = 64}", "--gen_kwargs: unknown settings ['max_tokens']"),
+    ("max_new_tokens = 1.5", "--gen_kwargs max_new_tokens must be an integer; got 1.5"),
     ('scenes = ["farm", 3]', "scenes: a list must hold strings without commas"),
     ("model_args = {seed = [1]}", "model_args.seed: option values must be strings or numbers"),
 ])

@@ -50,7 +50,7 @@ def _llms(path: str) -> dict[str, str]:
     out = {}
     for v in load_experiment(REPO / path).variants:
         c = v.config
-        if c.translator == "on" and c.model not in ("random", "fixed"):
+        if c.translator and c.model not in ("random", "fixed"):
             args = dict(kv.split("=", 1) for kv in (c.llm_model_args if c.llm_model else c.model_args).split(","))
             out[v.name] = args["llm"]
     return out
@@ -60,7 +60,7 @@ def test_comparison_has_the_baselines_agrivln_and_every_translator_card():
     variants = load_experiment(REPO / "eval/comparison.toml").variants
     models = [v.config.model for v in variants]
     assert models[:2] == ["random", "fixed"]
-    assert [v.name for v in variants if v.config.translator == "off" and v.config.model == "hf"] == ["AgriVLN"]
+    assert [v.name for v in variants if not v.config.translator and v.config.model == "hf"] == ["AgriVLN"]
     assert sorted(_llms("eval/comparison.toml").values()) == TRANSLATOR_CARDS
     navigators = {v.config.model_args for v in variants if v.config.model == "hf"}
     assert navigators == {"vlm=qwen2.5-vl-7b-instruct,dtype=bfloat16"}  # one navigator, written once
@@ -75,7 +75,7 @@ def test_llm_ablation_has_one_navigator_and_every_translator_card():
 
 def test_principle_ablation_has_table_2s_rows():
     variants = load_experiment(REPO / "eval/ablation_principles.toml").variants
-    rows = [("off", None) if v.config.translator == "off" else ("on", tuple(v.config.principle_list))
+    rows = [("off", None) if not v.config.translator else ("on", tuple(v.config.principle_list))
             for v in variants]
     assert rows == [("off", None)] + [("on", (p,)) for p in PRINCIPLES] + [("on", tuple(PRINCIPLES))]
     assert len({(v.config.model_args, v.config.llm_model_args) for v in variants}) == 1  # the same two models

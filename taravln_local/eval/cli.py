@@ -22,6 +22,7 @@ import sys
 
 from taravln_local.backends.base import BackendError
 from taravln_local.config import RunConfig, add_arguments, config_from_args
+from taravln_local.config_fields import input_keys
 from taravln_local.errors import IncompleteRun, UsageError
 
 
@@ -77,11 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _sweep(ns: argparse.Namespace) -> None:
-    from dataclasses import fields
-
     from taravln_local.sweep.run import NOT_FOR_VARIANTS, SWEEP_OPTIONS, SweepConfig, run_sweep
 
-    run_names = {f.name for f in fields(RunConfig)} - set(NOT_FOR_VARIANTS)
+    run_names = input_keys(RunConfig) - set(NOT_FOR_VARIANTS)
     run_sweep(SweepConfig(**{k: v for k, v in vars(ns).items() if k in SWEEP_OPTIONS}),
               {k: v for k, v in vars(ns).items() if k in run_names})
 

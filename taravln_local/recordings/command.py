@@ -26,11 +26,12 @@ from __future__ import annotations
 import logging
 import os
 import re
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taravln_local.config import _opt, check_fields
+from taravln_local.config_fields import check_fields, option, split_list, written_config
+from taravln_local.config_sections import OutputOptions
 from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.safe_files import Confinement
 from taravln_local.errors import UsageError
@@ -52,18 +53,18 @@ SAMPLING = "frame on screen at t: last pts <= t; t = 0, 0.2, ... < end"
 
 @dataclass
 class PrepareConfig:
-    videos: str | None = _opt(None, "folder of videos (a label's relative 'video' path is looked up in it), "
-                              "or comma-separated video files", takes="list")
-    labels: str | None = _opt(None, "labels file: JSONL, one object per episode (docs/prepare.md), or CSV, "
-                              "one row per segment")
-    output_path: str = _opt(None, "the dataset folder: {place}_{id}/info.json, label.json, frames/ "
-                            "(with --check: the folder to validate, the authors' or ours)")
-    check: bool = _opt(False, "validate the dataset folder --output_path as run would, writing nothing")
-    fit: str = _opt("letterbox", "non-16:9 pictures into 640x360: letterbox (whole picture, black bars) or "
-                    "crop (centre, no bars)", FITS)
-    progress: str = _opt("auto", "progress bar on stderr (auto: only on a TTY outside CI)", ("auto", "on", "off"))
-    follow_links: bool = _opt(False, "--check: follow symlinks that leave the dataset root")
-    config: str | None = _opt(None, "TOML/JSON file with these keys")
+    videos: str | None = option(None, "folder of videos (a label's relative 'video' path is looked up in it), "
+                                "or comma-separated video files", takes="list")
+    labels: str | None = option(None, "labels file: JSONL, one object per episode (docs/prepare.md), or CSV, "
+                                "one row per segment")
+    output_path: str = option(None, "the dataset folder: {place}_{id}/info.json, label.json, frames/ "
+                              "(with --check: the folder to validate, the authors' or ours)")
+    check: bool = option(False, "validate the dataset folder --output_path as run would, writing nothing")
+    fit: str = option("letterbox", "non-16:9 pictures into 640x360: letterbox (whole picture, black bars) or "
+                      "crop (centre, no bars)", FITS)
+    progress: str = OutputOptions.progress.field()
+    follow_links: bool = option(False, "--check: follow symlinks that leave the dataset root")
+    config: str | None = option(None, "TOML/JSON file with these keys")
 
     def __post_init__(self) -> None:
         check_fields(self, ("output_path",))
@@ -76,7 +77,7 @@ class PrepareConfig:
 
     @property
     def video_list(self) -> list[str]:
-        return [v.strip() for v in (self.videos or "").split(",") if v.strip()]
+        return split_list(self.videos)
 
     def settings(self) -> dict[str, Any]:
         """What shapes the frames: part of every episode's fingerprint."""
@@ -84,7 +85,7 @@ class PrepareConfig:
                 "sampling": SAMPLING}
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return written_config(self)
 
 
 # --------------------------------------------------------------------------------------------- videos

@@ -6,30 +6,30 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taravln_local.config import _opt, check_fields
+from taravln_local.config_fields import check_fields, option, split_list, written_config
 
 
 @dataclass
 class ReportConfig:
-    inputs: list[str] = _opt(None, "output folders of run / score / sweep (each with results.json and "
-                                   "samples_a2a.jsonl)", takes="paths")
-    output_path: str = _opt(None, "where the report goes (tables, charts, episodes/, index.html)")
-    episodes: str | None = _opt(None, "comma-separated episode ids to draw timelines of (default: the few "
-                                      "where two runs disagree most)", takes="list")
+    inputs: list[str] = option(None, "output folders of run / score / sweep (each with results.json and "
+                                     "samples_a2a.jsonl)", takes="paths")
+    output_path: str = option(None, "where the report goes (tables, charts, episodes/, index.html)")
+    episodes: str | None = option(None, "comma-separated episode ids to draw timelines of (default: the few "
+                                        "where two runs disagree most)", takes="list")
 
     def __post_init__(self) -> None:
         check_fields(self, ("inputs", "output_path"))
 
     @property
     def episode_list(self) -> list[str] | None:
-        return [e.strip() for e in self.episodes.split(",") if e.strip()] if self.episodes else None
+        return split_list(self.episodes) or None
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return written_config(self)
 
 
 def report_command(cfg: ReportConfig) -> Path:

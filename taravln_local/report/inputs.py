@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.data.load import episode_sort_key
+from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import UsageError
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES, aggregate
@@ -74,12 +75,6 @@ class RunInput:
         return self.config.get("dataset_path")
 
 
-def _split(value: Any) -> list[str]:
-    if isinstance(value, (list, tuple)):
-        return [str(v).strip() for v in value if str(v).strip()]
-    return [v.strip() for v in str(value or "").split(",") if v.strip()]
-
-
 def select_records(by_id: dict[str, EpisodeRecord], config: dict[str, Any]) -> list[EpisodeRecord]:
     """The records a run aggregated: its ``scenes`` / ``episodes`` / ``limit`` selection, in file order.
 
@@ -87,14 +82,9 @@ def select_records(by_id: dict[str, EpisodeRecord], config: dict[str, Any]) -> l
     ``discover_episodes`` sorts by); a finished run holds all of them, so ordering the records gives
     the same N without the dataset.
     """
-    scenes, episodes = set(_split(config.get("scenes"))), set(_split(config.get("episodes")))
-    chosen = [r for r in by_id.values()
-              if (not scenes or r.scene in scenes) and (not episodes or r.episode_id in episodes)]
-    limit = config.get("limit")
-    if isinstance(limit, int) and not isinstance(limit, bool) and limit >= 0:
-        keep = {r.episode_id for r in sorted(chosen, key=lambda r: episode_sort_key(r.episode_id))[:limit]}
-        chosen = [r for r in chosen if r.episode_id in keep]
-    return chosen
+    selection = EpisodeSelection.of(config.get("scenes"), config.get("episodes"), config.get("limit"))
+    keep = set(selection.choose(sorted(by_id, key=episode_sort_key)))
+    return [r for r in by_id.values() if r.episode_id in keep]
 
 
 def first_difference(written: Any, computed: Any, where: str = "results") -> str | None:

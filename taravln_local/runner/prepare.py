@@ -28,8 +28,6 @@ if TYPE_CHECKING:  # the runner's wiring; imported for the annotations only
 
 log = logging.getLogger(__name__)
 
-STL_FALLBACKS = ("abort", "single")  # --stl_fallback: drop the episode (as upstream), or one subtask
-
 #: one profiled backend call: (stage, conversations) -> one generation per conversation
 RunBatch = Callable[[str, list[Conversation]], list[Generation]]
 

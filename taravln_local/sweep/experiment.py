@@ -3,8 +3,9 @@
 The keys are ``run``'s keys (:class:`~taravln_local.config.RunConfig` fields). Top-level keys are shared by
 every variant; each ``[[variant]]`` has a ``name`` (the row's name in reports: it becomes ``RunConfig.label``,
 which is not part of the config hash) and the keys it sets for itself. A variant's key replaces the shared
-one whole (a variant's ``model_args`` is its entire ``model_args``, not merged into the shared one). The
-command line of ``sweep`` wins over both, for every variant. So a variant's config is
+one whole (a variant's ``model_args`` is its entire ``model_args``, not merged into the shared one), but for
+``gen_kwargs`` / ``llm_gen_kwargs``, which merge setting by setting, as their flat keys (``max_new_tokens``) do.
+The command line of ``sweep`` wins over both, for every variant. So a variant's config is
 
     RunConfig defaults < top-level keys < the variant's keys < command-line options of ``sweep``
 
@@ -38,11 +39,12 @@ the row and the key, not a failure an hour into the sweep.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from taravln_local.config import RunConfig, read_config_table
+from taravln_local.config_fields import input_keys, merge_layers
 from taravln_local.errors import UsageError
 
 VARIANT_TABLE = "variant"
@@ -104,7 +106,7 @@ def load_experiment(path: str | Path, output_path: str | Path | None = None,
     data.pop("output_path", None)
     if not root:
         raise UsageError(f"--output_path is required (or output_path at the top of {path})")
-    known = {f.name for f in fields(RunConfig)}
+    known = input_keys(RunConfig)
     _check_keys(f"--config: {path}", data, known)
     overrides = dict(overrides or {})
     variants: list[Variant] = []
@@ -125,7 +127,8 @@ def load_experiment(path: str | Path, output_path: str | Path | None = None,
         if folder in by_slug:
             raise UsageError(f"{where}: its folder {folder!r} is also variant {by_slug[folder]!r}'s; rename one")
         by_slug[folder] = name
-        values = {**data, **table, **overrides, "label": name, "output_path": str(Path(root) / folder)}
+        derived = {"label": name, "output_path": str(Path(root) / folder)}
+        values = merge_layers(RunConfig, data, table, overrides, derived)
         try:
             cfg = RunConfig(**values)  # model_args are parsed here too
         except UsageError as exc:

@@ -40,7 +40,8 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.backends.base import BackendError
-from taravln_local.config import _opt, check_fields
+from taravln_local.config import RunConfig
+from taravln_local.config_fields import ON_OFF, check_fields, option, split_list
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
@@ -54,19 +55,19 @@ SELECTION_KEYS = ("scenes", "episodes", "limit")
 
 @dataclass
 class SweepConfig:
-    config: str = _opt(None, "experiment file (TOML/JSON): shared run options and one [[variant]] table per row")
-    output_path: str | None = _opt(None, "root folder: one folder per variant (the slug of its name) and report/ "
-                                   "(default: output_path in the file)")
-    variants: str | None = _opt(None, "run only these variants: names or folder names, comma-separated",
-                                takes="list")
-    report: str = _opt("on", "write the report over all variants at the end", ("on", "off"))
+    config: str = option(None, "experiment file (TOML/JSON): shared run options and one [[variant]] table per row")
+    output_path: str | None = option(None, "root folder: one folder per variant (the slug of its name) and report/ "
+                                     "(default: output_path in the file)")
+    variants: str | None = option(None, "run only these variants: names or folder names, comma-separated",
+                                  takes="list")
+    report: bool = option(True, "write the report over all variants at the end", form=ON_OFF)
 
     def __post_init__(self) -> None:
         check_fields(self, ("config",))
 
     @property
     def variant_list(self) -> list[str] | None:
-        return [v.strip() for v in self.variants.split(",") if v.strip()] if self.variants else None
+        return split_list(self.variants) or None
 
 
 #: ``sweep``'s own options (SweepConfig's fields)
@@ -98,13 +99,13 @@ def select_variants(variants: list[Variant], wanted: list[str] | None) -> list[V
     return [v for v in variants if v.slug in chosen]
 
 
-def finished_results(cfg: Any) -> dict[str, Any] | None:
+def finished_results(cfg: RunConfig) -> dict[str, Any] | None:
     """The folder's ``results.json`` when it already is this config's finished run (see the module
     docstring), else None. Raises what planning the run raises (an unreadable dataset, unknown episodes),
     which ``run`` would raise too."""
     from taravln_local.pipeline import plan_run
 
-    if cfg.resume != "on":
+    if not cfg.resume:
         return None
     out = Path(cfg.output_path)
     try:
@@ -117,7 +118,8 @@ def finished_results(cfg: Any) -> dict[str, Any] | None:
     plan = plan_run(cfg)
     if config.get("hash") != plan.run_hash:
         return None
-    if any(config.get(k) != getattr(cfg, k) for k in SELECTION_KEYS):
+    written = cfg.to_dict()
+    if any(config.get(k) != written[k] for k in SELECTION_KEYS):
         return None
     if (results.get("n-samples") or {}).get("internal_errors"):
         return None
@@ -149,6 +151,11 @@ def write_reports(inputs: list[Path], output_path: Path) -> list[Path]:
     return out
 
 
+def _flag_value(value: Any) -> str:
+    """A command-line value as it was typed: a switch as on/off."""
+    return ("on" if value else "off") if isinstance(value, bool) else str(value)
+
+
 def _error(line: str) -> None:
     print(f"error: {line}", file=sys.stderr, flush=True)
 
@@ -173,7 +180,7 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
     variants = select_variants(experiment.variants, cfg.variant_list)
     if overrides:
         log.info("for every variant, from the command line: %s",
-                 ", ".join(f"--{k} {v}" for k, v in sorted(overrides.items())))
+                 ", ".join(f"--{k} {_flag_value(v)}" for k, v in sorted(overrides.items())))
     log.info("sweep %s: %d variant%s into %s", experiment.path, len(variants), "" if len(variants) == 1 else "s",
              experiment.output_path)
 
@@ -218,7 +225,7 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
 
     ordered = [outcomes[v.slug] for v in variants]
     report_error = None
-    if cfg.report == "on":
+    if cfg.report:
         inputs = [Path(o.variant.config.output_path) for o in ordered if o.has_results]
         if inputs:
             try:
