@@ -24,6 +24,11 @@ from taravln_local.backends.base import BackendError
 from taravln_local.config import RunConfig, add_arguments, config_from_args
 from taravln_local.config_fields import input_keys
 from taravln_local.errors import IncompleteRun, UsageError
+from taravln_local.pipeline import run_evaluation
+from taravln_local.recordings.command import PrepareConfig, run_prepare
+from taravln_local.report.command import ReportConfig, report_command
+from taravln_local.score import ScoreConfig, score_runs
+from taravln_local.sweep.run import NOT_FOR_VARIANTS, SWEEP_OPTIONS, SweepConfig, run_sweep
 
 
 class _StderrHandler(logging.StreamHandler):
@@ -56,30 +61,20 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run the pipeline on a dataset and evaluate it")
     add_arguments(run, RunConfig)
     run.add_argument("--config", help="TOML/JSON file with the same keys (command line wins)")
-    from taravln_local.score import ScoreConfig
-
     score = sub.add_parser("score", help="score finished runs (the authors' layout or ours)")
     add_arguments(score, ScoreConfig)
-    from taravln_local.report.command import ReportConfig
-
     report = sub.add_parser("report", help="tables, charts and episode timelines of finished output folders")
     add_arguments(report, ReportConfig)
-    from taravln_local.sweep.run import NOT_FOR_VARIANTS, SweepConfig
-
     sweep = sub.add_parser("sweep", help="run every variant of an experiment file, each model loaded once, "
                            "then the report", description="run's other options apply to every variant")
     add_arguments(sweep, SweepConfig)
     add_arguments(sweep, RunConfig, skip=NOT_FOR_VARIANTS)
-    from taravln_local.recordings.command import PrepareConfig
-
     prepare = sub.add_parser("prepare", help="videos + time-stamped labels -> A2A episodes (--check: validate a dataset)")
     add_arguments(prepare, PrepareConfig)
     return parser
 
 
 def _sweep(ns: argparse.Namespace) -> None:
-    from taravln_local.sweep.run import NOT_FOR_VARIANTS, SWEEP_OPTIONS, SweepConfig, run_sweep
-
     run_names = input_keys(RunConfig) - set(NOT_FOR_VARIANTS)
     run_sweep(SweepConfig(**{k: v for k, v in vars(ns).items() if k in SWEEP_OPTIONS}),
               {k: v for k, v in vars(ns).items() if k in run_names})
@@ -91,22 +86,14 @@ def main(argv: list[str] | None = None) -> int:
     configure_logging()
     try:
         if ns.command == "run":
-            from taravln_local.pipeline import run_evaluation
-
             run_evaluation(config_from_args(ns, RunConfig))
         elif ns.command == "report":
-            from taravln_local.report.command import ReportConfig, report_command
-
             report_command(config_from_args(ns, ReportConfig))
         elif ns.command == "sweep":
             _sweep(ns)
         elif ns.command == "prepare":
-            from taravln_local.recordings.command import PrepareConfig, run_prepare
-
             return run_prepare(config_from_args(ns, PrepareConfig))
         else:
-            from taravln_local.score import ScoreConfig, score_runs
-
             score_runs(config_from_args(ns, ScoreConfig))
     except (UsageError, BackendError) as exc:
         print(f"error: {exc}", file=sys.stderr)
