@@ -213,12 +213,22 @@ def load_config_file(path: str, cls: type | None = None) -> dict[str, Any]:
     return data
 
 
+def _help_with_default(f: Any) -> str | None:
+    """The field's help, ending in its default when that says something (not None, "", False) and the help
+    does not already name one: argparse's own default is SUPPRESS (a config file may set the value), so
+    ``--help`` and docs/cli.md would otherwise never show it."""
+    text, default = f.metadata.get("help"), f.default
+    if text is None or default is None or default is False or default == "" or "default" in text:
+        return text
+    return f"{text} (default: {str(default).replace('%', '%%')})"
+
+
 def add_arguments(parser: argparse.ArgumentParser, cls: type = RunConfig, skip: tuple[str, ...] = ()) -> None:
     """One ``--name`` per dataclass field (but those in ``skip``), help and choices from the field metadata."""
     for f in fields(cls):
         if f.name in skip:
             continue
-        kwargs: dict[str, Any] = {"help": f.metadata.get("help"), "default": argparse.SUPPRESS}
+        kwargs: dict[str, Any] = {"help": _help_with_default(f), "default": argparse.SUPPRESS}
         if f.metadata.get("choices"):
             kwargs["choices"] = f.metadata["choices"]
         if f.metadata.get("takes") == "paths":

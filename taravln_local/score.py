@@ -50,7 +50,7 @@ class ScoreConfig:
     runs: str = _opt(None, "the authors' runs/<exp> folder, or an output folder of ours (samples_a2a.jsonl)")
     output_path: str = _opt(None, "where results.json and samples_a2a.jsonl are written (not the --runs folder)")
     protocol: str = _opt("faithful", "evaluation protocol", PROTOCOLS)
-    protocol_variant: str = _opt("tara", "evaluator revision: tara, agrivln, imac, agrivln-2025 (README, "
+    protocol_variant: str = _opt("tara", "evaluator revision: tara, agrivln, imac, agrivln-2025 ("
                                  "docs/evaluator.md §5)", VARIANTS)
     complexity: str = _opt("auto", "subtask count for low/high", COMPLEXITY_CHOICES)
     scenes: str | None = _opt(None, "comma-separated scenes", takes="list")

@@ -1,0 +1,82 @@
+"""The docs say each fact once and stay true: the flag reference is the parser's, README is short, links resolve.
+
+- ``docs/cli.md`` is exactly what ``python -m taravln_local.eval.flag_reference`` prints, and every option
+  each command's ``--help`` lists appears in that command's section;
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import re
+from pathlib import Path
+
+import pytest
+
+from taravln_local.eval.cli import build_parser, main
+from taravln_local.eval.flag_reference import REGENERATE, render, subcommands
+
+REPO = Path(__file__).resolve().parents[1]
+CLI_MD = REPO / "docs" / "cli.md"
+OPTION = re.compile(r"(?<![\w-])--[a-zA-Z][\w-]*")
+
+
+def _help_of(command: str) -> str:
+    """What ``python -m taravln_local.eval COMMAND --help`` prints."""
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit) as exit_info:
+        main([command, "--help"])
+    assert exit_info.value.code == 0
+    return out.getvalue()
+
+
+def _sections(markdown: str) -> dict[str, str]:
+    """``## `name` `` sections of the reference, by command name."""
+    parts = re.split(r"^## `([\w-]+)`$", markdown, flags=re.M)
+    return dict(zip(parts[1::2], parts[2::2]))
+
+
+def test_cli_reference_is_the_generators_output() -> None:
+    assert CLI_MD.read_text(encoding="utf-8") == render(build_parser()), (
+        f"docs/cli.md is out of date with the command-line parser; regenerate it with: {REGENERATE}")
+
+
+@pytest.mark.parametrize("command", [name for name, _, _ in subcommands(build_parser())])
+def test_every_option_in_help_is_in_its_commands_section(command: str) -> None:
+    section = _sections(CLI_MD.read_text(encoding="utf-8")).get(command)
+    assert section is not None, f"docs/cli.md has no section for {command!r}; regenerate it with: {REGENERATE}"
+    documented = set(OPTION.findall(section))
+    missing = set(OPTION.findall(_help_of(command))) - documented - {"--help"}
+    assert not missing, (f"{command} --help lists {sorted(missing)} but docs/cli.md does not; "
+                         f"regenerate it with: {REGENERATE}")
+
+
+def test_the_reference_shows_defaults() -> None:
+    # argparse holds SUPPRESS as every default (a config file may set the value), so the default comes from
+    # the help text; without it a newcomer could not tell what a run does unless told
+    run = _sections(CLI_MD.read_text(encoding="utf-8"))["run"]
+    row = next(line for line in run.splitlines() if line.startswith("| `--protocol` "))
+    assert "faithful" in row.split("|")[3] and "default" in row
+
+
+def test_the_generator_reads_any_argparse_parser() -> None:
+    # the config model will change (real booleans with a --no- form, on/off still accepted, folded
+    # generation knobs): the reference must follow whatever the parser declares
+    parser = argparse.ArgumentParser(prog="p")
+    sub = parser.add_subparsers(dest="command")
+    first = sub.add_parser("first", help="the first")
+    first.add_argument("--guided", action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
+                       help="answers under a grammar | a pipe")
+    first.add_argument("--gen_kwargs", metavar="K=V,...", help="generation settings, e.g. <max_new_tokens>")
+    first.add_argument("--early_stop", nargs="?", choices=("on", "off"), default="on", help="stop early")
+    first.add_argument("--hidden", help=argparse.SUPPRESS)
+    second = sub.add_parser("second", help="the second")
+    second.add_argument("--guided", action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
+                        help="answers under a grammar | a pipe")
+    text = render(parser)
+    assert "| `--guided` / `--no-guided` |  | answers under a grammar \\| a pipe |" in text
+    assert "| `--gen_kwargs` | `K=V,...` | generation settings, e.g. \\<max_new_tokens> |" in text
+    assert "| `--early_stop` | optional: `on`, `off` | stop early (default: on) |" in text
+    assert "--hidden" not in text
+    assert "Also `--guided`: as under [`first`](#first)." in _sections(text)["second"]
