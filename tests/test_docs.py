@@ -2,6 +2,9 @@
 
 - ``docs/cli.md`` is exactly what ``python -m taravln_local.eval.flag_reference`` prints, and every option
   each command's ``--help`` lists appears in that command's section;
+- README.md stays under 200 lines (the newcomer's path; reference material lives in ``docs/``);
+- every relative link in README.md and ``docs/*.md`` names a file that exists, and a ``#fragment`` into a
+  Markdown file names one of its headings.
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from taravln_local.eval.flag_reference import REGENERATE, render, subcommands
 
 REPO = Path(__file__).resolve().parents[1]
 CLI_MD = REPO / "docs" / "cli.md"
+README_LINES = 200
+LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 OPTION = re.compile(r"(?<![\w-])--[a-zA-Z][\w-]*")
 
 
@@ -58,6 +63,41 @@ def test_the_reference_shows_defaults() -> None:
     run = _sections(CLI_MD.read_text(encoding="utf-8"))["run"]
     row = next(line for line in run.splitlines() if line.startswith("| `--protocol` "))
     assert "faithful" in row.split("|")[3] and "default" in row
+
+
+def test_readme_is_short() -> None:
+    lines = (REPO / "README.md").read_text(encoding="utf-8").count("\n")
+    assert lines < README_LINES, (f"README.md has {lines} lines (under {README_LINES} wanted): it is the "
+                                  "newcomer's path; move reference material to docs/ and link it")
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor for a heading: lower case, punctuation but ``-`` and ``_`` dropped, spaces to hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def _anchors(markdown: Path) -> set[str]:
+    text = re.sub(r"^```.*?^```", "", markdown.read_text(encoding="utf-8"), flags=re.M | re.S)
+    return {_slug(h) for h in re.findall(r"^#+\s+(.+)$", text, flags=re.M)}
+
+
+def _doc_files() -> list[Path]:
+    return [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+
+
+@pytest.mark.parametrize("doc", _doc_files(), ids=lambda p: str(p.relative_to(REPO)))
+def test_relative_links_resolve(doc: Path) -> None:
+    broken = []
+    for target in LINK.findall(doc.read_text(encoding="utf-8")):
+        if re.match(r"^[a-z][a-z0-9+.-]*:", target):  # https:, mailto: ...
+            continue
+        path, _, fragment = target.partition("#")
+        file = (doc.parent / path).resolve() if path else doc
+        if not file.exists():
+            broken.append(f"{target} (no file {file.relative_to(REPO) if file.is_relative_to(REPO) else file})")
+        elif fragment and file.suffix == ".md" and fragment not in _anchors(file):
+            broken.append(f"{target} (no heading #{fragment} in {file.name})")
+    assert not broken, f"{doc.relative_to(REPO)}: broken links: {broken}"
 
 
 def test_the_generator_reads_any_argparse_parser() -> None:
