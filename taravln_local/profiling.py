@@ -1,7 +1,7 @@
 """Latency and token accounting per pipeline stage (``translate``, ``stl``, ``decide``).
 
 The runner records one entry per backend batch; :meth:`Profiler.summary` turns them into the
-``profile`` block of results.json (README, "Outputs"): calls, batches, tokens, latency percentiles and
+``profile`` block of results.json (docs/outputs.md, "profile"): calls, batches, tokens, latency percentiles and
 throughput per stage, wall time, peak memory, device.
 
     prof = Profiler()

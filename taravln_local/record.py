@@ -15,7 +15,7 @@ it from the authors' layout, and re-scores it with the same :meth:`set_score`; `
     line = rec.to_json()                      # the samples_a2a.jsonl object
     assert EpisodeRecord.from_json(line) == rec
 
-The JSON field names are a contract (README, "Outputs"): fields are only ever added.
+The JSON field names are a contract (docs/outputs.md): fields are only ever added.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``replay`` backend: answers from a recorded responses file (README, "Replay responses").
+"""``replay`` backend: answers from a recorded responses file (docs/models.md, "Replay responses").
 
     {"farm_1": {"translator": "<raw>", "stl": "<raw>", "decide": {"0'0": "<raw>", "0'2": "..."}}}
 

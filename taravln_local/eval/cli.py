@@ -6,12 +6,8 @@
     python -m taravln_local.eval sweep --config eval/demo.toml
     python -m taravln_local.eval prepare --videos clips/ --labels labels.jsonl --output_path my_a2a [--check]
 
-Exit codes: 0 when the command completed (aborted episodes included, and counted in results);
-2 with one line on stderr for unusable arguments, an unreadable dataset root, a busy output folder, or a
-backend that cannot be built; 3 when results were written but some episodes hit an internal error (a
-bug: tracebacks in the log; the same command retries them); 130 when interrupted. ``sweep`` goes on past
-a variant that cannot run and exits 2 at the end, after the others ran (``taravln_local/sweep/run.py``).
-``prepare`` exits 1 when some episodes had problems (one line each; the others are prepared).
+What each exit code means is explained once, in docs/commands.md ("Exit codes"); ``main`` returns them.
+Every flag of every command: docs/cli.md, generated from :func:`build_parser` (:mod:`.flag_reference`).
 """
 
 from __future__ import annotations

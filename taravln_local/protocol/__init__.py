@@ -1,7 +1,8 @@
 """Evaluation of A2A episodes: pure functions, no torch, no I/O.
 
 - :mod:`.scoring` -- ``score_episode`` / ``outcome_decided``, the entry points (protocol dispatch);
-- :mod:`.faithful` -- the authors' T-araVLN ``evaluate.py``, bit-exact (``variant`` tara or agrivln);
+- :mod:`.faithful` -- the authors' T-araVLN ``evaluate.py``, bit-exact (``variant``: one of the four
+  revisions tara, agrivln, imac, agrivln-2025, docs/evaluator.md §5);
 - :mod:`.corrected` -- the same measurements with the known quirks fixed, labelled as such;
 - :mod:`.judge` -- hyper-parameters and the rules both protocols share;
 - :mod:`.aggregate` -- SR/NE means, ISR micro ratio, per scene and low/high complexity.

@@ -25,7 +25,7 @@ class EpisodeScore:
     label_stop_time: float | None
     ne_branch: str  # 'length' | 'speed' | 'none' (faithful no_stop)
     protocol: str  # 'faithful' | 'corrected'
-    variant: str  # 'tara' | 'agrivln'
+    variant: str  # 'tara' | 'agrivln' | 'imac' | 'agrivln-2025'
 
     def to_dict(self) -> dict:
         """JSON-ready: ISR as ``[done, total]``, everything else as is."""

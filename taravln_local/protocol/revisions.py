@@ -7,15 +7,8 @@ the deviation stop time is rounded, what a missing ``<state>`` does, the decisio
 keys ``evaluate.json`` carries. Everything else (judging, the grid, NE, ISR) is common code in
 :mod:`.judge`.
 
-==================  =========================================================  ==========================
-variant             evaluator                                                   reproduces
-==================  =========================================================  ==========================
-``tara``            T-araVLN code of 2025-10-17                                 T-araVLN (the seed paper)
-``agrivln``         AgriVLN HEAD (2026)                                         AgriVLN (later arXiv versions, README leaderboard)
-``imac``            IMAC-AgriVLN / MDE-AgriVLN (2026): AgriVLN HEAD's evaluation,  IMAC-AgriVLN, MDE-AgriVLN
-                    its own decision horizon
-``agrivln-2025``    AgriVLN ``evaluate.py`` of 2025-06-19                       AgriVLN v1 on arXiv
-==================  =========================================================  ==========================
+The four revisions (``tara``, ``agrivln``, ``imac``, ``agrivln-2025``), which code each reproduces and
+which paper's numbers it gives, are tabled once, in ``docs/evaluator.md`` §5.
 
     >>> r = revision("agrivln-2025")
     >>> (r.start, r.window, r.rule, r.sr_threshold, r.round_stop_t, r.empty_window_deviates)
@@ -38,7 +31,7 @@ ALL_WRONG = "all_wrong"  # deviation when every judge in the window is False (Ju
 @dataclass(frozen=True)
 class Revision:
     name: str
-    paper: str  # what its numbers reproduce (README, reports)
+    paper: str  # what its numbers reproduce (docs/evaluator.md §5, reports)
     start: float  # first t of the evaluation loop
     window: float  # the deviation window is [t - window, t]; stop_t is 2 s before t whatever the window
     rule: str  # ACCURACY | ALL_WRONG

@@ -17,8 +17,8 @@ passed (:mod:`.staging`):
 5. validated again with the frames, then renamed into place with its ``.prepared.json``.
 
 A problem ends that episode with one line (``labels.jsonl:3: farm_903: ...``) and the others go on;
-an episode prepared before stays as it was. The exit code is 0 without problems, 1 with some (the good
-episodes are prepared), 2 for unusable arguments (one line), e.g. PyAV missing.
+an episode prepared before stays as it was. Exit codes: docs/commands.md ("Exit codes"); PyAV missing is
+an unusable argument (one line).
 """
 
 from __future__ import annotations

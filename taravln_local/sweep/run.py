@@ -24,10 +24,8 @@ built, its folder is busy or holds another config, its episodes are not in the d
 one line and the sweep goes on with the next; variants needing a backend that failed to build fail at once
 with the same line, without a second attempt. The report covers the variants that have results.
 
-Exit codes (as ``run``): 0 every variant completed; 2 an unusable experiment file or option (nothing run),
-or some variant could not run (the others ran; each failure was one line, and a summary line ends the
-output); 3 every variant ran but some episodes hit an internal error (a bug: tracebacks in the log; the
-same command retries them); 130 interrupted (finished episodes are saved; the same command resumes).
+Exit codes: as ``run``'s, explained once in docs/commands.md ("Exit codes"); a summary line ends the output
+when some variant could not run.
 """
 
 from __future__ import annotations
