@@ -117,6 +117,8 @@ def _section(name: str, sub: argparse.ArgumentParser, summary: str,
         lines.append(f"| {' / '.join(f'`{n}`' for n in flag.names)} | {flag.takes} | {flag.help} |")
     if lines[-1] == "|---|---|---|":  # no flag of its own
         lines = lines[:-3]
+    if sub.epilog:
+        lines += ["", _escape(sub.epilog)]
     for owner, names in shared.items():
         listed = ", ".join(f"`{n}`" for n in names)
         lines += ["", f"Also {listed}: as under [`{owner}`](#{owner})."]
