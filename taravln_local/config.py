@@ -187,6 +187,19 @@ class OnOffAction(argparse.Action):
             setattr(namespace, self.dest, values != "off")
 
 
+def _help_with_default(f: Any) -> str | None:
+    """The field's help, ending in its default when that says something (not None, "", False) and the help
+    does not already name one: argparse's own default is SUPPRESS (a config file may set the value), so
+    ``--help`` and docs/cli.md would otherwise never show it. An on/off switch shows its default as on/off."""
+    spec = spec_of(f)
+    text, default = spec.help, f.default
+    if text is None or default is None or default is False or default == "" or "default" in text:
+        return text
+    if isinstance(spec.form, OnOff):
+        default = "on" if default else "off"
+    return f"{text} (default: {str(default).replace('%', '%%')})"
+
+
 def add_arguments(parser: argparse.ArgumentParser, cls: type = RunConfig, skip: tuple[str, ...] = ()) -> None:
     """One ``--name`` per dataclass field (but those in ``skip``), help and choices from its declaration;
     a form's aliases (``--max_new_tokens``) are read but not listed."""
@@ -194,7 +207,7 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type = RunConfig, skip: 
         if f.name in skip:
             continue
         spec = spec_of(f)
-        kwargs: dict[str, Any] = {"help": spec.help, "default": argparse.SUPPRESS}
+        kwargs: dict[str, Any] = {"help": _help_with_default(f), "default": argparse.SUPPRESS}
         flags = [f"--{f.name}"]
         if spec.choices:
             kwargs["choices"] = spec.choices
