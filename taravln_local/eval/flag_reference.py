@@ -107,11 +107,11 @@ def _section(name: str, sub: argparse.ArgumentParser, summary: str,
     if sub.description:
         lines += ["", _escape(sub.description[:1].upper() + sub.description[1:]) + "."]
     lines += ["", "| flag | takes | what it does |", "|---|---|---|"]
-    shared: dict[str, list[str]] = {}
+    shared: dict[str, list[tuple[str, ...]]] = {}
     for flag in flags(sub):
         earlier = described.get(flag.key)
         if earlier is not None and earlier[1] == flag:
-            shared.setdefault(earlier[0], []).append(flag.names[0])
+            shared.setdefault(earlier[0], []).append(tuple(flag.names))
             continue
         described.setdefault(flag.key, (name, flag))
         lines.append(f"| {' / '.join(f'`{n}`' for n in flag.names)} | {flag.takes} | {flag.help} |")
@@ -120,7 +120,7 @@ def _section(name: str, sub: argparse.ArgumentParser, summary: str,
     if sub.epilog:
         lines += ["", _escape(sub.epilog)]
     for owner, names in shared.items():
-        listed = ", ".join(f"`{n}`" for n in names)
+        listed = ", ".join(" / ".join(f"`{n}`" for n in spelled) for spelled in names)
         lines += ["", f"Also {listed}: as under [`{owner}`](#{owner})."]
     return lines + [""]
 
