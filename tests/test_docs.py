@@ -119,4 +119,4 @@ def test_the_generator_reads_any_argparse_parser() -> None:
     assert "| `--gen_kwargs` | `K=V,...` | generation settings, e.g. \\<max_new_tokens> |" in text
     assert "| `--early_stop` | optional: `on`, `off` | stop early (default: on) |" in text
     assert "--hidden" not in text
-    assert "Also `--guided`: as under [`first`](#first)." in _sections(text)["second"]
+    assert "Also `--guided` / `--no-guided`: as under [`first`](#first)." in _sections(text)["second"]
