@@ -33,9 +33,10 @@ ABORTED = "aborted"
 # Facts a backend reports per answer (``Generation.extra``) that belong in the record: a navigator
 # answer cut at the token limit (finish_reason "length") must be visible; raw texts are kept elsewhere.
 # ``cached``: the answer was reused from an earlier variant of a sweep (backends/answer_cache.py).
+# ``refused_facts``: server facts of the wrong type or size, recorded as unknown (backends/server_facts.py).
 GENERATION_FACTS = ("finish_reason", "visual_tokens", "tries", "retry_reasons", "served_model", "guided",
                     "prefix_cached_tokens", "replaced_code_points", "truncated_chars", "oom_batch_size",
-                    "cached")
+                    "cached", "refused_facts")
 
 
 def generation_facts(gen: Any) -> dict[str, Any]:

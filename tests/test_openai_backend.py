@@ -81,7 +81,8 @@ def test_image_conversation_sends_jpeg_data_url_last(tmp_path):
 
 def test_extra_body_is_merged_and_model_fallback(tmp_path):
     extra = tmp_path / "extra.json"
-    extra.write_text(json.dumps({"top_k": 20, "chat_template_kwargs": {"enable_thinking": False}}))
+    # server options only: a sampling key (top_k, temperature, ...) is refused, tests/test_hostile_surfaces.py
+    extra.write_text(json.dumps({"priority": 20, "chat_template_kwargs": {"enable_thinking": False}}))
     with ChatServer() as server:
         args = {"base_url": server.base_url, "model": "both", "extra_body": f"@{extra}", **FAST}
         with create(args, frozenset({"stl", "decide"})) as backend:
@@ -90,8 +91,8 @@ def test_extra_body_is_merged_and_model_fallback(tmp_path):
             desc = backend.describe()
         bodies = [r.body for r in server.chat_requests]
     assert [b["model"] for b in bodies] == ["both", "both"]
-    assert all(b["top_k"] == 20 and b["chat_template_kwargs"] == {"enable_thinking": False} for b in bodies)
-    assert desc["models"] == {"decide": "both", "stl": "both"} and desc["extra_body"]["top_k"] == 20
+    assert all(b["priority"] == 20 and b["chat_template_kwargs"] == {"enable_thinking": False} for b in bodies)
+    assert desc["models"] == {"decide": "both", "stl": "both"} and desc["extra_body"]["priority"] == 20
 
 
 # ------------------------------------------------------------------------------------- concurrency

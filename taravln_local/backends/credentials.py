@@ -50,17 +50,24 @@ def looks_secret(name: str) -> bool:
 
 
 def secret_fields(data: Any, path: str = "") -> list[str]:
-    """Dotted paths of every secret-looking key in a JSON value (``extra_body``), at any depth."""
+    """Dotted paths of every secret-looking key in a JSON value (``extra_body``), at any depth.
+
+    Walked with an explicit stack, in document order: a value nested deeper than Python's stack is
+    scanned like any other (a recursive walk raised ``RecursionError`` on it)."""
     found: list[str] = []
-    if isinstance(data, dict):
-        for key, value in data.items():
-            here = f"{path}.{key}" if path else str(key)
-            if looks_secret(str(key)):
-                found.append(here)
-            found += secret_fields(value, here)
-    elif isinstance(data, list):
-        for i, value in enumerate(data):
-            found += secret_fields(value, f"{path}[{i}]")
+    stack: list[tuple[str, Any]] = [(path, data)]
+    while stack:
+        here, value = stack.pop()
+        children: list[tuple[str, Any]] = []
+        if isinstance(value, dict):
+            for key, item in value.items():
+                child = f"{here}.{key}" if here else str(key)
+                if looks_secret(str(key)):
+                    found.append(child)
+                children.append((child, item))
+        elif isinstance(value, list):
+            children = [(f"{here}[{i}]", item) for i, item in enumerate(value)]
+        stack.extend(reversed(children))  # the first child is scanned next: document order
     return found
 
 
@@ -120,16 +127,24 @@ class Redactor:
         return text.replace(self._secret, REDACTED), text.count(self._secret)
 
     def value(self, value: Any) -> tuple[Any, int]:
-        """Strings, and strings inside lists and dicts (``Generation.extra``), redacted."""
-        if isinstance(value, str):
-            return self.text(value)
-        if isinstance(value, list):
-            pairs = [self.value(v) for v in value]
-            return [v for v, _ in pairs], sum(n for _, n in pairs)
-        if isinstance(value, dict):
-            pairs = {k: self.value(v) for k, v in value.items()}
-            return {k: v for k, (v, _) in pairs.items()}, sum(n for _, n in pairs.values())
-        return value, 0
+        """Strings, and strings inside lists and dicts (``Generation.extra``), redacted; lists and dicts are
+        copied, anything else kept. Iterative: a server's JSON nested 100,000 deep is no ``RecursionError``."""
+        root = [value]
+        count = 0
+        stack: list[tuple[Any, Any]] = [(root, 0)]  # (container, key) of each value still to visit
+        while stack:
+            holder, key = stack.pop()
+            item = holder[key]
+            if isinstance(item, str):
+                holder[key], n = self.text(item)
+                count += n
+            elif isinstance(item, list):
+                holder[key] = copied = list(item)
+                stack.extend((copied, i) for i in range(len(copied)))
+            elif isinstance(item, dict):
+                holder[key] = copied = dict(item)
+                stack.extend((copied, k) for k in copied)
+        return root[0], count
 
 
 def is_loopback(url: str) -> bool:

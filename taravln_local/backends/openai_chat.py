@@ -31,7 +31,8 @@ bytes; see :mod:`.http_deadline`), ``max_retries`` (4, i.e. up to 5 tries, so a 
 most ``5 * timeout`` plus the capped back-off waits), ``backoff`` (0.5 s base), ``max_response_mb``
 (4: a larger answer body is not read, see :mod:`.http_retry`), ``api_key_env`` (``OPENAI_API_KEY``;
 unset variable -> no ``Authorization`` header), ``extra_body`` (a JSON object merged into every request, or
-``@file.json`` -- model_args values cannot hold commas), ``server`` (``vllm|sglang|llamacpp|openai``: which
+``@file.json`` -- model_args values cannot hold commas; server options only: a generation setting such as
+``temperature``, ``top_k``, ``seed`` or ``max_tokens`` is refused, see :data:`SAMPLING_BODY_KEYS`), ``server`` (``vllm|sglang|llamacpp|openai``: which
 request field carries the answer grammar with ``--guided on``, see :mod:`.openai_guidance`; asked of the
 server when absent). ``<think>...</think>`` is stripped from answers (raw text kept in ``extra``).
 
@@ -58,7 +59,7 @@ import urllib.parse
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 from taravln_local.backends import http_deadline
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
@@ -80,16 +81,29 @@ from taravln_local.backends.openai_guidance import (
     server_from_models,
     tagged_answer,
 )
+from taravln_local.backends.server_facts import ServerFacts
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
 from taravln_local.stages import LANGUAGE_STAGES, STAGES
+from taravln_local.text_safety import cap
 
 NAME = "openai"
 DEFAULT_BASE_URL = "http://127.0.0.1:8000/v1"
 KNOWN_ARGS = ("base_url", "llm", "vlm", "model", "concurrency", "timeout", "max_retries", "backoff",
               "max_response_mb", "api_key_env", "extra_body", "server")
-# extra_body may tune decoding (chat_template_kwargs, top_k, ...) but not what the backend itself owns.
+# extra_body may pass server options (chat_template_kwargs, priority, ...) but not what the backend itself owns.
 RESERVED_BODY_KEYS = ("model", "messages", "stream", "n", "structured_outputs", "regex", "grammar", "response_format")
+# Generation settings have one way in, GenerationConfig (the run's budgets and seed), which the answer cache and
+# the config hash see. Merged after the body is built, these would override it unseen: a temperature the cache
+# takes for greedy, a max_tokens that replaces the stage's budget. Server aliases included (llama.cpp
+# n_predict, Ollama num_predict and its "options" block, vLLM/SGLang/llama.cpp samplers).
+SAMPLING_BODY_KEYS = (
+    "temperature", "top_p", "top_k", "min_p", "typical_p", "top_a", "tfs_z", "top_n_sigma", "seed", "n", "best_of",
+    "use_beam_search", "length_penalty", "max_tokens", "max_completion_tokens", "max_new_tokens", "n_predict",
+    "num_predict", "min_tokens", "ignore_eos", "mirostat", "mirostat_tau", "mirostat_eta", "dynatemp_range",
+    "dynatemp_exponent", "xtc_probability", "xtc_threshold", "samplers")
+# blocks some servers read sampling settings from (Ollama's native "options", SGLang's "sampling_params")
+SAMPLING_BLOCKS = ("options", "sampling_params")
 # where the server is and how patiently we talk to it: a new port or timeout is the same run
 LOCATION_ARGS = ("base_url", "concurrency", "timeout", "max_retries", "backoff", "max_response_mb", "api_key_env",
                  "server")
@@ -186,11 +200,14 @@ def _extra_body(text: str | None) -> dict[str, Any]:
         body = json.loads(text)
     except ValueError as exc:
         raise BackendError(f"openai: {source} is not JSON: {exc}") from None
+    except RecursionError:
+        raise BackendError(f"openai: {source} is nested deeper than Python's stack; not a request body") from None
     if not isinstance(body, dict):
         raise BackendError(f"openai: {source} must be a JSON object")
     clash = sorted(set(body) & set(RESERVED_BODY_KEYS))
     if clash:
         raise BackendError(f"openai: extra_body may not set {clash}")
+    _refuse_sampling(body, source)
     secret = secret_fields(body)
     if secret:
         raise BackendError(f"openai: extra_body may not carry credentials ({', '.join(secret)}); "
@@ -198,9 +215,24 @@ def _extra_body(text: str | None) -> dict[str, Any]:
     return body
 
 
+def _refuse_sampling(body: dict[str, Any], source: str) -> None:
+    """One line naming the first generation setting in ``body`` (or in one of its :data:`SAMPLING_BLOCKS`)."""
+    blocks = [("", body)] + [(f"{name}.", body[name]) for name in SAMPLING_BLOCKS if isinstance(body.get(name), dict)]
+    for prefix, block in blocks:
+        key = next((k for k in block if k in SAMPLING_BODY_KEYS), None)
+        if key is not None:
+            raise BackendError(
+                f"openai: {source} may not set {prefix}{key}: generation settings come from the run (token "
+                f"budgets --max_new_tokens / --llm_max_new_tokens, greedy decoding, --seed), where the answer "
+                f"cache and the config hash see them")
+
+
 # ----------------------------------------------------------------------------------- answer parsing
 def parse_completion(payload: Any) -> tuple[str, int, int, dict[str, Any]] | str:
-    """A chat-completions JSON -> (text, prompt_tokens, completion_tokens, extra), or a reason string."""
+    """A chat-completions JSON -> (text, prompt_tokens, completion_tokens, extra), or a reason string.
+
+    Every fact besides the text is checked and capped here (:mod:`.server_facts`): what the server sent in
+    the wrong type or size is unknown, and named in ``extra["refused_facts"]``."""
     if not isinstance(payload, dict):
         return f"malformed response (a JSON {type(payload).__name__}, not an object)"
     choices = payload.get("choices")
@@ -216,20 +248,27 @@ def parse_completion(payload: Any) -> tuple[str, int, int, dict[str, Any]] | str
         raw = ""
     if not isinstance(raw, str):
         return f"malformed response (message.content is a {type(raw).__name__})"
-    extra: dict[str, Any] = {"finish_reason": choice.get("finish_reason")}
-    if isinstance(payload.get("model"), str):
-        extra["served_model"] = payload["model"]
+    facts = ServerFacts()
+    extra: dict[str, Any] = {"finish_reason": facts.text("finish_reason", choice.get("finish_reason"))}
+    served = facts.text("served_model", payload.get("model"))
+    if served is not None:
+        extra["served_model"] = served
     reasoning = message.get("reasoning_content") or message.get("reasoning")
     if isinstance(reasoning, str) and reasoning:
-        extra["reasoning"] = reasoning
+        extra["reasoning"] = cap(reasoning)[0]  # never recorded; capped like the answer all the same
     text = strip_think(raw)
     if text != raw.strip():
-        extra["raw_text"] = raw
-    usage = payload.get("usage") if isinstance(payload.get("usage"), dict) else {}
-    prompt_tokens = usage.get("prompt_tokens")
-    completion_tokens = usage.get("completion_tokens")
-    return (text, prompt_tokens if isinstance(prompt_tokens, int) else 0,
-            completion_tokens if isinstance(completion_tokens, int) else 0, extra)
+        extra["raw_text"] = cap(raw)[0]
+    usage = payload.get("usage")
+    if not isinstance(usage, dict):
+        if usage is not None:
+            facts.text("usage", usage)  # refused: not an object
+        usage = {}
+    prompt_tokens = facts.tokens("prompt_tokens", usage.get("prompt_tokens"))
+    completion_tokens = facts.tokens("completion_tokens", usage.get("completion_tokens"))
+    if facts.refused:
+        extra["refused_facts"] = facts.refused
+    return text, prompt_tokens, completion_tokens, extra
 
 
 # ------------------------------------------------------------------------------------------ backend
@@ -266,6 +305,7 @@ class OpenAIChatBackend:
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="openai-chat")
         self._server: str | None = None
         self._server_lock = threading.Lock()
+        self._refused_seen: set[str] = set()
 
     # -- protocol
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
@@ -373,8 +413,17 @@ class OpenAIChatBackend:
             return Generation(text="", latency_s=outcome.last_try_s, extra=extra, error=f"openai: {parsed} at {where}")
         text, prompt_tokens, completion_tokens, more = parsed
         extra.update(more)
+        self._warn_refused(more.get("refused_facts", ()))
         return Generation(text=text, prompt_tokens=prompt_tokens, completion_tokens=completion_tokens,
                           latency_s=outcome.last_try_s, extra=extra)
+
+    def _warn_refused(self, names: Iterable[str]) -> None:
+        """Each kind of unusable fact is logged once per backend; every answer still records its own."""
+        new = [name for name in names if name not in self._refused_seen]
+        if new:
+            self._refused_seen.update(new)
+            log.warning("openai: the server at %s sent %s of the wrong type or size: recorded as unknown "
+                        "(generation.refused_facts)", self._url, ", ".join(new))
 
     def _redacted(self, gen: Generation) -> Generation:
         """The key's value out of everything a server sent back (answer, reasoning, error bodies)."""

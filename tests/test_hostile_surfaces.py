@@ -1,0 +1,161 @@
+"""Issue 19's defects outside the redesign: server facts, nested bodies, ``prepare`` bounds, labels lines,
+sampling keys in ``extra_body``, and numbers nobody checked (items 3, 4, 5, 12, 15, 16).
+
+Each test reproduces what the code before the fix did with one hostile input, and asserts on counts and
+shapes (bytes stored, frames written, problem lines), never on timings:
+
+- a 3 MB ``finish_reason`` was stored in every step; one nested 600 deep was an internal error (item 3, 4);
+- a clip whose last frame has pts 3600 s made ``prepare`` write 18,000 frames; a 16000x16000 JPEG named
+  ``.mp4`` was decoded whole before it was refused; a 255:1 sample aspect ratio was widened to a 16,320 px
+  picture and resized twice (item 5);
+- one labels line of 100,000 ``[``, a ``"\\ud800"`` instruction or a 300-digit id stopped the whole
+  ``prepare`` (item 12);
+- ``extra_body={"temperature": 0.7}`` overrode the greedy body the answer cache believed in (item 15);
+- ``usage.prompt_tokens = 1e30`` reached the profile, ``length: 1e308`` made NE 5.6e307 (item 16).
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from chat_server import ChatServer, Reply
+from taravln_local.backends.base import BackendError, Generation, GenerationConfig
+from taravln_local.backends.credentials import Redactor, secret_fields
+from taravln_local.backends.openai_chat import create, parse_completion
+from taravln_local.backends.server_facts import MAX_FACT_CHARS
+from taravln_local.messages import Conversation
+from taravln_local.profiling import Profiler
+from taravln_local.record import generation_facts
+
+FWD_STOP = [{"time_range": [0.0, 2.0], "action": "[FORWARD]"}, {"time_range": [2.0, 999], "action": "[STOP]"}]
+GEN = GenerationConfig(max_new_tokens=16)
+
+
+def completion(finish_reason=None, model="m", usage=None, text="fine") -> dict:
+    return {"model": model, "usage": usage or {"prompt_tokens": 3, "completion_tokens": 1},
+            "choices": [{"message": {"role": "assistant", "content": text}, "finish_reason": finish_reason}]}
+
+
+def nested(depth: int, inner: object = "stop") -> object:
+    """``[[[...inner...]]]`` ``depth`` deep, built without recursion."""
+    value = inner
+    for _ in range(depth):
+        value = [value]
+    return value
+
+
+def serve(body: str):
+    """A server whose every answer is ``body`` (a JSON text), and a one-stage backend on it."""
+    server = ChatServer(responder=lambda _: Reply("raw", raw_body=body)).start()
+    backend = create({"base_url": server.base_url, "model": "m", "backoff": "0.01", "max_retries": "0"},
+                     frozenset({"translate"}))
+    return server, backend
+
+
+def ask(body: str) -> Generation:
+    server, backend = serve(body)
+    try:
+        [gen] = backend.chat([Conversation(system="s", user="hi", meta={"stage": "translate"})], GEN)
+    finally:
+        backend.close()
+        server.stop()
+    return gen
+
+
+# ------------------------------------------------------------------------------ 3: server facts capped
+@pytest.mark.parametrize("finish_reason, model, stored_reason, stored_model", [
+    ("x" * 3_000_000, "m" * 3_000_000, "x" * MAX_FACT_CHARS, "m" * MAX_FACT_CHARS),
+    ({"why": ["stop"]}, ["m"], None, None),
+    (12345, 7.5, None, None),
+    (True, None, None, None),
+    ("stop", "qwen2.5-7b", "stop", "qwen2.5-7b"),  # honest facts pass unchanged
+    ("length\ud800", "m", "length\ufffd", "m"),
+])
+def test_server_facts_are_type_checked_and_capped_at_the_backend_edge(finish_reason, model, stored_reason,
+                                                                      stored_model):
+    text, _, _, extra = parse_completion(completion(finish_reason, model))
+    assert text == "fine"
+    assert extra["finish_reason"] == stored_reason
+    assert extra.get("served_model") == stored_model
+    refused = extra.get("refused_facts", [])
+    assert ("finish_reason" in refused) == (finish_reason not in (None, "stop") and stored_reason != finish_reason)
+
+
+def test_a_3_mb_finish_reason_keeps_the_step_record_small():
+    gen = ask(json.dumps(completion("x" * 3_000_000)))
+    assert gen.error is None and gen.text == "fine"
+    assert len(json.dumps(generation_facts(gen))) < 1000  # the old code stored all 3 MB in every step
+
+
+# ------------------------------------------------------------------------------ 4: no recursion on bodies
+def test_a_finish_reason_nested_600_deep_is_an_answer_not_an_internal_error():
+    body = json.dumps(completion(nested(600)))
+    assert len(body) < 1400  # a 1.2 KB body
+    gen = ask(body)
+    assert gen.error is None and gen.text == "fine"
+    assert gen.extra["finish_reason"] is None and "finish_reason" in gen.extra["refused_facts"]
+
+
+def test_the_redactor_and_the_secret_scan_do_not_recurse():
+    redactor = Redactor("sk-live-0123456789")
+    value, n = redactor.value({"a": nested(100_000, "echo sk-live-0123456789"), "b": "sk-live-0123456789"})
+    assert n == 2 and value["b"] == "[REDACTED]"
+    inner = value["a"]
+    for _ in range(100_000):
+        inner = inner[0]
+    assert inner == "echo [REDACTED]"
+    assert secret_fields({"x": nested(100_000, {"api_key": 1})}) == ["x" + "[0]" * 100_000 + ".api_key"]
+
+
+# ------------------------------------------------------------------------------ 15: sampling keys refused
+@pytest.mark.parametrize("extra", [
+    {"temperature": 0.7}, {"top_p": 0.9}, {"top_k": 20}, {"seed": 3}, {"max_tokens": 4096},
+    {"max_completion_tokens": 10}, {"n": 2}, {"min_p": 0.1}, {"n_predict": 5}, {"best_of": 2},
+    {"options": {"num_predict": 5}}, {"options": {"temperature": 1.0}},
+])
+def test_sampling_keys_in_extra_body_are_refused_naming_the_key(extra):
+    [(name, value)] = extra.items()
+    if isinstance(value, dict):  # Ollama's options block: the key inside it is named
+        [name] = value
+    with pytest.raises(BackendError) as info:
+        create({"base_url": "http://127.0.0.1:9/v1", "model": "m", "extra_body": json.dumps(extra)},
+               frozenset({"translate"}))
+    message = str(info.value)
+    assert name in message and "\n" not in message
+
+
+def test_other_extra_body_fields_still_pass():
+    backend = create({"base_url": "http://127.0.0.1:9/v1", "model": "m",
+                      "extra_body": json.dumps({"chat_template_kwargs": {"enable_thinking": False}, "priority": 1})},
+                     frozenset({"translate"}))
+    backend.close()
+
+
+def test_a_deeply_nested_extra_body_is_one_line():
+    with pytest.raises(BackendError, match="extra_body"):
+        create({"base_url": "http://127.0.0.1:9/v1", "model": "m", "extra_body": "[" * 100_000},
+               frozenset({"translate"}))
+
+
+# ------------------------------------------------------------------------------ 16: numbers checked
+@pytest.mark.parametrize("count", [-5, 10**30, 1e30, True, float("nan"), "12", None])
+def test_odd_token_counts_never_reach_the_profile(count):
+    usage = {"prompt_tokens": count, "completion_tokens": count}
+    text, prompt_tokens, completion_tokens, extra = parse_completion(completion("stop", usage=usage))
+    assert (prompt_tokens, completion_tokens) == (0, 0)  # unknown
+    if count is not None:
+        assert {"prompt_tokens", "completion_tokens"} <= set(extra["refused_facts"])
+    profiler = Profiler()
+    with profiler.batch("translate") as rec:
+        rec.add([Generation(text=text, prompt_tokens=prompt_tokens, completion_tokens=completion_tokens,
+                            latency_s=0.5, extra=extra)])
+    stats = profiler.summary()["translate"]
+    assert stats["prompt_tokens"] == stats["completion_tokens"] == 0
+
+
+def test_honest_token_counts_are_kept():
+    _, prompt_tokens, completion_tokens, extra = parse_completion(completion(
+        "stop", usage={"prompt_tokens": 1200, "completion_tokens": 64}))
+    assert (prompt_tokens, completion_tokens) == (1200, 64) and "refused_facts" not in extra
