@@ -17,14 +17,18 @@ shapes (bytes stored, frames written, problem lines), never on timings:
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
+from a2a_builders import write_episode
 
 from chat_server import ChatServer, Reply
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.backends.credentials import Redactor, secret_fields
 from taravln_local.backends.openai_chat import create, parse_completion
 from taravln_local.backends.server_facts import MAX_FACT_CHARS
+from taravln_local.data.validate import validate_episode_dir
+from taravln_local.eval.cli import main
 from taravln_local.messages import Conversation
 from taravln_local.profiling import Profiler
 from taravln_local.record import generation_facts
@@ -159,3 +163,63 @@ def test_honest_token_counts_are_kept():
     _, prompt_tokens, completion_tokens, extra = parse_completion(completion(
         "stop", usage={"prompt_tokens": 1200, "completion_tokens": 64}))
     assert (prompt_tokens, completion_tokens) == (1200, 64) and "refused_facts" not in extra
+
+
+ODD_LENGTHS = ["1e308", "NaN", "Infinity", "-Infinity", "1e309", "-1e308"]
+
+
+@pytest.mark.parametrize("length", ODD_LENGTHS)
+def test_an_absurd_length_in_info_json_is_an_episode_problem_in_both_modes(tmp_path, length):
+    ep = write_episode(tmp_path, "farm_1", [(0, 2.0, "[FORWARD]"), (2.0, 999, "[STOP]")])
+    (ep / "info.json").write_text('{"episode_id": "farm_1", "instruction": "go", "length": %s}' % length)
+    for strict in (False, True):
+        v = validate_episode_dir(ep, strict=strict)
+        assert v.first_fatal is not None and v.first_fatal.file == "info.json", (length, strict)
+        assert "length" in v.first_fatal.message and "\n" not in v.first_fatal.reason
+
+
+@pytest.mark.parametrize("length", ["-1.0", "-1", "0", "5.2", "120"])
+def test_ordinary_lengths_stay_valid(tmp_path, length):
+    ep = write_episode(tmp_path, "farm_1", [(0, 2.0, "[FORWARD]"), (2.0, 999, "[STOP]")])
+    (ep / "info.json").write_text('{"episode_id": "farm_1", "instruction": "go", "length": %s}' % length)
+    for strict in (False, True):
+        assert validate_episode_dir(ep, strict=strict).first_fatal is None
+
+
+@pytest.mark.parametrize("name, body, upstream", [
+    ("label.json", "[" * 100_000, "RecursionError"),
+    ("info.json", '{"instruction": "go", "length": 1' + "0" * 5000 + "}", "ValueError"),
+])
+def test_dataset_json_nested_past_the_stack_or_with_endless_digits_is_one_problem(tmp_path, name, body, upstream):
+    ep = write_episode(tmp_path, "farm_1", [(0, 2.0, "[FORWARD]"), (2.0, 999, "[STOP]")])
+    (ep / name).write_text(body)
+    for strict in (False, True):
+        fatal = validate_episode_dir(ep, strict=strict).first_fatal
+        assert fatal.file == name and fatal.upstream_exception == upstream and len(fatal.reason) < 200
+
+
+@pytest.mark.parametrize("stop", [1e12, -5.0])
+def test_a_stop_time_no_recording_reaches_is_an_episode_problem(tmp_path, stop):
+    """A STOP at 1e12 s made every variant's horizon a list of 5e12 frames (prepare and run hung)."""
+    ep = write_episode(tmp_path, "farm_1", [(0, 1.0, "[FORWARD]"), (1.0, 999, "[STOP]")])
+    (ep / "label.json").write_text(json.dumps([{"time_range": [0, stop], "action": "[FORWARD]"},
+                                               {"time_range": [stop, stop + 1], "action": "[STOP]"}]))
+    for strict in (False, True):
+        kinds = [p.kind for p in validate_episode_dir(ep, strict=strict).problems if p.fatal]
+        assert "stop_range" in kinds
+
+
+def test_a_1e308_length_is_refused_by_check_and_aborted_by_run(tmp_path, capsys):
+    ds = tmp_path / "ds"
+    write_episode(ds, "farm_1", [(0, 2.0, "[FORWARD]"), (2.0, 999, "[STOP]")])
+    write_episode(ds, "farm_2", [(0, 2.0, "[FORWARD]"), (2.0, 999, "[STOP]")])
+    (ds / "farm_1" / "info.json").write_text('{"episode_id": "farm_1", "instruction": "go", "length": 1e308}')
+    assert main(["prepare", "--output_path", str(ds), "--check"]) == 1
+    err = capsys.readouterr().err
+    assert [l for l in err.splitlines() if "problem:" in l and "farm_1: info.json: length" in l]
+    assert main(["run", "--dataset", str(ds), "--output_path", str(tmp_path / "out"), "--model", "fixed",
+                 "--bertscore", "off"]) == 0
+    recs = {r["episode_id"]: r for r in map(json.loads, (tmp_path / "out" / "samples_a2a.jsonl").open())}
+    assert recs["farm_1"]["status"] == "aborted" and "length" in recs["farm_1"]["abort_reason"]
+    assert recs["farm_1"]["NE"] is None and recs["farm_2"]["status"] == "ok"
+    assert all(r["NE"] is None or math.isfinite(r["NE"]) and r["NE"] < 1e6 for r in recs.values())

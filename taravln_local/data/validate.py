@@ -113,6 +113,17 @@ def _is_number(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+# Numbers no episode can hold. JSON gives 1e308, NaN and Infinity (1e309) as floats, and the authors' code
+# scores them (NE 5.6e307) or walks a horizon of 1e12 frames; here they are an episode problem in both modes.
+MAX_LENGTH_M = 10_000.0  # a path length of 10 km; A2A walks are tens of metres, -1.0 (any value <= 0): unknown
+MAX_STOP_START_S = 3_600.0  # an hour of recording: 18,000 decisions of 0.2 s before the STOP
+
+
+def _absurd(x: float, bound: float) -> bool:
+    """Not finite, or beyond ``bound`` either way (NaN compares false, so it is caught by the negation)."""
+    return not -bound <= x <= bound
+
+
 def check_label_structure(labels: Any) -> tuple[str, str] | None:
     """``(message, upstream_exception)`` for a label file the authors' code would crash on."""
     if not isinstance(labels, list):
@@ -168,6 +179,10 @@ def _read_json(path: Path, inside: Confinement) -> tuple[Any, tuple[str, str | N
         return json.loads(text), None
     except json.JSONDecodeError as e:
         return None, (f"invalid JSON ({e.msg}: line {e.lineno} column {e.colno})", "JSONDecodeError")
+    except ValueError as e:  # an integer of more digits than Python converts (its message names the limit)
+        return None, (f"invalid JSON ({str(e).split(';')[0]})", "ValueError")
+    except RecursionError:  # what the authors' json.load raises too
+        return None, ("invalid JSON (nested deeper than Python's stack)", "RecursionError")
 
 
 def validate_episode_dir(
@@ -227,6 +242,9 @@ def validate_episode_dir(
             n_stops = sum(1 for seg in segments if seg.action == STOP)
             if sst is None:
                 add("label.json", "no [STOP] segment", True, "no_stop", "TypeError")  # Q23
+            elif _absurd(sst, MAX_STOP_START_S) or sst < 0:
+                add("label.json", f"the [STOP] starts at {sst} s, not a time in 0 .. {MAX_STOP_START_S:g} s",
+                    True, "stop_range")
             elif n_stops > 1:
                 add("label.json", f"{n_stops} [STOP] segments; the first (start {sst}) "
                     "defines the stop time", False, "several_stops")
@@ -264,6 +282,9 @@ def _check_info(info: dict, episode_id: str, strict: bool, add: Callable[..., No
             False, "length_missing")
     elif not _is_number(info["length"]) and info["length"] is not None:
         add("info.json", f"length is not a number (got {json.dumps(info['length'])})", strict, "length_type")
+    elif info["length"] is not None and _absurd(info["length"], MAX_LENGTH_M):
+        add("info.json", f"length {info['length']!r} is not a path length in metres (finite, at most "
+            f"{MAX_LENGTH_M:g}; -1.0 when unknown)", True, "length_range")
     if "subtask_count" in info:
         n = info["subtask_count"]
         if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
