@@ -18,9 +18,12 @@ from __future__ import annotations
 
 import json
 import math
+from fractions import Fraction
+from pathlib import Path
 
 import pytest
 from a2a_builders import write_episode
+from PIL import Image
 
 from chat_server import ChatServer, Reply
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
@@ -223,3 +226,56 @@ def test_a_1e308_length_is_refused_by_check_and_aborted_by_run(tmp_path, capsys)
     assert recs["farm_1"]["status"] == "aborted" and "length" in recs["farm_1"]["abort_reason"]
     assert recs["farm_1"]["NE"] is None and recs["farm_2"]["status"] == "ok"
     assert all(r["NE"] is None or math.isfinite(r["NE"]) and r["NE"] < 1e6 for r in recs.values())
+
+
+# ------------------------------------------------------------------------------ 12: one bad labels line
+def write_labels(path: Path, lines: list[str]) -> Path:
+    path.write_text("".join(line + "\n" for line in lines), encoding="utf-8")
+    return path
+
+
+def labels_entry(eid: str, video: str = "good.mp4", **over: object) -> dict:
+    out = {"episode_id": eid, "video": video, "instruction": "Walk to the barrel and stop.", "length": -1.0,
+           "label": FWD_STOP}
+    out.update(over)
+    return out
+
+
+def test_each_bad_labels_line_is_one_problem_and_the_others_are_prepared(tmp_path, capsys):
+    pytest.importorskip("av")
+    from taravln_local.recordings.example import write_video
+
+    videos = tmp_path / "v"
+    videos.mkdir()
+    write_video(videos / "good.mp4", [Fraction(i, 25) for i in range(75)], lambda i, t: Image.new("RGB", (64, 36)),
+                rate=25)
+    surrogate = json.dumps(labels_entry("farm_2")).replace("Walk to", "Walk \\ud800 to")
+    labels = write_labels(tmp_path / "l.jsonl", [
+        json.dumps(labels_entry("farm_1")),
+        "[" * 100_000,
+        surrogate,
+        json.dumps(labels_entry("farm_" + "9" * 300)),
+        json.dumps(labels_entry("farm_4")),
+    ])
+    assert main(["prepare", "--videos", str(videos), "--labels", str(labels), "--output_path", str(tmp_path / "ds"),
+                 "--progress", "off"]) == 1
+    lines = [l for l in capsys.readouterr().err.splitlines() if l.startswith("[taravln] problem:")]
+    assert len(lines) == 3, lines
+    assert lines[0].startswith("[taravln] problem: l.jsonl:2: not JSON")
+    assert "l.jsonl:3: farm_2: " in lines[1] and "instruction" in lines[1]
+    assert "l.jsonl:4: " in lines[2] and "episode_id" in lines[2] and len(lines[2]) < 400
+    made = sorted(p.name for p in (tmp_path / "ds").iterdir() if not p.name.startswith("."))
+    assert made == ["farm_1", "farm_4"]
+
+
+@pytest.mark.parametrize("video, expected", [
+    ("walk\u0000.mp4", "NUL"), ("~nobody-here-h19/walk.mp4", "nobody-here-h19"), ("v/" + "w" * 300 + ".mp4", "255 bytes"),
+])
+def test_a_video_name_no_file_system_can_look_up_is_a_problem_line(tmp_path, video, expected):
+    from taravln_local.recordings.labels import read_labels
+
+    labels = write_labels(tmp_path / "l.jsonl", [json.dumps(labels_entry("farm_1", video)),
+                                                 json.dumps(labels_entry("farm_2"))])
+    entries, problems = read_labels(labels)
+    assert [e.episode_id for e in entries] == ["farm_2"]
+    assert len(problems) == 1 and problems[0].startswith("l.jsonl:1: farm_1: video") and expected in problems[0]

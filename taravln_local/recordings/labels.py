@@ -39,6 +39,8 @@ OPTIONAL_KEYS = ("subtask_count",)
 CSV_COLUMNS = ("episode_id", "video", "instruction", "length", "start", "end", "action")
 _EPISODE_COLUMNS = ("video", "instruction", "length", "subtask_count")
 MAX_LABELS_BYTES = 64 << 20
+MAX_EPISODE_ID_CHARS = 100  # it names a folder: file systems stop at 255 bytes, and no A2A id comes near 100
+MAX_NAME_BYTES = 255  # one path component of a video's path
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,8 @@ def read_labels(path: Path) -> tuple[list[LabelEntry], list[str]]:
         message = _key_problem(data)
         if message:
             eid = data.get("episode_id") if isinstance(data.get("episode_id"), str) else None
+            if eid is not None and (len(eid) > MAX_EPISODE_ID_CHARS or _unencodable(eid)):
+                eid = None  # the line number says which entry; the id itself is the problem
             problems.append(f"{where}: {eid}: {message}" if eid else f"{where}: {message}")
         else:
             entries.append(LabelEntry(where, data))
@@ -124,8 +128,11 @@ def _jsonl_rows(path: Path, text: str) -> list[tuple[str, Any]]:
         except json.JSONDecodeError as e:
             rows.append((where, f"not JSON ({e.msg} at column {e.colno}); one object per line"))
             continue
-        except ValueError as e:
-            rows.append((where, f"not JSON ({e})"))
+        except ValueError as e:  # NaN, or an integer of more digits than Python converts
+            rows.append((where, f"not JSON ({str(e).split(';')[0]})"))
+            continue
+        except RecursionError:
+            rows.append((where, "not JSON (nested deeper than Python's stack); one object per line"))
             continue
         rows.append((where, data if isinstance(data, dict) else f"not an object (got {type(data).__name__})"))
     return rows
@@ -144,12 +151,48 @@ def _key_problem(data: dict[str, Any]) -> str | None:
         return (f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(repr(k) for k in unknown)} "
                 f"(allowed: {', '.join(KEYS + OPTIONAL_KEYS)})")
     eid = data["episode_id"]
+    if isinstance(eid, str) and len(eid) > MAX_EPISODE_ID_CHARS:
+        return f"episode_id is {len(eid):,} characters long, over {MAX_EPISODE_ID_CHARS} (it names a folder)"
     if not isinstance(eid, str) or not EPISODE_DIR.match(eid):
-        return f"episode_id must look like {{place}}_{{number}} (e.g. farm_901); got {json.dumps(eid)}"
+        return f"episode_id must look like {{place}}_{{number}} (e.g. farm_901); got {json.dumps(eid)[:120]}"
+    key = _unencodable(data)
+    if key is not None:
+        return f"{key} holds a lone surrogate (e.g. \\ud800), which no UTF-8 file can store: not text"
     if data["length"] is None:  # the authors' evaluator crashes on it (Q13); the data layer lets it through
         return "length must be a number of metres (-1.0 when unknown); got null"
-    if not isinstance(data["video"], str) or not data["video"].strip():
-        return f"video must be a file name or path; got {json.dumps(data['video'])}"
+    return _video_problem(data["video"])
+
+
+def _video_problem(video: Any) -> str | None:
+    """What makes ``video`` no path this system can look up (the lookup would raise, not answer)."""
+    if not isinstance(video, str) or not video.strip():
+        return f"video must be a file name or path; got {json.dumps(video)[:120]}"
+    if "\0" in video:
+        return "video holds a NUL character; not a path"
+    if any(len(part.encode("utf-8")) > MAX_NAME_BYTES for part in Path(video).parts):
+        return f"video has a path component over {MAX_NAME_BYTES} bytes; no file system holds it"
+    try:
+        Path(video).expanduser()
+    except RuntimeError as e:  # "~nobody/walk.mp4": no such user's home
+        return f"video {video[:80]!r}: {e}"
+    return None
+
+
+def _unencodable(data: Any) -> str | None:
+    """The top-level key of the first string in ``data`` that UTF-8 cannot encode (a lone surrogate from a
+    JSON escape), or None. Iterative: a label nested hundreds deep is walked like any other."""
+    stack: list[tuple[str, Any]] = [(str(k), v) for k, v in data.items()] if isinstance(data, dict) else [("", data)]
+    while stack:
+        key, value = stack.pop()
+        if isinstance(value, dict):
+            stack.extend((key, v) for v in list(value) + list(value.values()))
+        elif isinstance(value, list):
+            stack.extend((key, v) for v in value)
+        elif isinstance(value, str):
+            try:
+                value.encode("utf-8")
+            except UnicodeEncodeError:
+                return key or "the text"
     return None
 
 
