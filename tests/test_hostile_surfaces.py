@@ -279,3 +279,111 @@ def test_a_video_name_no_file_system_can_look_up_is_a_problem_line(tmp_path, vid
     entries, problems = read_labels(labels)
     assert [e.episode_id for e in entries] == ["farm_2"]
     assert len(problems) == 1 and problems[0].startswith("l.jsonl:1: farm_1: video") and expected in problems[0]
+
+
+# ------------------------------------------------------------------------------ 5: prepare bounds per video
+def _video(path: Path, times, size=(64, 36), sar: Fraction | None = None, rate: int = 25) -> Path:
+    """An H.264 clip with frames at ``times`` (seconds, multiples of 1/rate), optionally a sample aspect ratio."""
+    import av
+
+    time_base = Fraction(1, rate)
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream("libx264", rate=rate)
+        stream.width, stream.height = size
+        stream.pix_fmt = "yuv420p"
+        stream.codec_context.time_base = time_base
+        if sar is not None:
+            stream.codec_context.sample_aspect_ratio = sar
+        for i, t in enumerate(times):
+            frame = av.VideoFrame.from_image(Image.new("RGB", size, (i % 200, 90, 40)))
+            frame.pts, frame.time_base = int(Fraction(t) / time_base), time_base
+            for packet in stream.encode(frame):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)
+    return path
+
+
+def _huge_jpeg(path: Path, width: int, height: int) -> Path:
+    """A real gray JPEG of ``width`` x ``height`` (one byte a pixel while it is made; a few hundred KB on disk)."""
+    Image.new("L", (width, height), 128).save(path, "JPEG", quality=30)
+    return path
+
+
+def test_a_clip_whose_last_frame_is_at_3600_s_is_sampled_only_to_the_horizon(tmp_path):
+    pytest.importorskip("av")
+    from taravln_local.recordings.checks import sampling_bound
+    from taravln_local.recordings.frames import sample_video
+
+    video = _video(tmp_path / "long.mp4", [Fraction(i, 25) for i in range(75)] + [3600])
+    written = []
+
+    def emit(t, image):
+        written.append(str(t))
+        assert len(written) < 200, "sampling goes on past the decision horizon"
+
+    summary = sample_video(video, emit, until=sampling_bound(FWD_STOP))
+    # STOP at 2.0: every variant reads 0'0 .. 2'8; one second of margin gives 0'0 .. 3'8
+    assert written[-1] == "3'8" and len(written) == 20 == summary.grid_frames
+    assert summary.stopped_at_s == pytest.approx(3.8) and summary.end_s >= 3600
+
+
+def test_prepare_writes_the_horizon_of_a_3600_s_clip_and_not_one_frame_per_0_2_s(tmp_path, capsys):
+    pytest.importorskip("av")
+    videos = tmp_path / "v"
+    videos.mkdir()
+    _video(videos / "long.mp4", [Fraction(i, 25) for i in range(75)] + [3600])
+    labels = write_labels(tmp_path / "l.jsonl", [json.dumps(labels_entry("farm_1", "long.mp4"))])
+    assert main(["prepare", "--videos", str(videos), "--labels", str(labels), "--output_path", str(tmp_path / "ds"),
+                 "--progress", "off"]) == 0
+    frames = sorted((tmp_path / "ds" / "farm_1" / "frames").iterdir())
+    assert len(frames) == 20  # the old code wrote 18,001 (one per 0.2 s up to 3600 s)
+    assert main(["prepare", "--output_path", str(tmp_path / "ds"), "--check"]) == 0
+
+
+def test_a_huge_picture_is_refused_from_the_header_before_decoding(tmp_path, monkeypatch):
+    av = pytest.importorskip("av")
+    from taravln_local.recordings.frames import VideoError, sample_video
+
+    video = _huge_jpeg(tmp_path / "bomb.mp4", 6000, 6000)  # 36 MP: over the 8192x4320 bound, cheap to make
+    decoded = []
+    real_decode = av.container.InputContainer.decode
+
+    def counting_decode(self, *args, **kwargs):
+        for frame in real_decode(self, *args, **kwargs):
+            decoded.append(frame)
+            yield frame
+
+    monkeypatch.setattr(av.container.InputContainer, "decode", counting_decode)
+    with pytest.raises(VideoError) as info:
+        sample_video(video, lambda t, image: None)
+    assert "6000x6000" in str(info.value) and "\n" not in str(info.value)
+    assert decoded == []  # refused from the stream header: nothing was decoded
+
+
+def test_an_absurd_sample_aspect_ratio_is_refused_and_a_moderate_one_resized_once(tmp_path, monkeypatch):
+    pytest.importorskip("av")
+    from taravln_local.recordings.frames import VideoError, sample_video
+
+    # FFmpeg keeps a 255:1 ratio only where height / 255 is at least one pixel: a 64x256 picture, shown 16320x256
+    wide = _video(tmp_path / "wide.mp4", [Fraction(i, 25) for i in range(30)], size=(64, 256), sar=Fraction(255, 1))
+    with pytest.raises(VideoError) as info:
+        sample_video(wide, lambda t, image: None)
+    assert "aspect" in str(info.value) and "255:1" in str(info.value) and "\n" not in str(info.value)
+
+    anamorphic = _video(tmp_path / "ana.mp4", [Fraction(i, 25) for i in range(30)], size=(48, 36),
+                        sar=Fraction(4, 3))
+    resizes = []
+    real_resize = Image.Image.resize
+
+    def counting_resize(self, *args, **kwargs):
+        resizes.append(self.size)
+        return real_resize(self, *args, **kwargs)
+
+    monkeypatch.setattr(Image.Image, "resize", counting_resize)
+    pictures = []
+    summary = sample_video(anamorphic, lambda t, image: pictures.append(image.size), fit="letterbox")
+    assert pictures and all(size == (640, 360) for size in pictures)
+    # 48x36 stored at 4:3 pixels is a 64x36 (16:9) picture: one resize per distinct frame, from the stored size
+    assert resizes and all(size == (48, 36) for size in resizes) and len(resizes) <= summary.frames_decoded
+    assert (summary.width, summary.height) == (64, 36)

@@ -35,7 +35,7 @@ from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.safe_files import Confinement
 from taravln_local.errors import UsageError
 from taravln_local.protocol.revisions import longest_horizon
-from taravln_local.recordings.checks import episode_problems
+from taravln_local.recordings.checks import episode_problems, sampling_bound
 from taravln_local.recordings.fingerprint import SIDECAR, VERSION, fingerprint, read_sidecar, same, write_sidecar
 from taravln_local.recordings.fit import FITS, HEIGHT, WIDTH
 from taravln_local.recordings.labels import LabelEntry, past_video_end, read_labels
@@ -181,7 +181,6 @@ class _Run:
             staged.discard()
 
     def _make(self, entry: LabelEntry, video: Path, fp: dict[str, Any], staged: StagedEpisode) -> bool:
-        from taravln_local.recordings.fit import fit_image
         from taravln_local.recordings.frames import VideoError, sample_video
 
         label = entry.data["label"]
@@ -193,11 +192,11 @@ class _Run:
             return False
 
         def emit(t: Any, image: Any) -> None:
-            staged.write_frame(t, fit_image(image, self.cfg.fit))
+            staged.write_frame(t, image)  # boxed into 640x360 by sample_video, in one resize
             self.progress.frame()
 
         try:
-            summary = sample_video(video, emit)
+            summary = sample_video(video, emit, fit=self.cfg.fit, until=sampling_bound(label))
         except VideoError as e:
             self.problem(entry.problem(f"video {video.name}: {e}"))
             return False

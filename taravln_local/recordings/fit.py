@@ -25,21 +25,28 @@ FITS = ("letterbox", "crop")
 BAR = (0, 0, 0)
 
 
-def fit_image(image: Image.Image, fit: str, size: tuple[int, int] = (WIDTH, HEIGHT)) -> Image.Image:
-    """``image`` (RGB, as displayed) boxed into ``size`` by ``fit`` (one of :data:`FITS`)."""
+def fit_image(image: Image.Image, fit: str, size: tuple[int, int] = (WIDTH, HEIGHT),
+              stretch: tuple[float, float] = (1, 1)) -> Image.Image:
+    """``image`` (RGB, upright) boxed into ``size`` by ``fit`` (one of :data:`FITS`), in one resize.
+
+    ``stretch`` scales the stored pixels to the displayed picture (an anamorphic file's sample aspect ratio:
+    ``(4/3, 1)`` shows a 1440x1080 picture as 1920x1080); the box is worked out on the displayed picture and
+    taken from the stored one, so no widened copy is ever made."""
     if fit not in FITS:
         raise ValueError(f"fit must be one of {', '.join(FITS)}; got {fit!r}")
     width, height = size
     w, h = image.size
-    if (w, h) == size:
+    sx, sy = stretch
+    if (w, h) == size and sx == sy == 1:
         return image
+    shown_w, shown_h = w * sx, h * sy
     if fit == "crop":
-        scale = max(width / w, height / h)
-        box_w, box_h = width / scale, height / scale  # the part of the source that is kept
+        scale = max(width / shown_w, height / shown_h)
+        box_w, box_h = width / scale / sx, height / scale / sy  # the part of the source that is kept
         left, top = (w - box_w) / 2, (h - box_h) / 2
         return image.resize(size, Image.Resampling.BILINEAR, box=(left, top, left + box_w, top + box_h))
-    scale = min(width / w, height / h)
-    inner = (max(1, min(width, round(w * scale))), max(1, min(height, round(h * scale))))
+    scale = min(width / shown_w, height / shown_h)
+    inner = (max(1, min(width, round(shown_w * scale))), max(1, min(height, round(shown_h * scale))))
     canvas = Image.new("RGB", size, BAR)
     canvas.paste(image.resize(inner, Image.Resampling.BILINEAR), ((width - inner[0]) // 2, (height - inner[1]) // 2))
     return canvas
