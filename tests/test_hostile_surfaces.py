@@ -5,9 +5,9 @@ Each test reproduces what the code before the fix did with one hostile input, an
 shapes (bytes stored, frames written, problem lines), never on timings:
 
 - a 3 MB ``finish_reason`` was stored in every step; one nested 600 deep was an internal error (item 3, 4);
-- a clip whose last frame has pts 3600 s made ``prepare`` write 18,000 frames; a 16000x16000 JPEG named
-  ``.mp4`` was decoded whole before it was refused; a 255:1 sample aspect ratio was widened to a 16,320 px
-  picture and resized twice (item 5);
+- a clip whose last frame has pts 3600 s made ``prepare`` write 18,001 frames; a 6000x6000 JPEG named
+  ``.mp4`` was decoded whole (469 MB) before anything refused it; a 255:1 sample aspect ratio was widened to
+  a 16,320 px picture and resized twice (item 5);
 - one labels line of 100,000 ``[``, a ``"\\ud800"`` instruction or a 300-digit id stopped the whole
   ``prepare`` (item 12);
 - ``extra_body={"temperature": 0.7}`` overrode the greedy body the answer cache believed in (item 15);
@@ -269,7 +269,8 @@ def test_each_bad_labels_line_is_one_problem_and_the_others_are_prepared(tmp_pat
 
 
 @pytest.mark.parametrize("video, expected", [
-    ("walk\u0000.mp4", "NUL"), ("~nobody-here-h19/walk.mp4", "nobody-here-h19"), ("v/" + "w" * 300 + ".mp4", "255 bytes"),
+    ("walk\u0000.mp4", "NUL"), ("~nobody-here-h19/walk.mp4", "nobody-here-h19"),
+    ("v/" + "w" * 300 + ".mp4", "255 bytes"),
 ])
 def test_a_video_name_no_file_system_can_look_up_is_a_problem_line(tmp_path, video, expected):
     from taravln_local.recordings.labels import read_labels

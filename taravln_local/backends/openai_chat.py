@@ -32,9 +32,9 @@ most ``5 * timeout`` plus the capped back-off waits), ``backoff`` (0.5 s base), 
 (4: a larger answer body is not read, see :mod:`.http_retry`), ``api_key_env`` (``OPENAI_API_KEY``;
 unset variable -> no ``Authorization`` header), ``extra_body`` (a JSON object merged into every request, or
 ``@file.json`` -- model_args values cannot hold commas; server options only: a generation setting such as
-``temperature``, ``top_k``, ``seed`` or ``max_tokens`` is refused, see :data:`SAMPLING_BODY_KEYS`), ``server`` (``vllm|sglang|llamacpp|openai``: which
-request field carries the answer grammar with ``--guided on``, see :mod:`.openai_guidance`; asked of the
-server when absent). ``<think>...</think>`` is stripped from answers (raw text kept in ``extra``).
+``temperature``, ``top_k``, ``seed`` or ``max_tokens`` is refused, see :data:`SAMPLING_BODY_KEYS`),
+``server`` (``vllm|sglang|llamacpp|openai``: which request field carries the answer grammar with
+``--guided on``, see :mod:`.openai_guidance`; asked of the server when absent). ``<think>...</think>`` is stripped from answers (raw text kept in ``extra``).
 
 The key comes from the environment only (see :mod:`.credentials`): a secret-looking model_arg
 (``api_key=``, ``token=`` ...), ``extra_body`` field or ``base_url`` part (``user:pass@``, ``?key=``) is

@@ -9,7 +9,8 @@ rest are warnings. Nothing here is a new check.
     >>> problems, warnings = episode_problems(Path("my_a2a/farm_903"), Confinement.of("my_a2a"))
     >>> problems
     ["farm_903: label.json: entry 0 ends at 3.0 but entry 1 starts at 2.5 (overlap)"]
-    >>> sampling_bound([{"time_range": [0, 2.0], "action": "[FORWARD]"}, {"time_range": [2.0, 999], "action": "[STOP]"}])
+    >>> sampling_bound([{"time_range": [0, 2.0], "action": "[FORWARD]"},
+    ...                 {"time_range": [2.0, 999], "action": "[STOP]"}])     # 2'8 + 1 s
     Fraction(19, 5)
 
 :func:`sampling_bound` is how far ``prepare`` samples a video for its labels: a 17 KB clip whose last frame

@@ -17,7 +17,7 @@ files all give the same grid:
   (:mod:`.fit`) in the same, single resize from the stored pixels.
 
 A frame whose timestamp does not increase (a duplicate, a broken stream) is dropped and counted.
-Every frame is decoded (the pictures depend on each other); only the ones kept are converted to RGB.
+Every frame up to ``until`` is decoded (the pictures depend on each other); only the ones kept are converted to RGB.
 
 Bounds, so that no file costs more than an honest recording of the episode (issue 19: a 17 KB clip
 whose last frame had pts 3600 s wrote 18,000 frames; a 16000x16000 JPEG named ``.mp4`` took 3.5 GB
