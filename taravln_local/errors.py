@@ -38,3 +38,11 @@ class UsageError(Exception):
 class IncompleteRun(Exception):
     """The command finished every episode it could, but some hit an internal error (a bug): the CLI prints
     this one line after the results and exits 3, so a script or a scheduler sees the run is not complete."""
+
+
+class BackendError(RuntimeError):
+    """A backend cannot be built or used at all (bad model_args, missing dependency, ...).
+
+    Declared here, not in ``backends/``, so that code which only reads ``--model_args`` (``report``,
+    :mod:`taravln_local.model_args`) can catch it without importing a backend;
+    ``taravln_local.backends.base.BackendError`` is this same class."""

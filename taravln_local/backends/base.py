@@ -17,7 +17,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
+from taravln_local.errors import BackendError
 from taravln_local.messages import Conversation
+from taravln_local.model_args import parse_model_args
+
+# re-exported: both live in neutral modules (report/ reads model_args without importing backends/)
+__all__ = ["Backend", "BackendError", "Generation", "GenerationConfig", "parse_model_args"]
 
 
 @dataclass(frozen=True)
@@ -58,10 +63,6 @@ class Generation:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-class BackendError(RuntimeError):
-    """A backend cannot be built or used at all (bad model_args, missing dependency, ...)."""
-
-
 @runtime_checkable
 class Backend(Protocol):
     name: str
@@ -78,22 +79,3 @@ class Backend(Protocol):
 
     def close(self) -> None:
         ...
-
-
-def parse_model_args(text: str | None) -> dict[str, str]:
-    """``"llm=a,vlm=b,dtype=bfloat16"`` -> dict. Values may not contain commas; a bare key is an error."""
-    out: dict[str, str] = {}
-    if not text:
-        return out
-    for item in text.split(","):
-        item = item.strip()
-        if not item:
-            continue
-        if "=" not in item:
-            raise BackendError(f"model_args item {item!r} is not key=value")
-        key, value = item.split("=", 1)
-        key = key.strip()
-        if not key:
-            raise BackendError(f"model_args item {item!r} has an empty key")
-        out[key] = value.strip()
-    return out

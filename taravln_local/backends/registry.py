@@ -17,6 +17,7 @@ from __future__ import annotations
 import importlib
 
 from taravln_local.backends.base import Backend, BackendError
+from taravln_local.model_args import POLICIES
 
 MODEL_MAPPING: dict[str, str] = {
     "hf": "taravln_local.backends.hf:create",
@@ -25,7 +26,6 @@ MODEL_MAPPING: dict[str, str] = {
     "random": "taravln_local.backends.baselines:create_random",
     "fixed": "taravln_local.backends.baselines:create_fixed",
 }
-POLICIES = ("random", "fixed")  # the paper's action baselines: no language model behind them
 LANGUAGE_BACKENDS = tuple(name for name in MODEL_MAPPING if name not in POLICIES)  # --llm_model choices
 _EXTRAS = {"hf": "hf", "openai": "openai"}  # pip extra that installs a backend's dependencies
 
