@@ -65,7 +65,7 @@ def measure(row: str, dataset: str, responses: Path, episodes: str | None, max_n
         dataset=dataset, output_path=str(out), model="hf", model_args=args,
         translator="off", llm_model="replay", llm_model_args=f"responses={responses}", episodes=episodes,
         batch_size=batch_size, early_stop="off", protocol="corrected", max_new_tokens=max_new_tokens,
-        bertscore="off", resume="off", progress="off"))
+        bertscore="off", resume="off", progress="off")).to_json()
     d = res["profile"]["decide"]
     return {"row": row, "batch_size": batch_size, "prefix_reuse": not authors, "calls": d["calls"],
             "batches": d["batches"], "wall_s": d["batch_seconds"], "decisions_per_s": d["calls"] / d["batch_seconds"],

@@ -75,9 +75,9 @@ def compare(dataset: str, responses: Path, protocol: str, tmp: Path, name: str) 
         cfg = RunConfig(dataset=dataset, output_path=str(tmp / f"{name}_{mode}"), model="replay",
                         model_args=f"responses={responses}", early_stop=mode, protocol=protocol, batch_size=8,
                         bertscore="off", progress="off")
-        runs[mode] = (run_evaluation(cfg), records(Path(cfg.output_path)), cfg)
+        runs[mode] = (run_evaluation(cfg).to_json(), records(Path(cfg.output_path)), cfg)
     (res_off, off, _), (res_on, on, cfg_on) = runs["off"], runs["on"]
-    again = run_evaluation(cfg_on)["profile"]  # the same command on the finished folder: resume
+    again = run_evaluation(cfg_on).to_json()["profile"]  # the same command on the finished folder: resume
     identical = all({k: on[e][k] for k in METRICS} == {k: off[e][k] for k in METRICS} for e in off)
     made_off, made_on = res_off["calls"]["n_decision_calls_ok"], res_on["calls"]["n_decision_calls_ok"]
     return {"set": name, "episodes": len(off), "authors_calls": res_off["calls"]["n_decision_calls_upstream"],

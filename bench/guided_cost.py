@@ -40,7 +40,7 @@ def main() -> None:
                 model_args="llm=smollm2-135m-instruct-gguf,vlm=tiny:qwen2.5-vl,max_pixels=57600",
                 episodes=args.episodes, batch_size=12, guided=guided, protocol=args.protocol,
                 stl_fallback="single" if args.protocol == "corrected" else "abort",
-                llm_max_new_tokens=512, max_new_tokens=192, bertscore="off", offline=True, progress="off"))
+                llm_max_new_tokens=512, max_new_tokens=192, bertscore="off", offline=True, progress="off")).to_json()
             rows.append((guided, res))
     print(f"\n{'mode':<5} {'stage':<10} {'calls':>5} {'wall_s':>8} {'compl_tok':>9} {'tok/s':>7} {'unparsed':>8}")
     for guided, res in rows:

@@ -41,7 +41,7 @@ from taravln_local.data_parallel import SingleProcess, TorchRanks, ranks
 from taravln_local.data.episode import scene_of
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.identity import config_hash
-from taravln_local.outputs.results import build_results, write_results
+from taravln_local.outputs.results import RunResults, build_results, write_results
 from taravln_local.outputs.folder_identity import check_output_folder, claim_output_folder
 from taravln_local.outputs.folder_lock import LOCK_FILE, FolderLock, rank_lock_name
 from taravln_local.outputs.part_files import RunLog, fold_part_files, missing_episodes, part_path
@@ -184,7 +184,7 @@ def episodes_to_run(plan: RunPlan, samples: RecordQueries, resume: bool) -> list
 
 
 def run_evaluation(cfg: RunConfig, backends: BackendSource | None = None,
-                   bertscorers: BertScorerSource | None = None) -> dict[str, Any]:
+                   bertscorers: BertScorerSource | None = None) -> RunResults:
     """Run and evaluate; raises :class:`IncompleteRun` (exit 3) after writing the results when some episode
     hit an internal error. ``backends`` / ``bertscorers``: models the caller loaded and closes (see above).
 
@@ -203,7 +203,7 @@ def run_evaluation(cfg: RunConfig, backends: BackendSource | None = None,
         _on_every(world, lambda: held.enter_context(
             FolderLock(out, "run", name=LOCK_FILE if world.is_main else rank_lock_name(world.rank))))
         results = _run_in_folder(cfg, plan, out, started, backends, bertscorers, world)
-    n_internal = results["n-samples"]["internal_errors"]
+    n_internal = results.n_samples.internal_errors
     if n_internal:
         raise IncompleteRun(f"{n_internal} episodes hit an internal error (a bug, not the model or the data; "
                             "tracebacks in the log above); the same command retries them once it is fixed")
@@ -263,7 +263,7 @@ def _close_backends(pair: tuple[Backend, Backend | None]) -> None:
 def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
                    backends: BackendSource | None = None,
                    bertscorers: BertScorerSource | None = None,
-                   world: Ranks | None = None) -> dict[str, Any]:
+                   world: Ranks | None = None) -> RunResults:
     from taravln_local.data.load import load_episode
     from taravln_local.data.validate import check_frame_readable
     from taravln_local.protocol.revisions import revision
@@ -337,7 +337,7 @@ def _run_in_folder(cfg: RunConfig, plan: RunPlan, out: Path, started: float,
     # the barrier: every rank's records are in its part file once every rank has sent its profile
     profiles = world.gather((profiler.stages, profiler.summary()))
 
-    def finish() -> dict[str, Any]:
+    def finish() -> RunResults:
         fold_part_files(out)  # none with one process; SamplesFile reads its path afresh, so this sees the fold
         done = run_log.samples.latest_by_episode(plan.run_hash)
         missing = missing_episodes(selected, done) if world.world > 1 else []

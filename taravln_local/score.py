@@ -19,20 +19,20 @@ scoring our folder with the run's settings gives back the run's records field fo
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from taravln_local.config import _opt, check_fields
 from taravln_local.data.episode import SCENES, scene_of
 from taravln_local.errors import EpisodeAborted, UsageError
 from taravln_local.identity import score_hash
-from taravln_local.outputs.results import build_results, write_results
 from taravln_local.outputs.folder_identity import CONFIG_NAME, read_run_config
 from taravln_local.outputs.folder_lock import FolderLock
+from taravln_local.outputs.json_block import ShapeError
+from taravln_local.outputs.results import ResultsConfig, ResultsFileError, RunResults, build_results, write_results
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
@@ -40,6 +40,9 @@ from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS, score_record
 from taravln_local.record import EpisodeRecord
 from taravln_local.runner.prepare import score_translations
 from taravln_local.stages import LOAD
+
+if TYPE_CHECKING:
+    from taravln_local.bertscore import BertScorer
 
 log = logging.getLogger(__name__)
 
@@ -93,27 +96,48 @@ class Source:
         return self.file_errors is not None
 
 
-def _json_or_none(path: Path) -> dict[str, Any] | None:
+#: what decides a record's score besides the run: scoring with the run's own values keeps its hash
+SETTINGS = ("protocol", "protocol_variant", "complexity")
+
+
+def _results_or_none(runs: Path) -> RunResults | None:
+    """The folder's results.json, or None (missing or unusable: the records are what is scored)."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError):
+        return RunResults.read(runs)
+    except ResultsFileError:
         return None
-    return data if isinstance(data, dict) else None
+
+
+def _run_config(runs: Path, lock: dict[str, Any] | None, results: RunResults | None) -> ResultsConfig | None:
+    """The config of the run behind the records: its run_config.json's, else its results.json's (a folder
+    that score wrote has no run_config.json); None when neither holds one."""
+    lock_config = lock["config"] if lock is not None and "config" in lock else None
+    if lock_config:
+        try:
+            return ResultsConfig.from_json(lock_config, "config")
+        except ShapeError as exc:
+            raise UsageError(f"--runs {runs}: {CONFIG_NAME}: {exc}") from None
+    if results is not None and results.config.to_json():
+        return results.config
+    return None
 
 
 def read_our_folder(runs: Path) -> Source:
-    lock = read_run_config(runs) or {}
-    run_hash = lock.get("config_hash")
+    lock = read_run_config(runs)
+    run_hash = lock["config_hash"] if lock is not None else None
     records = SamplesFile(runs / SAMPLES_NAME).latest_by_episode(run_hash)
     if run_hash is None and records:  # a folder without its run_config.json: trust the records
         hashes = {r.config_hash for r in records.values()}
         run_hash = hashes.pop() if len(hashes) == 1 else None
-    results = _json_or_none(runs / "results.json") or {}  # a folder that score wrote has no run_config.json
-    run_config = lock.get("config") or results.get("config") or {}
-    settings = {k: run_config.get(k) for k in ("protocol", "protocol_variant", "complexity")} if run_config else None
-    prompt_hashes = run_config.get("prompt_hashes") or results.get("prompt_hashes")
+    results = _results_or_none(runs)
+    run_config = _run_config(runs, lock, results)
+    settings = None
+    if run_config is not None:  # as the file says: a key it lacks is None, not run's default
+        settings = {k: getattr(run_config, k) if run_config.has(k) else None for k in SETTINGS}
+    prompt_hashes = (run_config.prompt_hashes if run_config is not None else None) \
+        or (results.prompt_hashes if results is not None else None)
     return Source(records, {"layout": "samples", "runs_path": str(runs.resolve()), "config_hash": run_hash,
-                           "run_config": run_config or None},
+                           "run_config": run_config.to_json() if run_config is not None else None},
                   run_hash, settings, prompt_hashes)
 
 
@@ -144,7 +168,7 @@ def _check_output(out: Path, runs: Path) -> None:
 
 
 # ---------------------------------------------------------------------------------------------- score
-def score_runs(cfg: ScoreConfig) -> dict[str, Any]:
+def score_runs(cfg: ScoreConfig) -> RunResults:
     from taravln_local.data.dataset_root import resolve_dataset_root
 
     started = time.time()
@@ -157,13 +181,32 @@ def score_runs(cfg: ScoreConfig) -> dict[str, Any]:
         return _score_into(cfg, root, runs, out, started)
 
 
-def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: float) -> dict[str, Any]:
-    from taravln_local.data.load import discover_episodes, load_episode
+def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: float) -> RunResults:
+    """Read ``--runs``, score the selected episodes, write the records and results into ``out``."""
+    from taravln_local.data.load import discover_episodes
 
     dataset_ids = discover_episodes(root)
-    ours = (runs / SAMPLES_NAME).exists()
-    source = read_our_folder(runs) if ours else read_authors_folder(runs)
+    source = read_our_folder(runs) if (runs / SAMPLES_NAME).exists() else read_authors_folder(runs)
+    ids = _selected_ids(cfg, root, runs, source, dataset_ids)
+    out_hash = _output_hash(cfg, source, runs)
+    bertscorer = _bertscorer(cfg)
+    records = [_rescored(cfg, root, source, eid, bertscorer) for eid in ids]
+    for record in records:
+        record.config_hash = out_hash
 
+    SamplesFile.write_all(out / SAMPLES_NAME, records)
+    config = {**cfg.to_dict(), "dataset_path": str(root), "hash": out_hash, "command": "score",
+              "source": source.description}
+    results = build_results(records, config=config, prompt_hashes=source.prompt_hashes or {}, profile=None,
+                            started=started, complexity=cfg.complexity, n_selected=len(ids),
+                            n_in_dataset=len(dataset_ids), runs_path=str(runs.resolve()))
+    write_results(out, results)
+    print(format_table(results))
+    return results
+
+
+def _selected_ids(cfg: ScoreConfig, root: Path, runs: Path, source: Source, dataset_ids: list[str]) -> list[str]:
+    """The dataset's episodes that ``--runs`` holds and the selection wants, in the dataset's order."""
     not_in_dataset = sorted(set(source.records) - set(dataset_ids))
     if not_in_dataset:
         log.warning("%d run folders have no episode in the dataset: %s", len(not_in_dataset),
@@ -171,56 +214,51 @@ def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: fl
     ids = [e for e in dataset_ids if e in source.records and cfg.wants(e)]
     if not ids:
         raise UsageError(f"no run folder in {runs} matches an episode of {root}")
+    return ids
 
+
+def _output_hash(cfg: ScoreConfig, source: Source, runs: Path) -> str:
+    """The run's own hash when scored with the run's own settings (its records come back as they were),
+    else a hash of what was scored and how."""
     settings = {"protocol": cfg.protocol, "protocol_variant": cfg.protocol_variant, "complexity": cfg.complexity}
     if source.run_hash is not None and source.run_settings == settings:
-        out_hash = source.run_hash  # the run's own settings: its records come back as they were
-    else:
-        out_hash = score_hash(source.run_hash or f"upstream:{runs.resolve()}", cfg.protocol,
-                              cfg.protocol_variant, cfg.complexity)
-    bertscorer = _bertscorer(cfg)
-
-    records = []
-    for eid in ids:
-        record = source.records[eid]
-        ep = None
-        if record.rescorable or source.authors:
-            try:  # the label problem first: that is why the authors leave an empty folder
-                ep = load_episode(root, eid, strict=cfg.protocol == "corrected", frames=False,
-                                  follow_links=cfg.follow_links)
-            except EpisodeAborted as exc:
-                if record.rescorable:
-                    record.abort(exc, LOAD)
-        if ep is not None and source.authors:  # what the authors' run files do not repeat
-            record.before_instruction, record.warnings = ep.instruction, list(ep.warnings)
-            if eid in source.file_errors:
-                record.abort(source.file_errors[eid], LOAD)
-            if not record.rescorable:  # lost after loading: grouped into low / high by its count, as in the run
-                record.set_subtask_counts(ep.subtask_count, cfg.complexity)
-        if ep is not None and record.rescorable:
-            score_record(record, ep, cfg.protocol, cfg.protocol_variant, cfg.complexity)
-            if bertscorer is not None:  # against what the model read, and the clean text of an A2A-MI run
-                if record.before_instruction is None:
-                    record.before_instruction = ep.instruction
-                score_translations(bertscorer, [record])
-        if not record.ok:
-            log.warning("aborted %s", record.abort_reason)
-        record.config_hash = out_hash
-        records.append(record)
-
-    SamplesFile.write_all(out / SAMPLES_NAME, records)
-    config = {**cfg.to_dict(), "dataset_path": str(root), "hash": out_hash, "command": "score",
-              "source": source.description}
-    results = build_results(records, config=config, prompt_hashes=source.prompt_hashes or {}, profile=None,
-                            started=started, complexity=cfg.complexity, n_selected=len(ids),
-                            n_in_dataset=len(dataset_ids))
-    results["runs_path"] = str(runs.resolve())
-    write_results(out, results)
-    print(format_table(results))
-    return results
+        return source.run_hash
+    return score_hash(source.run_hash or f"upstream:{runs.resolve()}", cfg.protocol, cfg.protocol_variant,
+                      cfg.complexity)
 
 
-def _bertscorer(cfg: ScoreConfig) -> Any:
+def _rescored(cfg: ScoreConfig, root: Path, source: Source, eid: str,
+              bertscorer: BertScorer | None) -> EpisodeRecord:
+    """One episode's record scored again (or kept aborted, with the reason it has or gets here)."""
+    from taravln_local.data.load import load_episode
+
+    record = source.records[eid]
+    ep = None
+    if record.rescorable or source.authors:
+        try:  # the label problem first: that is why the authors leave an empty folder
+            ep = load_episode(root, eid, strict=cfg.protocol == "corrected", frames=False,
+                              follow_links=cfg.follow_links)
+        except EpisodeAborted as exc:
+            if record.rescorable:
+                record.abort(exc, LOAD)
+    if ep is not None and source.authors:  # what the authors' run files do not repeat
+        record.before_instruction, record.warnings = ep.instruction, list(ep.warnings)
+        if eid in source.file_errors:
+            record.abort(source.file_errors[eid], LOAD)
+        if not record.rescorable:  # lost after loading: grouped into low / high by its count, as in the run
+            record.set_subtask_counts(ep.subtask_count, cfg.complexity)
+    if ep is not None and record.rescorable:
+        score_record(record, ep, cfg.protocol, cfg.protocol_variant, cfg.complexity)
+        if bertscorer is not None:  # against what the model read, and the clean text of an A2A-MI run
+            if record.before_instruction is None:
+                record.before_instruction = ep.instruction
+            score_translations(bertscorer, [record])
+    if not record.ok:
+        log.warning("aborted %s", record.abort_reason)
+    return record
+
+
+def _bertscorer(cfg: ScoreConfig) -> BertScorer | None:
     if cfg.bertscore != "on":
         return None
     from taravln_local.bertscore import load_bertscorer

@@ -22,7 +22,7 @@ def _run(out, **kw):
     base = dict(dataset="demo", output_path=str(out), bertscore="off", protocol="corrected",
                 stl_fallback="single", max_new_tokens=12, llm_max_new_tokens=24, offline=True)
     base.update(kw)
-    return run_evaluation(RunConfig(**base))
+    return run_evaluation(RunConfig(**base)).to_json()  # results.json's object, read as the file is
 
 
 @pytest.mark.parametrize("vlm", ["tiny:qwen2.5-vl", "tiny:qwen3-vl"])

@@ -340,25 +340,31 @@ def test_report_command_never_imports_torch(built, tmp_path):
 
 
 def test_method_names_come_from_the_config_and_are_told_apart():
+    from taravln_local.outputs.results import ResultsConfig
     from taravln_local.report import names
 
+    def c(**keys):  # a results.json config block with only these keys
+        return ResultsConfig.from_json(keys)
+
     hf = {"model": "hf", "model_args": "llm=qwen2.5-7b-instruct,vlm=qwen2.5-vl-7b-instruct"}
-    assert names.method_name(hf) == "T-araVLN (Qwen2.5-7B-Instruct)"  # the model card's hub name
-    assert names.method_name({**hf, "translator": "off"}) == "AgriVLN-style"
-    assert names.method_name({"model": "fixed", "translator": "on"}) == "Fixed"
-    assert names.method_name({**hf, "label": "  mine "}) == "mine"
-    split = {"model": "openai", "model_args": "vlm=Qwen/Qwen2.5-VL-7B-Instruct", "llm_model": "hf",
-             "llm_model_args": "llm=/models/my-llm.gguf", "principles": "RM,IR"}
+    assert names.method_name(c(**hf)) == "T-araVLN (Qwen2.5-7B-Instruct)"  # the model card's hub name
+    assert names.method_name(c(**hf, translator="off")) == "AgriVLN-style"
+    assert names.method_name(c(model="fixed", translator="on")) == "Fixed"
+    assert names.method_name(c(**hf, label="  mine ")) == "mine"
+    split = c(model="openai", model_args="vlm=Qwen/Qwen2.5-VL-7B-Instruct", llm_model="hf",
+              llm_model_args="llm=/models/my-llm.gguf", principles="RM,IR")
     assert names.method_name(split) == "T-araVLN[IR,RM] (my-llm)"  # --llm_model serves the translator
     assert names.principle_set_name(split) == "+ IR + RM"
-    assert names.principle_set_name({**hf, "principles": "ER"}) == "+ Errors Revision"
-    assert names.principle_set_name({**hf, "translator": "off"}) == "Baseline"
-    two_navs = [{**hf, "translator": "off"},
-                {"model": "hf", "translator": "off", "model_args": "vlm=qwen3-vl-8b-instruct"}]
+    assert names.principle_set_name(c(**hf, principles="ER")) == "+ Errors Revision"
+    assert names.principle_set_name(c(**hf, translator="off")) == "Baseline"
+    two_navs = [c(**hf, translator="off"), c(model="hf", translator="off", model_args="vlm=qwen3-vl-8b-instruct")]
     assert names.unique_names(two_navs, ["a", "b"]) == ["AgriVLN-style / nav Qwen2.5-VL-7B-Instruct",
                                                         "AgriVLN-style / nav Qwen3-VL-8B-Instruct"]
-    assert names.unique_names([hf, hf], ["x", "x"]) == ["T-araVLN (Qwen2.5-7B-Instruct) #1",
-                                                      "T-araVLN (Qwen2.5-7B-Instruct) #2"]
+    assert names.unique_names([c(**hf), c(**hf)], ["x", "x"]) == ["T-araVLN (Qwen2.5-7B-Instruct) #1",
+                                                                "T-araVLN (Qwen2.5-7B-Instruct) #2"]
+    # a key the file lacks: run's own default (all five principles, the translator on), not a re-typed one
+    assert names.principle_list(c(model="hf")) == ["IR", "ER", "HL", "RR", "RM"]
+    assert names.translates(c(model="hf")) and not names.translates(c(model="random"))
 
 
 def test_inputs_on_different_datasets_are_refused(built, tmp_path, capsys):

@@ -129,7 +129,7 @@ def test_a_sweep_shares_backends_and_answers_and_a_second_sweep_asks_nothing(tmp
     # a reused answer gives the same results as a plain run of that row
     row = {k: v for k, v in results["oracle-agrivln-start"]["config"].items() if k in RUN_FIELDS}
     alone = run_evaluation(RunConfig(**{**row, "output_path": str(tmp_path / "alone")}))
-    assert alone["results"] == results["oracle-agrivln-start"]["results"]
+    assert alone.groups_json() == results["oracle-agrivln-start"]["results"]
     def what(rec):  # what the episode did, without timings and the cached mark
         return (rec["after_instruction"], rec["subtask_list"], [(s["time"], s["action"], s["state"], s["judge"])
                                                                   for s in rec["steps"]])

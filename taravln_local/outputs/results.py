@@ -1,25 +1,289 @@
-"""``OUT/results.json`` (lm-eval-like) and ``OUT/profile.json``: the run's summary, from its records.
+"""``OUT/results.json`` (lm-eval-like) and ``OUT/profile.json``: the run's summary, built and read here.
 
-Built from the per-episode records only, so ``score`` (recomputing from a JSONL or the authors'
-layout) and ``run`` produce the same file shape.
+Built from the per-episode records only (:func:`build_results`), so ``score`` (recomputing from a JSONL or
+the authors' layout) and ``run`` produce the same file shape. Read only through :class:`RunResults`, the
+typed form of the file (as :class:`~taravln_local.record.EpisodeRecord` is of one samples line): the
+table, ``report``, ``sweep`` and ``score`` read its fields by name, never the dict.
+
+    results = RunResults.read(Path("out/demo"))   # ResultsFileError (one line) when it cannot be used
+    results.group("all").SR, results.n_samples.aborted, results.config.hash
+    results.profile.decide.calls if results.profile else None
+    RunResults.from_json(data).to_json() == data  # exact: same keys, same order, unknown keys kept
+
+The JSON field names are a contract (README, "Outputs"): fields are only ever added.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 import time
+from dataclasses import MISSING, dataclass, field, fields
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 import taravln_local
 from taravln_local.actions import ACTIONS
+from taravln_local.config import RunConfig
+from taravln_local.errors import UsageError
+from taravln_local.outputs.json_block import JsonBlock, ShapeError, json_key
+from taravln_local.outputs.layout import RESULTS_NAME, FolderLayout
 from taravln_local.protocol.aggregate import aggregate
 from taravln_local.record import EpisodeRecord
-from taravln_local.stages import DECIDE, STL, TRANSLATE
+from taravln_local.stages import DECIDE, STL, STAGES, TRANSLATE
 from taravln_local.text_safety import dumps
+
+OVERALL = "all"  # the group of every episode
+SPLITS = ("low", "high")  # the complexity groups; every other group is a scene
+_RUN_FIELDS = {f.name: f for f in fields(RunConfig)}
+
+
+def _run_default(name: str) -> Any:
+    """``run``'s own default for a config key a results file may lack (taken from RunConfig, not re-typed)."""
+    f = _RUN_FIELDS[name]
+    if f.default is MISSING:
+        return field(default_factory=f.default_factory)
+    return field(default=f.default)
+
+
+# ------------------------------------------------------------------------------------------ blocks
+@dataclass
+class BranchMetrics(JsonBlock):
+    """NE over the episodes of one ``ne_branch`` ('length' and 'speed' are on different scales)."""
+
+    NE: float | None = None
+    n: int = 0
+
+
+@dataclass
+class GroupMetrics(JsonBlock):
+    """One entry of ``results``: ``all``, a scene, ``low`` or ``high`` (see ``protocol/aggregate.py``)."""
+
+    SR: float | None = None
+    NE: float | None = None
+    ISR: float | None = None
+    ISR_counts: list[float] | None = None  # [sum done, sum total]
+    bertscore_f1: float | None = None
+    bertscore_f1_clean: float | None = None
+    n: int = 0  # scored episodes
+    aborted: int = 0
+    NE_by_branch: dict[str, BranchMetrics] | None = None  # ``all`` only, when some episode has a branch
+
+
+@dataclass
+class SampleCounts(JsonBlock):
+    """``n-samples``: episodes in the dataset, selected, scored, aborted; ``limit`` when ``--limit`` cut them."""
+
+    original: int | None = None
+    selected: int | None = None
+    effective: int | None = None
+    aborted: int | None = None
+    internal_errors: int | None = None
+    limit: int | None = None
+
+
+@dataclass
+class AbortedEpisode(JsonBlock):
+    """One line of ``aborted``; ``kind`` is internal | transient | outcome."""
+
+    episode_id: str | None = None
+    reason: str | None = None
+    stage: str | None = None
+    upstream_exception: str | None = None
+    kind: str | None = None
+
+
+@dataclass
+class CallTotals(JsonBlock):
+    """``calls``: decision calls made and the authors' loop's, answers cut or unparsed (see :func:`call_totals`)."""
+
+    n_decision_calls: int = 0
+    n_decision_calls_ok: int = 0
+    n_decision_calls_upstream: int | None = None
+    n_decision_calls_upstream_range: list[int] | None = None  # [at least, at most]
+    n_answers_cut_at_token_limit: dict[str, int] = field(default_factory=dict)  # per stage
+    parse_failures: dict[str, int] = field(default_factory=dict)  # per stage
+    n_translator_parse_failures: int = 0
+    n_stl_fallbacks: int = 0
+
+
+@dataclass
+class ScoreSource(JsonBlock):
+    """``config.source`` of a ``score`` output: what was scored (our folder, or the authors' ``runs/<exp>``)."""
+
+    layout: str | None = None  # "samples" | "upstream"
+    runs_path: str | None = None
+    config_hash: str | None = None
+    run_config: ResultsConfig | None = None  # our folder's run config, when it had one
+    exp: str | None = None  # the authors' experiment folder name
+
+
+@dataclass
+class ResultsConfig(JsonBlock):
+    """``config``: everything that determines the outputs, with its ``hash``. Typed here are the keys readers
+    use; the rest are kept as read. A key the file lacks is None, except those readers always took ``run``'s
+    default for (translator, principles, complexity)."""
+
+    hash: str | None = None
+    command: str | None = None  # "run" | "score"
+    dataset_path: str | None = None
+    label: str | None = None
+    protocol: str | None = None
+    protocol_variant: str | None = None
+    complexity: str = _run_default("complexity")
+    model: str | None = None
+    model_args: str | None = None
+    llm_model: str | None = None
+    llm_model_args: str | None = None
+    translator: str | bool = _run_default("translator")
+    principles: str | list[str] = _run_default("principles")
+    guided: str | bool | None = None
+    scenes: str | list[str] | None = None
+    episodes: str | list[str] | None = None
+    limit: int | None = None
+    follow_links: bool | None = None
+    prompt_hashes: dict[str, Any] | None = None  # run_config.json's copy of the config carries them
+    source: ScoreSource | None = None  # ``score`` only
+
+    @property
+    def guided_on(self) -> bool:
+        return self.guided in ("on", True)
+
+
+@dataclass
+class BertScoreInfo(JsonBlock):
+    """``bertscore``: whether it was computed (and why not), and with what encoder."""
+
+    enabled: bool | None = None
+    reason: str | None = None
+    model: str | None = None
+    hash: str | None = None
+
+
+@dataclass
+class Spread(JsonBlock):
+    p50: float | None = None
+    p95: float | None = None
+    mean: float | None = None
+    total: float | None = None
+
+
+@dataclass
+class StageProfile(JsonBlock):
+    """One stage of ``profile`` (``profiling.StageStats.to_dict``); ``decide`` also has the authors' call count."""
+
+    calls: int = 0
+    cached_calls: int = 0  # answers a sweep reused: no model call
+    batches: int = 0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    prefix_cached_tokens: int = 0
+    prefix_built_tokens: int = 0
+    latency_s: Spread = field(default_factory=Spread)
+    latency_kind: str | None = None  # measured | amortized | mixed
+    amortized_per_call_s: float | None = None
+    batch_wall_s: Spread = field(default_factory=Spread)
+    batch_seconds: float = 0.0
+    prefill_s: float | None = None
+    decode_s: float | None = None
+    ttft_s: Spread | None = None
+    tokens_per_s: float | None = None
+    prompt_tokens_per_s: float | None = None
+    n_decision_calls_upstream: int | None = None
+    n_decision_calls_upstream_range: list[int] | None = None
+
+
+@dataclass
+class Profile(JsonBlock):
+    """``profile`` (also ``profile.json``): per stage, then wall time, memory, device; a launched run adds
+    ``world_size`` and each rank's own profile (with its ``rank``)."""
+
+    rank: int | None = None
+    translate: StageProfile | None = None
+    stl: StageProfile | None = None
+    decide: StageProfile | None = None
+    wall_s: float | None = None
+    peak_memory_bytes: dict[str, int | None] | None = None
+    device: str | None = None
+    world_size: int | None = None
+    ranks: list[Profile] | None = None
+
+    def stage(self, name: str) -> StageProfile | None:
+        """``translate``, ``stl`` or ``decide``."""
+        if name not in STAGES:
+            raise ValueError(f"unknown stage {name!r}; expected one of {STAGES}")
+        return getattr(self, name)
+
+
+class ResultsFileError(UsageError):
+    """``results.json`` cannot be used: one line. ``missing`` tells "no file" (an unfinished run) apart."""
+
+    def __init__(self, message: str, missing: bool = False):
+        super().__init__(message)
+        self.missing = missing
+
+
+@dataclass
+class RunResults(JsonBlock):
+    """The whole of ``results.json``. ``results`` and ``config`` are required; every other block may be
+    absent from an older or a hand-made file (then its default)."""
+
+    results: dict[str, GroupMetrics]
+    config: ResultsConfig
+    complexity_source: str | None = None  # label | stl | mixed | none
+    unsplit: int = 0  # episodes in neither low nor high
+    n_samples: SampleCounts = field(default_factory=SampleCounts, metadata=json_key("n-samples"))
+    aborted: list[AbortedEpisode] = field(default_factory=list)
+    calls: CallTotals = field(default_factory=CallTotals)
+    backends: dict[str, dict[str, Any] | None] | None = None
+    bertscore: BertScoreInfo | None = None
+    prompt_hashes: dict[str, Any] | None = None
+    versions: dict[str, Any] | None = None
+    profile: Profile | None = None
+    date: str | None = None
+    total_evaluation_time_seconds: float | None = None
+    runs_path: str | None = None  # ``score``: the folder it read
+
+    @classmethod
+    def from_json(cls, data: object, where: str = "") -> RunResults:
+        if not isinstance(data, dict) or not isinstance(data.get("results"), dict) \
+                or not isinstance(data.get("config"), dict):
+            raise ShapeError(where or RESULTS_NAME, "has no 'results' and 'config' blocks")
+        return super().from_json(data, where)
+
+    @classmethod
+    def read(cls, folder: Path) -> RunResults:
+        """``folder``'s ``results.json``; :class:`ResultsFileError` (one line naming the folder) when it is
+        missing, unreadable, not JSON or of the wrong shape."""
+        path = FolderLayout(Path(folder)).results
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ResultsFileError(f"{folder}: no {RESULTS_NAME} (a run that has not finished, or not an "
+                                   "output folder)", missing=True) from None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ResultsFileError(f"{folder}: {RESULTS_NAME} cannot be read ({exc})") from None
+        try:
+            return cls.from_json(data)
+        except ShapeError as exc:
+            detail = str(exc) if exc.path == RESULTS_NAME else f"{RESULTS_NAME}: {exc}"
+            raise ResultsFileError(f"{folder}: {detail}") from None
+
+    def group(self, name: str) -> GroupMetrics | None:
+        """One block of ``results`` (``all``, ``low``, ``high`` or a scene), or None."""
+        return self.results.get(name)
+
+    def scene_names(self) -> list[str]:
+        """The scene groups, in file order (the writer puts the authors' scenes first)."""
+        return [k for k in self.results if k != OVERALL and k not in SPLITS]
+
+    def groups_json(self) -> dict[str, Any]:
+        """``results`` as written: what the report compares with a fresh aggregation."""
+        return {name: g.to_json() for name, g in self.results.items()}
+
 
 
 def versions() -> dict[str, Any]:
@@ -89,15 +353,19 @@ def parse_failures(records: list[EpisodeRecord]) -> dict[str, int]:
 def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], prompt_hashes: dict[str, str],
                   profile: dict[str, Any] | None, started: float, complexity: str, limit: int | None = None,
                   backends: dict[str, Any] | None = None, bertscore: dict[str, Any] | None = None,
-                  n_selected: int | None = None, n_in_dataset: int | None = None) -> dict[str, Any]:
-    """``config`` is the whole config block (with ``hash``, ``command`` and ``dataset_path``)."""
+                  n_selected: int | None = None, n_in_dataset: int | None = None,
+                  runs_path: str | None = None) -> RunResults:
+    """``config`` is the whole config block (with ``hash``, ``command`` and ``dataset_path``); ``runs_path``
+    (``score``: the folder it read) is written last. The file is assembled as JSON and read back, so a
+    built :class:`RunResults` is exactly what a later :meth:`RunResults.read` of it gives."""
     agg = aggregate(records, complexity)
     aborted = [r for r in records if not r.ok]
     totals = call_totals(records)
-    if profile is not None:
-        profile["decide"]["n_decision_calls_upstream"] = totals["n_decision_calls_upstream"]
-        profile["decide"]["n_decision_calls_upstream_range"] = totals["n_decision_calls_upstream_range"]
-    return {
+    if profile is not None:  # the authors' call count beside the calls made (a copy: the caller's stays)
+        profile = {**profile, "decide": {**profile["decide"],
+                                         "n_decision_calls_upstream": totals["n_decision_calls_upstream"],
+                                         "n_decision_calls_upstream_range": totals["n_decision_calls_upstream_range"]}}
+    data = {
         "results": agg["results"],
         "complexity_source": agg["complexity_source"],
         "unsplit": agg["unsplit"],
@@ -123,6 +391,9 @@ def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], promp
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "total_evaluation_time_seconds": round(time.time() - started, 3),
     }
+    if runs_path is not None:
+        data["runs_path"] = runs_path
+    return RunResults.from_json(data)
 
 
 def write_json(path: Path, data: Any) -> None:
@@ -132,8 +403,10 @@ def write_json(path: Path, data: Any) -> None:
     os.replace(tmp, path)
 
 
-def write_results(out: Path, results: dict[str, Any]) -> None:
+def write_results(out: Path, results: RunResults) -> None:
+    """``results.json``, and ``profile.json`` when the run has a profile (``score`` has none)."""
     out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "results.json", results)
-    if results.get("profile") is not None:
-        write_json(out / "profile.json", results["profile"])
+    layout = FolderLayout(out)
+    write_json(layout.results, results.to_json())
+    if results.profile is not None:
+        write_json(layout.profile, results.profile.to_json())

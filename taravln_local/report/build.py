@@ -155,9 +155,9 @@ def _intro(runs: list[RunInput]) -> str:
     when = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     rows = "".join(
         f"<tr><td class=\"text\">{html.esc(r.name)}</td><td class=\"text\"><code>{html.esc(r.path)}</code></td>"
-        f"<td class=\"text\"><code>{html.esc(r.config.get('hash'))}</code></td>"
-        f"<td>{html.esc((r.results.get('n-samples') or {}).get('effective'))}</td>"
-        f"<td>{html.esc((r.results.get('n-samples') or {}).get('aborted'))}</td></tr>" for r in runs)
+        f"<td class=\"text\"><code>{html.esc(r.config.hash)}</code></td>"
+        f"<td>{html.esc(r.results.n_samples.effective)}</td>"
+        f"<td>{html.esc(r.results.n_samples.aborted)}</td></tr>" for r in runs)
     protocol = tables.protocol_text(runs)
     return (f"<p>{html.esc(tables.dataset_text(runs).capitalize())}; {html.esc(protocol)}. Every number was "
             f"recomputed from each folder's <code>samples_a2a.jsonl</code> and equals its <code>results.json</code>. "

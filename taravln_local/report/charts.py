@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.errors import UsageError
+from taravln_local.outputs.results import OVERALL, Profile, ResultsConfig
 from taravln_local.outputs.table import PAPER_TRANSLATION_S
 from taravln_local.report import names
 from taravln_local.report.inputs import RunInput
@@ -54,7 +55,7 @@ def save(fig: Any, path: Path) -> Path:
     return path
 
 
-def short_principle_label(config: dict[str, Any]) -> str:
+def short_principle_label(config: ResultsConfig) -> str:
     """An x tick: ``Baseline``, ``+IR``, ``+IR+ER``, ``All five``."""
     kind = names.principle_set_name(config)
     if kind == names.BASELINE:
@@ -75,7 +76,7 @@ def ablation_chart(rows: list[RunInput], path: Path) -> Path:
     axes = fig.subplots(1, 2)
     for ax, (key, title, ylabel) in zip(axes, (("SR", "Success Rate ↑", "SR"),
                                                ("NE", "Navigation Error ↓", "NE (m)"))):
-        values = [(r.group("all") or {}).get(key) for r in rows]
+        values = [_all_metric(r, key) for r in rows]
         heights = [v if v is not None else 0.0 for v in values]
         bars = ax.bar(range(len(rows)), heights, color=colors, edgecolor="#333333", linewidth=0.6, width=0.7)
         for bar, v in zip(bars, values):
@@ -83,7 +84,7 @@ def ablation_chart(rows: list[RunInput], path: Path) -> Path:
                         xytext=(0, 2), textcoords="offset points", ha="center", va="bottom", fontsize=8)
         top = max(heights, default=0.0)
         ax.set_ylim(0, max(1.0, top) * 1.15 if key == "SR" else (top * 1.2 if top > 0 else 1.0))
-        base = (baseline.group("all") or {}).get(key) if baseline is not None else None
+        base = _all_metric(baseline, key) if baseline is not None else None
         if base is not None:
             ax.axhline(base, color="#333333", linestyle="--", linewidth=1.0, zorder=3)
         ax.set_xticks(range(len(rows)), ticks, fontsize=8, rotation=30 if len(rows) > 6 else 0,
@@ -102,8 +103,23 @@ def ablation_chart(rows: list[RunInput], path: Path) -> Path:
     return save(fig, path)
 
 
-def _latency_rows(runs: list[RunInput]) -> list[tuple[str, dict[str, Any]]]:
-    return [(r.name, r.results["profile"]) for r in runs if r.results.get("profile")]
+def _all_metric(run: RunInput, key: str) -> float | None:
+    """SR or NE over the whole set, None when the run has no such number."""
+    g = run.group(OVERALL)
+    return getattr(g, key) if g is not None else None
+
+
+def _latency_rows(runs: list[RunInput]) -> list[tuple[str, Profile]]:
+    return [(r.name, r.results.profile) for r in runs if r.results.profile is not None]
+
+
+def _stage_p50_p95(profile: Profile, stage: str) -> tuple[float, float] | None:
+    """A stage's per-call p50 and p95 (p95 never below p50), None without calls or a p50."""
+    st = profile.stage(stage)
+    if st is None or not st.calls or not st.latency_s.p50:
+        return None
+    p50 = st.latency_s.p50
+    return p50, max(st.latency_s.p95 or p50, p50)
 
 
 def latency_chart(runs: list[RunInput], path: Path) -> Path | None:
@@ -121,14 +137,14 @@ def latency_chart(runs: list[RunInput], path: Path) -> Path | None:
     for s_i, stage in enumerate(STAGES):
         ys, p50s, p95s = [], [], []
         for r_i, (_, prof) in enumerate(rows):
-            st = prof.get(stage) or {}
-            lat = st.get("latency_s") or {}
-            if st.get("calls") and lat.get("p50"):
+            spread = _stage_p50_p95(prof, stage)
+            if spread is not None:
                 ys.append(r_i + (s_i - (len(STAGES) - 1) / 2) * bar_h)
-                p50s.append(lat["p50"])
-                p95s.append(max(lat.get("p95") or lat["p50"], lat["p50"]))
+                p50s.append(spread[0])
+                p95s.append(spread[1])
         for r_i, (_, prof) in enumerate(rows):
-            if not ((prof.get(stage) or {}).get("calls")):
+            st = prof.stage(stage)
+            if st is None or not st.calls:
                 left.annotate(f"no {stage} calls", (0, r_i + (s_i - (len(STAGES) - 1) / 2) * bar_h),
                               xycoords=("axes fraction", "data"), xytext=(4, 0), textcoords="offset points",
                               va="center", fontsize=7, color="#888888", style="italic")

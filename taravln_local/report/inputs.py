@@ -12,24 +12,23 @@ to the run's selection (``scenes``, ``episodes``, ``limit``) in file order -- ex
 order, that ``run`` and ``score`` aggregated, so even float sums come out bit-identical.
 
     run = read_input(Path("out/tara"))
-    run.results["results"]["all"]["SR"]      # 0.63 -- equal to aggregate(run.records)["results"]["all"]["SR"]
+    run.group("all").SR                      # 0.63 -- equal to aggregate(run.records)["results"]["all"]["SR"]
     run.records[0].episode_id, run.protocol  # ('farm_1', ('faithful', 'tara'))
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from taravln_local.data.load import episode_sort_key
 from taravln_local.errors import UsageError
+from taravln_local.outputs.layout import RESULTS_NAME
+from taravln_local.outputs.results import GroupMetrics, ResultsConfig, ResultsFileError, RunResults
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES, aggregate
 from taravln_local.record import EpisodeRecord
-
-RESULTS_NAME = "results.json"
 
 
 @dataclass
@@ -37,7 +36,7 @@ class RunInput:
     """A checked input folder. ``name`` is filled in by :mod:`.names` once all inputs are known."""
 
     path: Path
-    results: dict[str, Any]
+    results: RunResults
     records: list[EpisodeRecord]
     name: str = ""
     by_id: dict[str, EpisodeRecord] = field(default_factory=dict, repr=False)
@@ -46,52 +45,52 @@ class RunInput:
         self.by_id = {r.episode_id: r for r in self.records}
 
     @property
-    def config(self) -> dict[str, Any]:
-        return self.results.get("config") or {}
+    def config(self) -> ResultsConfig:
+        return self.results.config
 
-    def group(self, name: str) -> dict[str, Any] | None:
+    def group(self, name: str) -> GroupMetrics | None:
         """One block of ``results`` (``all``, ``low``, ``high`` or a scene), or None."""
-        return (self.results.get("results") or {}).get(name)
+        return self.results.group(name)
 
     @property
-    def model_config(self) -> dict[str, Any]:
+    def model_config(self) -> ResultsConfig:
         """The config that says what ran (models, translator, principles, label): the folder's own for a
         ``run``; for a ``score`` output, the config of the run it scored (``config.source.run_config``),
         or, for the authors' layout, only a label naming their runs folder."""
-        if self.config.get("command") != "score":
+        if self.config.command != "score":
             return self.config
-        source = self.config.get("source") or {}
-        if isinstance(source.get("run_config"), dict):
-            return source["run_config"]
-        return {"label": f"authors' runs/{source.get('exp') or '?'}", "model": None}
+        source = self.config.source
+        if source is not None and source.run_config is not None:
+            return source.run_config
+        return ResultsConfig(label=f"authors' runs/{(source.exp if source else None) or '?'}", model=None)
 
     @property
-    def protocol(self) -> tuple[Any, Any]:
-        return self.config.get("protocol"), self.config.get("protocol_variant")
+    def protocol(self) -> tuple[str | None, str | None]:
+        return self.config.protocol, self.config.protocol_variant
 
     @property
     def dataset_path(self) -> str | None:
-        return self.config.get("dataset_path")
+        return self.config.dataset_path
 
 
-def _split(value: Any) -> list[str]:
-    if isinstance(value, (list, tuple)):
+def _split(value: str | list[str] | None) -> list[str]:
+    if isinstance(value, list):
         return [str(v).strip() for v in value if str(v).strip()]
     return [v.strip() for v in str(value or "").split(",") if v.strip()]
 
 
-def select_records(by_id: dict[str, EpisodeRecord], config: dict[str, Any]) -> list[EpisodeRecord]:
+def select_records(by_id: dict[str, EpisodeRecord], config: ResultsConfig) -> list[EpisodeRecord]:
     """The records a run aggregated: its ``scenes`` / ``episodes`` / ``limit`` selection, in file order.
 
     ``limit`` takes the first N episodes in the dataset's order (:func:`episode_sort_key`, what
     ``discover_episodes`` sorts by); a finished run holds all of them, so ordering the records gives
     the same N without the dataset.
     """
-    scenes, episodes = set(_split(config.get("scenes"))), set(_split(config.get("episodes")))
+    scenes, episodes = set(_split(config.scenes)), set(_split(config.episodes))
     chosen = [r for r in by_id.values()
               if (not scenes or r.scene in scenes) and (not episodes or r.episode_id in episodes)]
-    limit = config.get("limit")
-    if isinstance(limit, int) and not isinstance(limit, bool) and limit >= 0:
+    limit = config.limit  # an integer (checked when read), or None
+    if limit is not None and limit >= 0:
         keep = {r.episode_id for r in sorted(chosen, key=lambda r: episode_sort_key(r.episode_id))[:limit]}
         chosen = [r for r in chosen if r.episode_id in keep]
     return chosen
@@ -123,41 +122,34 @@ def read_input(path: Path) -> RunInput:
     path = Path(path)
     if not path.is_dir():
         raise UsageError(f"--inputs {path}: not a folder")
-    results_path = path / RESULTS_NAME
     try:
-        results = json.loads(results_path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise UsageError(f"--inputs {path}: no {RESULTS_NAME} (a run that has not finished, or not an "
-                         "output folder)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise UsageError(f"--inputs {path}: {RESULTS_NAME} cannot be read ({exc})") from None
-    if not isinstance(results, dict) or not isinstance(results.get("results"), dict) \
-            or not isinstance(results.get("config"), dict):
-        raise UsageError(f"--inputs {path}: {RESULTS_NAME} has no 'results' and 'config' blocks")
+        results = RunResults.read(path)
+    except ResultsFileError as exc:
+        raise UsageError(f"--inputs {exc}") from None
     if not (path / SAMPLES_NAME).is_file():
         raise UsageError(f"--inputs {path}: no {SAMPLES_NAME}; the report recomputes every number from it")
-    config = results["config"]
+    config = results.config
     try:
-        by_id = SamplesFile(path / SAMPLES_NAME).latest_by_episode(config.get("hash"))
+        by_id = SamplesFile(path / SAMPLES_NAME).latest_by_episode(config.hash)
     except OSError as exc:
         raise UsageError(f"--inputs {path}: {SAMPLES_NAME} cannot be read ({exc.strerror or exc})") from None
     records = select_records(by_id, config)
-    complexity = config.get("complexity", "auto")
+    complexity = config.complexity  # run's default when the file has none
     if complexity not in COMPLEXITY_CHOICES:
         raise UsageError(f"--inputs {path}: config.complexity {complexity!r} is not one of {COMPLEXITY_CHOICES}")
     check_agreement(path, results, records, complexity)
     return RunInput(path, results, records)
 
 
-def check_agreement(path: Path, results: dict[str, Any], records: list[EpisodeRecord], complexity: str) -> None:
+def check_agreement(path: Path, results: RunResults, records: list[EpisodeRecord], complexity: str) -> None:
     """Refuse a folder whose ``results.json`` is not what its records aggregate to."""
     computed = aggregate(records, complexity)
     aborted = sum(1 for r in records if not r.ok)
-    counts = results.get("n-samples") or {}
-    diff = (first_difference(results.get("results"), computed["results"])
-            or first_difference(counts.get("effective"), len(records) - aborted, "n-samples.effective")
-            or first_difference(counts.get("aborted"), aborted, "n-samples.aborted")
-            or first_difference(results.get("complexity_source"), computed["complexity_source"], "complexity_source"))
+    counts = results.n_samples
+    diff = (first_difference(results.groups_json(), computed["results"])
+            or first_difference(counts.effective, len(records) - aborted, "n-samples.effective")
+            or first_difference(counts.aborted, aborted, "n-samples.aborted")
+            or first_difference(results.complexity_source, computed["complexity_source"], "complexity_source"))
     if diff:
         raise UsageError(f"--inputs {path}: {RESULTS_NAME} disagrees with {SAMPLES_NAME} ({diff}); "
                          "re-create it with `score --runs` on the folder")
@@ -176,7 +168,7 @@ def read_inputs(paths: list[Path]) -> list[RunInput]:
     return [read_input(Path(p)) for p in paths]
 
 
-def comparable_key(run: RunInput) -> tuple[Any, Any, Any]:
+def comparable_key(run: RunInput) -> tuple[str | None, str | None, str | None]:
     """``(protocol, protocol_variant, dataset_path)``: runs with equal keys can share one table."""
     return (*run.protocol, run.dataset_path)
 

@@ -2,16 +2,17 @@
 
 Table 1 names methods the way the paper does -- Random, Fixed, the AgriVLN baseline (the translator
 off), T-araVLN with its translator LLM -- and Table 2 names rows by principle set. Both come from
-``results.json`` ``config`` alone, deterministically, so the same folders give the same names on any
-machine. Models are shown by their model card's hub name (``qwen2.5-7b-instruct`` ->
-``Qwen2.5-7B-Instruct``), a hub id by its last part, a local path by its folder or file name.
+``results.json`` ``config`` alone (a :class:`~taravln_local.outputs.results.ResultsConfig`),
+deterministically, so the same folders give the same names on any machine. Models are shown by their
+model card's hub name (``qwen2.5-7b-instruct`` -> ``Qwen2.5-7B-Instruct``), a hub id by its last part, a
+local path by its folder or file name.
 
-    method_name({"model": "random"})                                     # 'Random'
-    method_name({"model": "hf", "translator": "off", "model_args": "vlm=qwen2.5-vl-7b-instruct"})
-                                                                         # 'AgriVLN-style'
-    method_name({"model": "hf", "model_args": "llm=qwen2.5-7b-instruct,vlm=..."})
-                                                                         # 'T-araVLN (Qwen2.5-7B-Instruct)'
-    principle_set_name({"model": "hf", "principles": "RM"})              # '+ Representational Movement'
+    method_name(ResultsConfig(model="random"))                            # 'Random'
+    method_name(ResultsConfig(model="hf", translator="off", model_args="vlm=qwen2.5-vl-7b-instruct"))
+                                                                          # 'AgriVLN-style'
+    method_name(ResultsConfig(model="hf", model_args="llm=qwen2.5-7b-instruct,vlm=..."))
+                                                                          # 'T-araVLN (Qwen2.5-7B-Instruct)'
+    principle_set_name(ResultsConfig(model="hf", principles="RM"))        # '+ Representational Movement'
 
 Two runs that would get the same name are told apart by what differs between them (the navigator,
 then the principle set, then the folder name), so a row is never ambiguous.
@@ -21,11 +22,12 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Any
+from typing import Callable
 
-from taravln_local.backends.base import BackendError, parse_model_args
-from taravln_local.backends.registry import POLICIES
 from taravln_local.cards import TINY_PREFIX, load_cards
+from taravln_local.errors import BackendError
+from taravln_local.model_args import POLICIES, parse_model_args
+from taravln_local.outputs.results import ResultsConfig
 from taravln_local.roles.prompt_set import PRINCIPLES
 
 PRINCIPLE_TITLES = {"IR": "Inessential Removal", "ER": "Errors Revision", "HL": "High-Low Separation",
@@ -35,9 +37,9 @@ ALL_PRINCIPLES = "T-araVLN (all five)"
 _HUB_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9_.][A-Za-z0-9_.-]*$")
 
 
-def _args(text: Any) -> dict[str, str]:
+def _args(text: str | None) -> dict[str, str]:
     try:
-        return parse_model_args(text if isinstance(text, str) else "")
+        return parse_model_args(text or "")
     except BackendError:
         return {}
 
@@ -60,48 +62,48 @@ def display_model(name: str | None) -> str | None:
     return (p.stem if p.suffix == ".gguf" else p.name) or name
 
 
-def is_policy(config: dict[str, Any]) -> bool:
+def is_policy(config: ResultsConfig) -> bool:
     """Random / Fixed: no language model, no translator, whatever ``translator`` says."""
-    return config.get("model") in POLICIES
+    return config.model in POLICIES
 
 
-def translates(config: dict[str, Any]) -> bool:
-    return not is_policy(config) and config.get("translator", "on") != "off"
+def translates(config: ResultsConfig) -> bool:
+    return not is_policy(config) and config.translator not in ("off", False)
 
 
-def _model_of(backend: Any, args: dict[str, str], key: str) -> str | None:
+def _model_of(backend: str | None, args: dict[str, str], key: str) -> str | None:
     if backend == "replay":
-        responses = args.get("responses")
+        responses = args["responses"] if "responses" in args else None
         return f"replay:{Path(responses).stem}" if responses else "replay"
     return display_model(args.get(key)) or (str(backend) if backend else None)
 
 
-def translator_llm(config: dict[str, Any]) -> str | None:
+def translator_llm(config: ResultsConfig) -> str | None:
     """The LLM behind the translator ("LLM for T." in Table 1), or None when nothing translates."""
     if not translates(config):
         return None
-    if config.get("llm_model"):
-        return _model_of(config["llm_model"], _args(config.get("llm_model_args")), "llm")
-    return _model_of(config.get("model"), _args(config.get("model_args")), "llm")
+    if config.llm_model:
+        return _model_of(config.llm_model, _args(config.llm_model_args), "llm")
+    return _model_of(config.model, _args(config.model_args), "llm")
 
 
-def navigator_vlm(config: dict[str, Any]) -> str | None:
+def navigator_vlm(config: ResultsConfig) -> str | None:
     if is_policy(config):
         return None
-    return _model_of(config.get("model"), _args(config.get("model_args")), "vlm")
+    return _model_of(config.model, _args(config.model_args), "vlm")
 
 
-def principle_list(config: dict[str, Any]) -> list[str]:
+def principle_list(config: ResultsConfig) -> list[str]:
     """The enabled principles in their canonical order ([] when the translator is off)."""
     if not translates(config):
         return []
-    raw = config.get("principles", ",".join(PRINCIPLES))
-    items = raw if isinstance(raw, (list, tuple)) else str(raw or "").split(",")
+    raw = config.principles  # run's default (all five) when the file has none
+    items = raw if isinstance(raw, list) else str(raw or "").split(",")
     wanted = {str(p).strip().upper() for p in items if str(p).strip()}
     return [p for p in PRINCIPLES if p in wanted] + sorted(wanted - set(PRINCIPLES))
 
 
-def principle_set_name(config: dict[str, Any]) -> str:
+def principle_set_name(config: ResultsConfig) -> str:
     """Table 2's row name: Baseline, ``+ <principle>``, ``+ IR + ER`` ..., or all five."""
     if not translates(config):
         return BASELINE
@@ -115,7 +117,7 @@ def principle_set_name(config: dict[str, Any]) -> str:
     return " ".join(f"+ {p}" for p in ps)
 
 
-def principle_order(config: dict[str, Any]) -> tuple[int, int, tuple[int, ...]]:
+def principle_order(config: ResultsConfig) -> tuple[int, int, tuple[int, ...]]:
     """Table 2's row order: the baseline, single principles in the paper's order, larger sets, all five."""
     if not translates(config):
         return (0, 0, ())
@@ -124,14 +126,13 @@ def principle_order(config: dict[str, Any]) -> tuple[int, int, tuple[int, ...]]:
     return (2, 0, ()) if len(ps) == len(PRINCIPLES) else (1, len(ps), index)
 
 
-def method_name(config: dict[str, Any]) -> str:
+def method_name(config: ResultsConfig) -> str:
     """Table 1's row name from a run's config (``config.label`` wins when set)."""
-    label = config.get("label")
-    if isinstance(label, str) and label.strip():
-        return label.strip()
+    if config.label and config.label.strip():
+        return config.label.strip()
     if is_policy(config):
-        return str(config["model"]).capitalize()
-    if not config.get("model"):
+        return str(config.model).capitalize()
+    if not config.model:
         return "unknown method"
     if not translates(config):
         return "AgriVLN-style"
@@ -140,12 +141,13 @@ def method_name(config: dict[str, Any]) -> str:
     return f"T-araVLN{tag} ({translator_llm(config)})"
 
 
-def unique_names(configs: list[dict[str, Any]], folders: list[str]) -> list[str]:
+def unique_names(configs: list[ResultsConfig], folders: list[str]) -> list[str]:
     """One name per run, made distinct by adding what differs (navigator, principles, then the folder)."""
     names = [method_name(c) for c in configs]
-    extras = (lambda c, f: f"nav {navigator_vlm(c)}" if navigator_vlm(c) else None,
-              lambda c, f: principle_set_name(c) if translates(c) else None,
-              lambda c, f: f)
+    extras: tuple[Callable[[ResultsConfig, str], str | None], ...] = (
+        lambda c, f: f"nav {navigator_vlm(c)}" if navigator_vlm(c) else None,
+        lambda c, f: principle_set_name(c) if translates(c) else None,
+        lambda c, f: f)
     for extra in extras:
         groups: dict[str, list[int]] = {}
         for i, n in enumerate(names):

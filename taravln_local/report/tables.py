@@ -21,14 +21,15 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.data.episode import SCENES
+from taravln_local.outputs.results import Profile, StageProfile
 from taravln_local.outputs.table import PAPER_TRANSLATION_S
 from taravln_local.protocol.revisions import ALL_WRONG, REVISIONS, revision
-
-TARA = revision("tara")
 from taravln_local.report import names
 from taravln_local.report.inputs import RunInput
 from taravln_local.report.table_model import Column, Table
 from taravln_local.stages import STAGES
+
+TARA = revision("tara")
 
 SPLITS = (("low", "A2A (low)"), ("high", "A2A (high)"), ("all", "A2A"))
 # key in results -> (header, better, Markdown format, LaTeX format)
@@ -44,11 +45,17 @@ def assign_names(runs: list[RunInput]) -> None:
         run.name = name
 
 
+def _metric(run: RunInput, group: str, key: str) -> object:
+    """One number of one group (a :data:`METRICS` key, ``n`` or ``aborted``), None when the group is absent."""
+    g = run.group(group)
+    return getattr(g, key) if g is not None else None
+
+
 def _metrics_present(runs: list[RunInput], groups: list[str]) -> list[str]:
     """SR and NE always; ISR and BERTScore only when some run has a value for them in some group."""
     out = ["SR", "NE"]
     for key in ("ISR", "bertscore_f1"):
-        if any((r.group(g) or {}).get(key) is not None for r in runs for g in groups):
+        if any(_metric(r, g, key) is not None for r in runs for g in groups):
             out.append(key)
     return out
 
@@ -65,8 +72,7 @@ def _metric_columns(prefix: str, group: str | None, metrics: list[str],
 
 
 def _metric_cells(run: RunInput, group: str, metrics: list[str]) -> list[Any]:
-    g = run.group(group) or {}
-    return [g.get(m) for m in metrics] + [g.get("n"), g.get("aborted")]
+    return [_metric(run, group, m) for m in [*metrics, "n", "aborted"]]
 
 
 # --------------------------------------------------------------------------------------- captions
@@ -93,31 +99,31 @@ def dataset_text(runs: list[RunInput]) -> str:
 
 
 def split_text(runs: list[RunInput]) -> str:
-    sources = {r.results.get("complexity_source") for r in runs}
+    sources = {r.results.complexity_source for r in runs}
     words = {"label": "the labelled subtask count", "stl": "each run's subtask list (STL) length",
              "mixed": "the labelled count where present, else the STL length", "none": "nothing (no counts)"}
     if len(sources) == 1:
         return f"low = 2 subtasks, high = 3 or more, by {words.get(next(iter(sources)), 'an unknown count')}"
     return ("low = 2 subtasks, high = 3 or more, by " + "; ".join(
-        f"{r.name}: {words.get(r.results.get('complexity_source'), '?')}" for r in runs))
+        f"{r.name}: {words.get(r.results.complexity_source or '', '?')}" for r in runs))
 
 
 def counts_text(runs: list[RunInput], groups: list[str], labels: list[str]) -> str:
     """n per group (once when all runs agree) and every aborted episode count that is not zero."""
-    ns = {tuple((r.group(g) or {}).get("n") for g in groups) for r in runs}
+    ns = {tuple(_metric(r, g, "n") for g in groups) for r in runs}
     head = " / ".join(labels)
     if len(ns) == 1:
         n_part = f"scored episodes n ({head}): {' / '.join(str(v) for v in next(iter(ns)))}"
     else:
         n_part = f"scored episodes n ({head}): " + "; ".join(
-            f"{r.name} {' / '.join(str((r.group(g) or {}).get('n')) for g in groups)}" for r in runs)
-    aborted = [(r.name, [(r.group(g) or {}).get("aborted", 0) for g in groups]) for r in runs]
+            f"{r.name} {' / '.join(str(_metric(r, g, 'n')) for g in groups)}" for r in runs)
+    aborted = [(r.name, [_metric(r, g, "aborted") or 0 for g in groups]) for r in runs]
     hit = [(name, a) for name, a in aborted if any(a)]
     if not hit:
         a_part = "aborted episodes: none"
     else:
         a_part = f"aborted episodes ({head}): " + "; ".join(f"{name} {' / '.join(map(str, a))}" for name, a in hit)
-    unsplit = [(r.name, r.results.get("unsplit")) for r in runs if r.results.get("unsplit")]
+    unsplit = [(r.name, r.results.unsplit) for r in runs if r.results.unsplit]
     if unsplit and ("low" in groups or "high" in groups):
         a_part += ("; in neither low nor high (no subtask count, aborted ones included): "
                    + "; ".join(f"{name} {n}" for name, n in unsplit))
@@ -127,7 +133,7 @@ def counts_text(runs: list[RunInput], groups: list[str], labels: list[str]) -> s
 def coverage_notes(runs: list[RunInput]) -> list[str]:
     """Warnings a reader must see: limited runs, runs over different episode sets."""
     notes = []
-    limited = [r.name for r in runs if (r.results.get("n-samples") or {}).get("limit")]
+    limited = [r.name for r in runs if r.results.n_samples.limit]
     if limited:
         notes.append(f"LIMITED runs (--limit, not comparable to the paper): {', '.join(limited)}")
     sets = {frozenset(r.by_id) for r in runs}
@@ -140,7 +146,7 @@ def coverage_notes(runs: list[RunInput]) -> list[str]:
 # ----------------------------------------------------------------------------------------- tables
 def comparison_table(runs: list[RunInput]) -> Table:
     """Table 1's layout: # | Method | LLM for T. | (low | high | all) x (SR NE [ISR] [BERTScr.])."""
-    groups = [g for g, _ in SPLITS]
+    groups = [g for g, _ in SPLITS]  # low, high, all
     metrics = _metrics_present(runs, groups)
     columns = [Column("index", "#"), Column("method", "Method"), Column("llm", "LLM for T."),
                Column("navigator", "Navigator", forms=NOT_TEX), Column("folder", "folder", forms=CSV_ONLY)]
@@ -196,7 +202,7 @@ def ablation_table(rows_in: list[RunInput]) -> Table:
 
 
 def scenes_of(runs: list[RunInput]) -> list[str]:
-    present = {k for r in runs for k in (r.results.get("results") or {}) if k not in ("all", "low", "high")}
+    present = {k for r in runs for k in r.results.scene_names()}
     return [s for s in SCENES if s in present] + sorted(present - set(SCENES))
 
 
@@ -215,11 +221,20 @@ def per_scene_table(runs: list[RunInput]) -> Table:
     return Table("per_scene", "Per scene", columns, rows, caption, coverage_notes(runs))
 
 
-def decisions_per_s(profile: dict[str, Any] | None) -> float | None:
+def decisions_per_s(profile: Profile | None) -> float | None:
     """Navigator decisions per second of decide-batch time (what a deployment's control loop gets)."""
-    decide = (profile or {}).get("decide") or {}
-    seconds = decide.get("batch_seconds")
-    return decide["calls"] / seconds if decide.get("calls") and seconds else None
+    decide = profile.decide if profile is not None else None
+    if decide is None or not decide.calls or not decide.batch_seconds:
+        return None
+    return decide.calls / decide.batch_seconds
+
+
+def _latency_cells(st: StageProfile | None) -> list[Any]:
+    """calls, p50, p95 (only when there were calls) and the latency kind of one stage."""
+    if st is None:
+        return [None, None, None, None]
+    lat = st.latency_s
+    return [st.calls, lat.p50 if st.calls else None, lat.p95 if st.calls else None, st.latency_kind]
 
 
 def latency_table(runs: list[RunInput]) -> Table:
@@ -233,17 +248,13 @@ def latency_table(runs: list[RunInput]) -> Table:
                 Column("device", "device")]
     rows, missing = [], []
     for r in runs:
-        profile = r.results.get("profile")
-        if not profile:
+        profile = r.results.profile
+        if profile is None:
             missing.append(r.name)
         row: list[Any] = [r.name]
         for stage in STAGES:
-            st = (profile or {}).get(stage) or {}
-            lat = st.get("latency_s") or {}
-            calls = st.get("calls")
-            row += [calls, lat.get("p50") if calls else None, lat.get("p95") if calls else None,
-                    st.get("latency_kind")]
-        row += [decisions_per_s(profile), (profile or {}).get("wall_s"), (profile or {}).get("device")]
+            row += _latency_cells(profile.stage(stage) if profile is not None else None)
+        row += [decisions_per_s(profile), profile.wall_s if profile else None, profile.device if profile else None]
         rows.append(row)
     lo, hi = PAPER_TRANSLATION_S
     caption = (f"Seconds per call (p50 / p95) per stage and navigator decisions per second of decide time. "

@@ -296,12 +296,12 @@ def draw_timeline(episode_id: str, runs: list[RunInput], path: Path) -> tuple[Pa
     (e.g. ``dataset not found at ...: no frames, no labelled actions``), or None."""
     tracks = [Track(LETTERS[i], r, r.by_id[episode_id]) for i, r in enumerate(runs[:2])]
     cfg = runs[0].config
-    source = open_episode(cfg.get("dataset_path"), episode_id, bool(cfg.get("follow_links")))
+    source = open_episode(cfg.dataset_path, episode_id, bool(cfg.follow_links))
     times = pivotal_times(tracks)
     last = max((t for tr in tracks for t in tr.actions), default=0.0)
     stop_label = first_stop_start(source.labels or [])
     x_max = max(last + STEP_S, (stop_label or 0) + 1.0) + 0.2
-    eval_start = VARIANT_START.get(cfg.get("protocol_variant"))
+    eval_start = VARIANT_START.get(cfg.protocol_variant or "")
 
     frame_w = min(2.3, (WIDTH_IN - LEFT_IN - RIGHT_IN - 0.12 * (max(len(times), 1) - 1)) / max(len(times), 1))
     frame_h = frame_w * 9 / 16 if source.episode is not None else 0.3  # no dataset: a slim "no frame" row

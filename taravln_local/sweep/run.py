@@ -32,7 +32,6 @@ same command retries them); 130 interrupted (finished episodes are saved; the sa
 
 from __future__ import annotations
 
-import json
 import logging
 import sys
 from dataclasses import dataclass, fields
@@ -40,10 +39,12 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.backends.base import BackendError
-from taravln_local.config import _opt, check_fields
+from taravln_local.config import RunConfig, _opt, check_fields
 from taravln_local.errors import IncompleteRun, UsageError
+from taravln_local.outputs.results import ResultsFileError, RunResults
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
+from taravln_local.stages import STL, TRANSLATE
 from taravln_local.sweep.experiment import DERIVED, REPORT_FOLDER, Variant, load_experiment
 
 log = logging.getLogger(__name__)
@@ -98,7 +99,7 @@ def select_variants(variants: list[Variant], wanted: list[str] | None) -> list[V
     return [v for v in variants if v.slug in chosen]
 
 
-def finished_results(cfg: Any) -> dict[str, Any] | None:
+def finished_results(cfg: RunConfig) -> RunResults | None:
     """The folder's ``results.json`` when it already is this config's finished run (see the module
     docstring), else None. Raises what planning the run raises (an unreadable dataset, unknown episodes),
     which ``run`` would raise too."""
@@ -108,18 +109,18 @@ def finished_results(cfg: Any) -> dict[str, Any] | None:
         return None
     out = Path(cfg.output_path)
     try:
-        results = json.loads((out / "results.json").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        results = RunResults.read(out)
+    except ResultsFileError:
         return None  # nothing finished here (checked first: planning repeats run's --limit warning)
-    config = results.get("config") if isinstance(results, dict) else None
-    if not isinstance(config, dict) or config.get("command") != "run":
+    config = results.config
+    if config.command != "run":
         return None
     plan = plan_run(cfg)
-    if config.get("hash") != plan.run_hash:
+    if config.hash != plan.run_hash:
         return None
-    if any(config.get(k) != getattr(cfg, k) for k in SELECTION_KEYS):
+    if any(getattr(config, k) != getattr(cfg, k) for k in SELECTION_KEYS):
         return None
-    if (results.get("n-samples") or {}).get("internal_errors"):
+    if results.n_samples.internal_errors:
         return None
     done = SamplesFile(out / SAMPLES_NAME).latest_by_episode(plan.run_hash)
     if any(e not in done or done[e].retry_on_resume for e in plan.selected):
@@ -153,10 +154,10 @@ def _error(line: str) -> None:
     print(f"error: {line}", file=sys.stderr, flush=True)
 
 
-def _reused_line(results: dict[str, Any]) -> str | None:
-    profile = results.get("profile") or {}
-    reused = {s: (profile.get(s) or {}).get("cached_calls") for s in ("translate", "stl")}
-    reused = {s: n for s, n in reused.items() if n}
+def _reused_line(results: RunResults) -> str | None:
+    profile = results.profile
+    stages = {s: profile.stage(s) if profile is not None else None for s in (TRANSLATE, STL)}
+    reused = {s: st.cached_calls for s, st in stages.items() if st is not None and st.cached_calls}
     if not reused:
         return None
     return ("answers reused from earlier variants of this sweep (no model call, not in the latency figures): "
@@ -191,7 +192,7 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
             continue
         outcomes[v.slug] = VariantOutcome(v, "kept")
         log.info("variant %r: already finished in %s (config %s): nothing to run, results.json kept",
-                 v.name, v.config.output_path, kept["config"]["hash"])
+                 v.name, v.config.output_path, kept.config.hash)
         print(f"== {v.name} ({v.config.output_path}, finished earlier)")
         print(format_table(kept))
 
