@@ -166,11 +166,18 @@ def test_one_selection_for_run_score_and_report():
 
 
 def test_report_selects_the_records_a_run_aggregated():
+    import pytest
+
+    from taravln_local.outputs.json_block import ShapeError
+    from taravln_local.outputs.results import ResultsConfig
     from taravln_local.record import EpisodeRecord
     from taravln_local.report.inputs import select_records
 
     by_id = {e: EpisodeRecord(e, e.rsplit("_", 1)[0]) for e in ("forest_1", "farm_10", "farm_2", "garden_1")}
-    chosen = select_records(by_id, json.loads('{"scenes": "farm,forest", "episodes": null, "limit": 2}'))
+    block = ResultsConfig.from_json(json.loads('{"scenes": "farm,forest", "episodes": null, "limit": 2}'))
+    chosen = select_records(by_id, block)
     assert [r.episode_id for r in chosen] == ["farm_10", "farm_2"]  # the first 2 in dataset order, in file order
-    odd = {"scenes": ["forest"], "episodes": "forest_1,garden_1", "limit": True}  # a hand-edited block
+    odd = ResultsConfig.from_json({"scenes": ["forest"], "episodes": "forest_1,garden_1"})  # a hand-edited block
     assert [r.episode_id for r in select_records(by_id, odd)] == ["forest_1"]
+    with pytest.raises(ShapeError, match="limit"):  # a limit that is no number is refused when the file is read
+        ResultsConfig.from_json({"limit": True})
