@@ -2,6 +2,7 @@
 
 Drawn with matplotlib's object API on the Agg canvas (``Figure`` + ``FigureCanvasAgg``): no pyplot
 state, no display, no backend switch, so a report can be built in any process, a test included.
+Every figure is written by :func:`save`, which draws all its text as written (no mathtext, no TeX).
 
 - :func:`ablation_chart`: two panels, SR↑ and NE↓, one bar per principle set, the value on every
   bar, the translator-off baseline as a dashed line across each panel (Figure 3's "- - -").
@@ -21,6 +22,7 @@ from taravln_local.errors import UsageError
 from taravln_local.outputs.table import PAPER_TRANSLATION_S
 from taravln_local.report import names
 from taravln_local.report.inputs import RunInput
+from taravln_local.report.literal_text import save_literal
 from taravln_local.report.tables import decisions_per_s
 from taravln_local.stages import STAGES
 
@@ -49,9 +51,8 @@ def new_figure(width: float, height: float) -> Any:
 
 
 def save(fig: Any, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI, facecolor="white")
-    return path
+    """The one way a report figure is written: every text in it drawn as written (:mod:`.literal_text`)."""
+    return save_literal(fig, path, DPI)
 
 
 def short_principle_label(config: dict[str, Any]) -> str:

@@ -1,0 +1,152 @@
+"""``report`` fed hostile but valid inputs (issue 19, items 1, 11 and 14).
+
+What a model, a user's ``--label`` or a folder name can hold must reach the report's files as the
+characters they are: never as matplotlib math (``$\\frac$`` used to crash ``savefig``, ``$10 to $20``
+was drawn as math), never as a spreadsheet formula (``=HYPERLINK(...)`` in a CSV cell), never as raw
+HTML in a Markdown table. And a valid but huge subtask list (300 or 3,000 items) draws a bounded
+number of rows, so one timeline stays small and fast whatever the list's length.
+
+Every figure is captured as ``report`` saves it (``Figure.savefig`` wrapped), so the tests look at
+the very Text objects that were drawn, through the CLI and nothing private to the report.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("matplotlib")
+import matplotlib  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.text import Text  # noqa: E402
+
+from taravln_local.data import demo  # noqa: E402
+from taravln_local.eval.cli import main  # noqa: E402
+
+# Each breaks mathtext its own way ($_$, $^$, $\frac$ raise), or parses and is drawn as math ($10 to $20_000).
+MATH = (r"$\frac$", "$_$", "$^$", "$10 to $20_000")
+LABEL = r'=HYPERLINK("http://x.example") $\frac$ $_$ <script>alert(1)</script> | & $10 to $20_000'
+BASE_LABEL = "@SUM(A1) $^$ -2+3 <b>bold</b>"
+FOLDERS = ("+folder $_$ <i>", "-folder $^$ &amp;")
+TRANSLATION = r"Turn right $\frac$ then $_$ walk $^$ to the barrel, $10 to $20_000 <script>x</script>"
+INSTRUCTION = r"Um, $\frac$ turn $_$ right $^$ for $10 to $20_000, okay?"
+# what a tick formatter of a numeric (log) axis draws as math -- ours, never a text from the inputs
+NUMBER_MATH = re.compile(r"\$\\mathdefault\{[-−0-9.^{}\\times ]*\}\$")
+
+
+def cli(*args: object) -> int:
+    return main([str(a) for a in args])
+
+
+@pytest.fixture
+def figures(monkeypatch) -> list[Figure]:
+    """Every figure ``report`` saves, in order, kept after ``savefig`` succeeded."""
+    saved: list[Figure] = []
+    original = Figure.savefig
+
+    def keep(fig: Figure, *args, **kwargs):
+        out = original(fig, *args, **kwargs)
+        saved.append(fig)
+        return out
+
+    monkeypatch.setattr(Figure, "savefig", keep)
+    return saved
+
+
+def drawn(fig: Figure) -> list[tuple[str, object]]:
+    """(the string drawn, how: False = as written, True = mathtext, "TeX") for every visible Text."""
+    out = []
+    for t in fig.findobj(Text):
+        if t.get_visible() and t.get_text():
+            out.append(t._preprocess_math(t.get_text()))
+    return out
+
+
+def _responses(stl_items: int | None = None) -> dict:
+    out = demo.demo_replay_responses(demo.ensure_demo_dataset())
+    ep = out["farm_1"]
+    ep["translator"] = f"<thought> hostile </thought>\n<after_instruction> {TRANSLATION} </after_instruction>"
+    if stl_items:
+        items = [{"step": i, "subtask": f"step {i}", "start_condition": "always" if i == 1 else f"after {i - 1}",
+                  "end_condition": f"done {i}"} for i in range(1, stl_items + 1)]
+        ep["stl"] = f"<thought> many </thought>\n<subtask_list>\n{json.dumps(items)}\n</subtask_list>"
+    return out
+
+
+def _replay_run(folder: Path, responses: Path, *args: str) -> Path:
+    assert cli("run", "--dataset", "demo", "--bertscore", "off", "--progress", "off", "--model", "replay",
+               "--model_args", f"responses={responses}", "--output_path", folder, *args) == 0
+    return folder
+
+
+def _edit_record(folder: Path, episode_id: str, **fields: object) -> None:
+    """Change fields ``report`` draws but does not score (instructions, state_log) in one record."""
+    path = folder / "samples_a2a.jsonl"
+    lines = path.read_text().splitlines()
+    recs = [json.loads(x) for x in lines]
+    for rec in recs:
+        if rec["episode_id"] == episode_id:
+            rec.update(fields)
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+
+
+@pytest.fixture(scope="module")
+def hostile(tmp_path_factory) -> dict:
+    """Three replay runs (two with the same hostile --label and principle set, told apart by their hostile
+    folder names; one hostile translator-off baseline) and the original instruction of farm_1 made hostile."""
+    base = tmp_path_factory.mktemp("hostile")
+    responses = base / "responses.json"
+    responses.write_text(json.dumps(_responses()))
+    a = _replay_run(base / FOLDERS[0], responses, "--principles", "IR", "--label", LABEL)
+    b = _replay_run(base / FOLDERS[1], responses, "--principles", "IR", "--label", LABEL)
+    c = _replay_run(base / "baseline $\\frac$", responses, "--translator", "off", "--label", BASE_LABEL)
+    for folder in (a, b, c):
+        _edit_record(folder, "farm_1", before_instruction=INSTRUCTION)
+    return {"base": base, "inputs": [a, b, c]}
+
+
+def _report(hostile: dict, out: Path, relative: bool = False) -> None:
+    """``relative``: name the inputs relative to their parent folder (the cwd), as a user in it would."""
+    inputs = [Path(p.name) for p in hostile["inputs"]] if relative else hostile["inputs"]
+    assert cli("report", "--inputs", *inputs, "--output_path", out, "--episodes", "farm_1") == 0
+
+
+# ---------------------------------------------------------------------------- item 1: literal text
+def _assert_literal(figs: list[Figure]) -> str:
+    """Nothing from the inputs is drawn as math or TeX; returns every literal string drawn, joined."""
+    literal = []
+    for fig in figs:
+        for text, how in drawn(fig):
+            if how is False:
+                literal.append(text)
+            else:
+                assert how is True and NUMBER_MATH.fullmatch(text), (text, how)
+    return "\n".join(literal)
+
+
+def test_hostile_text_is_drawn_as_written_in_every_chart_and_timeline(hostile, tmp_path, figures):
+    _report(hostile, tmp_path / "rep")
+    assert len(figures) == 3  # ablation, latency, one timeline
+    ablation, latency, timeline = (_assert_literal([f]) for f in figures)
+    for text in (ablation, latency):  # the run names: the labels, told apart by the folder names
+        assert LABEL in text and all(f in text for f in FOLDERS)
+    assert BASE_LABEL in latency  # Table 2's chart calls the translator-off row "Baseline"
+    # the log axes' own tick labels (powers of ten) are still typeset, not printed as "$\mathdefault..."
+    assert any(how is True for _, how in drawn(figures[1])) and "mathdefault" not in latency
+    joined = " ".join(timeline.split())  # the instructions are wrapped into lines, a word never split
+    assert TRANSLATION in joined and INSTRUCTION in joined and LABEL in timeline
+    for word in MATH:
+        assert word in joined
+    assert (tmp_path / "rep" / "episodes" / "farm_1.png").stat().st_size > 10_000
+
+
+def test_a_usetex_matplotlibrc_does_not_turn_text_into_tex(hostile, tmp_path, figures):
+    """A user's ``text.usetex: True`` would send every label through LaTeX: the report draws as written."""
+    with matplotlib.rc_context({"text.usetex": True}):
+        _report(hostile, tmp_path / "rep")
+    assert len(figures) == 3
+    for fig in figures:
+        assert LABEL in _assert_literal([fig])
