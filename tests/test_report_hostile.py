@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 from pathlib import Path
 
 import pytest
@@ -150,3 +151,70 @@ def test_a_usetex_matplotlibrc_does_not_turn_text_into_tex(hostile, tmp_path, fi
     assert len(figures) == 3
     for fig in figures:
         assert LABEL in _assert_literal([fig])
+
+
+# ------------------------------------------------------------------- item 11: long subtask lists
+def _states_axes(fig: Figure):
+    [ax] = [ax for ax in fig.axes if ax.get_title(loc="left").startswith("subtask states")]
+    return ax
+
+
+@pytest.fixture(scope="module")
+def long_list(tmp_path_factory) -> Path:
+    """A run whose farm_1 has a valid faithful subtask list of 300 items (the decisions move NO.1 and 2)."""
+    base = tmp_path_factory.mktemp("long")
+    responses = base / "responses.json"
+    responses.write_text(json.dumps(_responses(stl_items=300)))
+    folder = _replay_run(base / "run", responses, "--episodes", "farm_1")
+    rec = json.loads((folder / "samples_a2a.jsonl").read_text().splitlines()[0])
+    assert rec["status"] == "ok" and rec["subtask_count_stl"] == 300
+    assert len(rec["state_log"][0]["subtask_list"]) == 300
+    return folder
+
+
+def _with_subtasks(folder: Path, n: int, tmp_path: Path) -> Path:
+    """A copy whose farm_1 state_log holds ``n`` subtasks (``report`` draws it, nothing scores it)."""
+    if n == 300:
+        return folder
+    copy = tmp_path / f"run{n}"
+    shutil.copytree(folder, copy)
+    log = [{"time": t, "subtask_list": [{"step": i, "subtask": f"s{i}", "state": state(i)} for i in range(1, n + 1)]}
+           for t, state in (("0'0", lambda i: "pending"), ("1'0", lambda i: "doing" if i == 1 else "pending"),
+                            ("3'0", lambda i: "done" if i == 1 else "doing" if i == n else "pending"))]
+    _edit_record(copy, "farm_1", state_log=log)
+    return copy
+
+
+@pytest.mark.parametrize("n", [300, 3000])
+def test_a_long_subtask_list_draws_a_bounded_number_of_rows(long_list, tmp_path, figures, n):
+    from taravln_local.report import timeline
+
+    folder = _with_subtasks(long_list, n, tmp_path)
+    assert cli("report", "--inputs", folder, "--output_path", tmp_path / "rep", "--episodes", "farm_1") == 0
+    [fig] = [f for f in figures if any(ax.get_title(loc="left").startswith("subtask states") for ax in f.axes)]
+    ax = _states_axes(fig)
+    rows = [t.get_text() for t in ax.get_yticklabels()]
+    assert len(rows) == timeline.MAX_STATE_ROWS + 1, rows  # the rows kept, then one "+N more"
+    assert rows[-1] == f"A +{n - timeline.MAX_STATE_ROWS} more"
+    changed = (1, 2) if n == 300 else (1, n)  # the subtasks whose state changed are kept
+    assert all(f"A subtask {i}" in rows for i in changed), rows
+    assert len(ax.collections) <= len(STATE_KINDS) * timeline.MAX_STATE_ROWS  # one collection per row and state
+    width, height = fig.get_size_inches() * fig.dpi
+    assert width <= 1600 and height <= 2600, (width, height)
+
+
+STATE_KINDS = ("pending", "doing", "done")
+
+
+def test_a_huge_instruction_draws_a_bounded_number_of_lines(long_list, tmp_path, figures):
+    """An original instruction of 40,000 words (a dataset's JSON may hold megabytes) stays far under Agg's limit."""
+    from taravln_local.report import timeline
+
+    copy = tmp_path / "run"
+    shutil.copytree(long_list, copy)
+    _edit_record(copy, "farm_1", before_instruction=" ".join(["word"] * 40_000))
+    assert cli("report", "--inputs", copy, "--output_path", tmp_path / "rep", "--episodes", "farm_1") == 0
+    fig = figures[-1]
+    width, height = fig.get_size_inches() * fig.dpi
+    assert height <= 2600 + timeline.MAX_TEXT_LINES * 20, height
+    assert any("more lines" in text for text, _ in drawn(fig))

@@ -12,7 +12,9 @@ Top to bottom, for one run or two (``A`` and ``B``, see :mod:`.episode_pick`):
 
 Without the dataset (see :mod:`.frames`) parts 1 and 2 lose frames and labels and say so.
 The figure is laid out by hand in inches (no automatic layout), so long runs of text wrap at a width
-measured once on the canvas and nothing overlaps whatever the episode's length.
+measured once on the canvas and nothing overlaps whatever the episode's length. Its size is bounded
+whatever the records hold: at most :data:`MAX_STATE_ROWS` subtask rows per run (the subtasks whose
+state changed first, then a ``+N more`` row) and :data:`MAX_TEXT_LINES` lines per instruction.
 
     path, note = draw_timeline("farm_2", [baseline_run, tara_run], Path("report/episodes/farm_2.png"))
 """
@@ -36,6 +38,10 @@ from taravln_local.report.instruction_diff import diff_words
 from taravln_local.timecode import to_seconds
 
 MAX_FRAMES = 8
+#: Subtask rows drawn per run; the rest are one "+N more" row (a valid faithful list has no length cap).
+MAX_STATE_ROWS = 12
+#: Lines of one instruction block; the full text is in index.html.
+MAX_TEXT_LINES = 40
 STEP_S = 0.2
 ACTION_COLORS = {FORWARD: "#4c72b0", LEFT_ROTATE: "#dd8452", RIGHT_ROTATE: "#8172b3", STOP: "#222222",
                  WAIT: "#cfcfcf", None: "#f0f0f0"}
@@ -80,6 +86,16 @@ class Track:
                     states[item["step"]] = str(item.get("state"))
             out.append((t, states))
         return sorted(out, key=lambda x: x[0])
+
+    @functools.cached_property
+    def state_rows(self) -> tuple[list[int], int]:
+        """The subtask numbers drawn (at most :data:`MAX_STATE_ROWS`: those that ever left ``pending``
+        first, then the lowest others), in number order, and how many are left out."""
+        numbers = sorted({n for _, s in self.states for n in s})
+        moved = {n for _, s in self.states for n, state in s.items() if state != "pending"}
+        keep = [n for n in numbers if n in moved][:MAX_STATE_ROWS]
+        keep += [n for n in numbers if n not in moved][:MAX_STATE_ROWS - len(keep)]
+        return sorted(keep), len(numbers) - len(keep)
 
     def summary(self) -> str:
         r = self.record
@@ -189,11 +205,7 @@ def _draw_actions(ax: Any, tracks: list[Track], source: EpisodeSource, times: li
                 ax.text((start + end) / 2, y["label"], short(seg.action), ha="center", va="center", fontsize=7.5,
                         color="white" if seg.action not in (WAIT,) else "#333333")
     for tr in tracks:
-        row = y[tr.letter]
-        for t, (_, action, judge) in sorted(tr.actions.items()):
-            ax.broken_barh([(t, STEP_S * 0.95)], (row - 0.05, 0.42), color=ACTION_COLORS.get(action, "#bbbbbb"))
-            color = RIGHT if judge == "True" else WRONG if judge == "False" else "#bbbbbb"
-            ax.broken_barh([(t, STEP_S * 0.95)], (row - 0.37, 0.22), color=color)
+        _draw_decisions(ax, tr, y[tr.letter])
     previous, level = None, 0
     for k, t in enumerate(times):
         # numbers closer than ~0.2 in would overlap: alternate them between two heights
@@ -222,20 +234,59 @@ def _draw_actions(ax: Any, tracks: list[Track], source: EpisodeSource, times: li
               handlelength=1.2, borderaxespad=0.2)
 
 
-def _draw_states(ax: Any, tracks: list[Track], x_max: float) -> None:
-    rows = []
+def _draw_decisions(ax: Any, tr: Track, row: float) -> None:
+    """One run's decisions: one bar collection per colour (not one per decision: a long episode stays fast)."""
+    upper: dict[str, list[tuple[float, float]]] = {}
+    lower: dict[str, list[tuple[float, float]]] = {}
+    for t, (_, action, judge) in sorted(tr.actions.items()):
+        upper.setdefault(ACTION_COLORS.get(action, "#bbbbbb"), []).append((t, STEP_S * 0.95))
+        color = RIGHT if judge == "True" else WRONG if judge == "False" else "#bbbbbb"
+        lower.setdefault(color, []).append((t, STEP_S * 0.95))
+    for color, spans in upper.items():
+        ax.broken_barh(spans, (row - 0.05, 0.42), color=color)
+    for color, spans in lower.items():
+        ax.broken_barh(spans, (row - 0.37, 0.22), color=color)
+
+
+def state_row_labels(tracks: list[Track]) -> list[tuple[Track, int | None, str]]:
+    """The states panel's rows, top to bottom: (track, subtask number or None for ``+N more``, label)."""
+    rows: list[tuple[Track, int | None, str]] = []
     for tr in tracks:
-        states = tr.states
-        numbers = sorted({n for _, s in states for n in s})
-        rows += [(tr, n, states) for n in numbers]
+        numbers, hidden = tr.state_rows
+        rows += [(tr, n, f"{tr.letter} subtask {n}") for n in numbers]
+        if hidden:
+            rows.append((tr, None, f"{tr.letter} +{hidden} more"))
+    return rows
+
+
+def _state_spans(states: list[tuple[float, dict[int, str]]], n: int) -> dict[str | None, list[tuple[float, float]]]:
+    """Subtask ``n``'s state over time as spans per state, equal neighbours merged."""
+    spans: dict[str | None, list[tuple[float, float]]] = {}
+    last: tuple[str | None, float, float] | None = None
+    for j, (t, s) in enumerate(states):
+        end = states[j + 1][0] if j + 1 < len(states) else t + STEP_S
+        state = s.get(n)
+        if last is not None and last[0] == state and last[2] == t:
+            last = (state, last[1], end)
+            continue
+        if last is not None:
+            spans.setdefault(last[0], []).append((last[1], last[2] - last[1]))
+        last = (state, t, end)
+    if last is not None:
+        spans.setdefault(last[0], []).append((last[1], last[2] - last[1]))
+    return spans
+
+
+def _draw_states(ax: Any, tracks: list[Track], x_max: float) -> None:
+    rows = state_row_labels(tracks)
     labels = []
-    for i, (tr, n, states) in enumerate(rows):
+    for i, (tr, n, label) in enumerate(rows):
         y = len(rows) - 1 - i
-        labels.append((y, f"{tr.letter} subtask {n}"))
-        for j, (t, s) in enumerate(states):
-            end = states[j + 1][0] if j + 1 < len(states) else t + STEP_S
-            state = s.get(n)
-            ax.broken_barh([(t, end - t)], (y - 0.35, 0.7), color=STATE_COLORS.get(state, "#ffffff"),
+        labels.append((y, label))
+        if n is None:
+            continue
+        for state, spans in _state_spans(tr.states, n).items():
+            ax.broken_barh(spans, (y - 0.35, 0.7), color=STATE_COLORS.get(state or "", "#ffffff"),
                            edgecolor="none")
     ax.set_yticks([y for y, _ in labels], [text for _, text in labels], fontsize=7.5)
     ax.set_ylim(-0.6, max(len(rows), 1) - 0.4)
@@ -264,6 +315,14 @@ def _wrap(words: list[tuple[str, bool]], width: int) -> list[list[tuple[int, str
         lines[-1].append((start, word, mark))
         col = start + len(word)
     return lines
+
+
+def _bounded(lines: list[list[tuple[int, str, bool]]]) -> list[list[tuple[int, str, bool]]]:
+    """At most :data:`MAX_TEXT_LINES` lines, the last saying how many more there are."""
+    if len(lines) <= MAX_TEXT_LINES:
+        return lines
+    more = len(lines) - MAX_TEXT_LINES + 1
+    return lines[:MAX_TEXT_LINES - 1] + [[(0, f"... +{more} more lines (the whole text is in index.html)", False)]]
 
 
 def _instruction_blocks(tracks: list[Track]) -> list[tuple[str, list[tuple[str, bool]], str]]:
@@ -309,12 +368,12 @@ def draw_timeline(episode_id: str, runs: list[RunInput], path: Path) -> tuple[Pa
     strip_h = 0.22 + frame_h + 0.08 + 0.17 * text_lines + 0.15
     n_rows = (1 if source.labels is not None else 0) + len(tracks)
     actions_h = 0.34 * n_rows + 0.75
-    n_states = sum(len({n for _, s in tr.states for n in s}) for tr in tracks)
+    n_states = len(state_row_labels(tracks))
     states_h = (0.2 * n_states + 0.7) if n_states else 0.0
     font_pt = 8.5
     char_w_in = mono_char_width_in(font_pt)
     chars = int((WIDTH_IN - 0.5 - 0.25) / char_w_in)
-    blocks = [(h, _wrap(w, chars) if w else [], c) for h, w, c in _instruction_blocks(tracks)]
+    blocks = [(h, _bounded(_wrap(w, chars)) if w else [], c) for h, w, c in _instruction_blocks(tracks)]
     line_in = font_pt * 1.45 / 72
     text_h = sum(0.2 + len(lines) * line_in + 0.08 for _, lines, _ in blocks) + 0.1
     title_h = 0.3 + 0.2 * len(tracks) + (0.2 if source.note else 0.0)
