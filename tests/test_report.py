@@ -131,7 +131,8 @@ def test_comparison_caption_states_protocol_counts_and_aborts(built):
 
 def test_ablation_table_and_per_scene_numbers_equal_results_json(built):
     rows = _csv(built["out"] / "table_ablation.csv")
-    assert [r["principles"] for r in rows] == ["Baseline", "+ Inessential Removal", "T-araVLN (all five)"]
+    # "+ ..." would be a formula to a spreadsheet: the CSV quotes it (issue 19 item 14; the .md shows it as is)
+    assert [r["principles"] for r in rows] == ["Baseline", "'+ Inessential Removal", "T-araVLN (all five)"]
     assert [r["method"] for r in rows] == [NAMES["baseline"], NAMES["ir"], NAMES["tara"]]
     md = _md_rows(built["out"] / "table_ablation.md")[1:]
     for row, md_row, name in zip(rows, md, ("baseline", "ir", "tara")):

@@ -12,6 +12,8 @@ the very Text objects that were drawn, through the CLI and nothing private to th
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import re
 import shutil
@@ -26,6 +28,7 @@ from matplotlib.text import Text  # noqa: E402
 
 from taravln_local.data import demo  # noqa: E402
 from taravln_local.eval.cli import main  # noqa: E402
+from taravln_local.report.table_model import Column, Table, csv_value, to_csv, to_markdown  # noqa: E402
 
 # Each breaks mathtext its own way ($_$, $^$, $\frac$ raise), or parses and is drawn as math ($10 to $20_000).
 MATH = (r"$\frac$", "$_$", "$^$", "$10 to $20_000")
@@ -34,6 +37,7 @@ BASE_LABEL = "@SUM(A1) $^$ -2+3 <b>bold</b>"
 FOLDERS = ("+folder $_$ <i>", "-folder $^$ &amp;")
 TRANSLATION = r"Turn right $\frac$ then $_$ walk $^$ to the barrel, $10 to $20_000 <script>x</script>"
 INSTRUCTION = r"Um, $\frac$ turn $_$ right $^$ for $10 to $20_000, okay?"
+FORMULA_START = tuple("=+-@\t\r")
 # what a tick formatter of a numeric (log) axis draws as math -- ours, never a text from the inputs
 NUMBER_MATH = re.compile(r"\$\\mathdefault\{[-−0-9.^{}\\times ]*\}\$")
 
@@ -218,3 +222,52 @@ def test_a_huge_instruction_draws_a_bounded_number_of_lines(long_list, tmp_path,
     width, height = fig.get_size_inches() * fig.dpi
     assert height <= 2600 + timeline.MAX_TEXT_LINES * 20, height
     assert any("more lines" in text for text, _ in drawn(fig))
+
+
+# ---------------------------------------------------------------------- item 14: CSV and Markdown
+@pytest.mark.parametrize("value", ["=1+1", "+1+cmd", "-2+3", "@SUM(A1)", "\t=1", "\r=1", "-", "=", "-x"])
+def test_a_text_cell_that_a_spreadsheet_would_run_is_quoted(value):
+    cell = csv_value(value)
+    if value == "-":  # the report's own "nothing here": not a formula, kept as it was
+        assert cell == "-"
+    else:
+        assert cell == "'" + value
+
+
+@pytest.mark.parametrize("value, cell", [(-0.5, "-0.5"), (-3, "-3"), ("-0.5", "-0.5"), ("+2", "+2"),
+                                         ("1e-3", "1e-3"), (0.083, "0.083"), (None, ""), ("plain", "plain")])
+def test_numbers_stay_numbers_in_csv(value, cell):
+    assert csv_value(value) == cell
+
+
+def test_markdown_cells_and_captions_hold_no_raw_html():
+    t = Table("t", "T", [Column("method", "Method <b>"), Column("v", "v", fmt=".3f")],
+              [["<script>alert(1)</script> | & x", -0.5]], caption="caption <img src=x onerror=y> & more",
+              notes=["note <script>", "accuracy < 0.5"])
+    md = to_markdown(t)
+    assert "<script" not in md and "<img" not in md and "<b>" not in md
+    assert "| &lt;script&gt;alert(1)&lt;/script&gt; \\| &amp; x | -0.500 |" in md
+    assert "| Method &lt;b&gt; | v |" in md
+    assert "accuracy < 0.5" in md  # a "<" that opens no tag is prose, kept as written
+
+
+def test_no_report_csv_holds_a_formula_and_no_md_holds_raw_html(hostile, tmp_path, monkeypatch):
+    out = tmp_path / "rep"
+    monkeypatch.chdir(hostile["base"])  # the folder column then starts with the folder's name: "+folder ..."
+    _report(hostile, out, relative=True)
+    csvs = sorted(out.glob("*.csv"))
+    assert {p.name for p in csvs} >= {"table_comparison.csv", "table_ablation.csv", "per_scene.csv"}
+    for path in csvs:
+        rows = list(csv.reader(io.StringIO(path.read_text(), newline="")))
+        for row in rows[1:]:
+            for cell in row:
+                if cell.startswith(FORMULA_START) and cell != "-":
+                    float(cell)  # only numbers may start so (-0.5); anything else would be a formula
+    methods = [r["method"] for r in csv.DictReader(io.StringIO((out / "table_comparison.csv").read_text()))]
+    assert "'" + LABEL + " / " + FOLDERS[0] in methods, methods
+    folders = [r["folder"] for r in csv.DictReader(io.StringIO((out / "table_ablation.csv").read_text()))]
+    assert {"'" + FOLDERS[0], "'" + FOLDERS[1]} <= set(folders), folders
+    for path in sorted(out.glob("*.md")):
+        text = path.read_text()
+        assert "<script" not in text and "<b>" not in text and "<i>" not in text, path.name
+    assert "&lt;script&gt;alert(1)&lt;/script&gt; \\| &amp;" in (out / "table_comparison.md").read_text()

@@ -5,8 +5,13 @@ Every table of the report is built once as a :class:`Table` and then written by 
 a cell holds the number from the aggregation, and only the renderer rounds it.
 
 - CSV keeps every number exactly as ``results.json`` has it (``repr`` of the float), plus the
-  columns that only a spreadsheet needs (``n``, ``aborted`` per group);
-- Markdown rounds to the column's ``fmt`` (3 decimals for SR / NE / ISR, 4 for BERTScore);
+  columns that only a spreadsheet needs (``n``, ``aborted`` per group); a text cell a spreadsheet
+  would run as a formula (``=...``, ``+``, ``-``, ``@``, a leading tab or carriage return: a
+  ``--label`` or a folder name can be anything) gets a leading ``'``, as OWASP advises -- numbers,
+  and text that is a plain number, stay as they are;
+- Markdown rounds to the column's ``fmt`` (3 decimals for SR / NE / ISR, 4 for BERTScore) and
+  escapes ``&``, ``<``, ``>`` and ``|`` in cells, so a ``<script>`` in a name stays text; in the
+  caption and notes (prose) only what could open a tag or an entity is escaped;
 - LaTeX rounds to ``tex_fmt`` (2 decimals, as the paper prints) and marks the best and second best
   of each ranked column.
 
@@ -20,11 +25,17 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 ARROWS = {"max": "↑", "min": "↓"}
 FORMS = frozenset({"md", "csv", "tex", "html"})
+#: First characters that make a spreadsheet read a cell as a formula (OWASP's CSV injection list).
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+_PLAIN_NUMBER = re.compile(r"[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?")
+#: In Markdown prose: a "<" that could open raw HTML or an autolink, an "&" that could start an entity.
+_PROSE_HTML = re.compile(r"<(?=[A-Za-z/!?])|&(?=[#A-Za-z0-9])")
 
 
 @dataclass(frozen=True)
@@ -83,12 +94,16 @@ def fmt_value(value: Any, spec: str | None) -> str:
 
 
 def csv_value(value: Any) -> str:
-    """A cell for programs: the exact number (``repr`` round-trips a float), empty for missing."""
+    """A cell for programs: the exact number (``repr`` round-trips a float), empty for missing, text
+    that a spreadsheet would run as a formula behind a ``'`` (``=1+1`` -> ``'=1+1``; ``-0.5`` stays)."""
     if value is None:
         return ""
     if isinstance(value, float):
         return repr(value)
-    return str(value)
+    text = str(value)
+    if isinstance(value, (int, bool)) or text == "-" or _PLAIN_NUMBER.fullmatch(text):
+        return text  # a number, or the report's own "nothing here"
+    return "'" + text if text.startswith(FORMULA_START) else text
 
 
 def ranks(table: Table, col: int, spec: str | None) -> dict[int, int]:
@@ -115,7 +130,14 @@ def ranks(table: Table, col: int, spec: str | None) -> dict[int, int]:
 
 
 def _md_cell(text: str) -> str:
-    return text.replace("|", "\\|").replace("\n", " ")
+    """A table cell as text, whatever it holds: HTML escaped, ``|`` escaped, on one line."""
+    text = text.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+    return text.replace("|", "\\|").replace("\r", " ").replace("\n", " ")
+
+
+def _md_prose(text: str) -> str:
+    """A caption or note: ``<`` and ``&`` escaped where they could start HTML (``accuracy < 0.5`` stays)."""
+    return _PROSE_HTML.sub(lambda m: "&lt;" if m.group() == "<" else "&amp;", text)
 
 
 def to_markdown(table: Table) -> str:
@@ -126,9 +148,9 @@ def to_markdown(table: Table) -> str:
         lines.append("| " + " | ".join(_md_cell(fmt_value(row[i], c.fmt)) for i, c in cols) + " |")
     text = "\n".join(lines) + "\n"
     if table.caption:
-        text += f"\n{table.caption}\n"
+        text += f"\n{_md_prose(table.caption)}\n"
     for note in table.notes:
-        text += f"\n{note}\n"
+        text += f"\n{_md_prose(note)}\n"
     return text
 
 
