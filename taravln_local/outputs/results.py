@@ -8,6 +8,7 @@ table, ``report``, ``sweep`` and ``score`` read its fields by name, never the di
     results = RunResults.read(Path("out/demo"))   # ResultsFileError (one line) when it cannot be used
     results.group("all").SR, results.n_samples.aborted, results.config.hash
     results.profile.decide.calls if results.profile else None
+    results.spans("all").SR.low if results.intervals else None   # 95% intervals (absent from older files)
     RunResults.from_json(data).to_json() == data  # exact: same keys, same order, unknown keys kept
 
 The JSON field names are a contract (README, "Outputs"): fields are only ever added.
@@ -32,6 +33,8 @@ from taravln_local.errors import UsageError
 from taravln_local.outputs.json_block import JsonBlock, ShapeError, json_key
 from taravln_local.outputs.layout import RESULTS_NAME, FolderLayout
 from taravln_local.protocol.aggregate import aggregate
+from taravln_local.protocol.bootstrap import BOOTSTRAP, DEFAULT_RESAMPLES, DEFAULT_SEED, LEVEL
+from taravln_local.protocol.intervals import SR_INTERVAL, NonFiniteValue, intervals_by_group
 from taravln_local.record import EpisodeRecord
 from taravln_local.stages import DECIDE, STL, STAGES, TRANSLATE
 from taravln_local.text_safety import dumps
@@ -71,6 +74,50 @@ class GroupMetrics(JsonBlock):
     n: int = 0  # scored episodes
     aborted: int = 0
     NE_by_branch: dict[str, BranchMetrics] | None = None  # ``all`` only, when some episode has a branch
+
+
+@dataclass
+class MetricSpan(JsonBlock):
+    """One metric's 95% interval in ``intervals`` (``protocol.bootstrap.MetricInterval.to_json``): the point is
+    the ``results`` float itself; ``resamples`` and ``seed`` are null for a closed form (Wilson)."""
+
+    point: float | None = None
+    low: float | None = None
+    high: float | None = None
+    stderr: float | None = None
+    method: str | None = None
+    n: int = 0
+    resamples: int | None = None
+    seed: int | None = None
+
+
+@dataclass
+class GroupSpans(JsonBlock):
+    """One entry of ``intervals`` (same keys as ``results``); a metric is null where its group has no value.
+    ``SR`` is the interval named by ``SR_interval`` (Wilson); the bootstrap one is kept as ``SR_bootstrap``."""
+
+    SR: MetricSpan | None = None
+    SR_bootstrap: MetricSpan | None = None
+    NE: MetricSpan | None = None
+    ISR: MetricSpan | None = None
+    bertscore_f1: MetricSpan | None = None
+    bertscore_f1_clean: MetricSpan | None = None
+    SR_interval: str | None = None
+
+    def metric(self, name: str) -> MetricSpan | None:
+        """``SR``, ``NE``, ``ISR``, ``bertscore_f1`` or ``bertscore_f1_clean``."""
+        return getattr(self, name)
+
+
+@dataclass
+class IntervalMethod(JsonBlock):
+    """``interval_method``: how every interval of ``intervals`` was made, so that anyone can make it again."""
+
+    SR: str = SR_INTERVAL
+    others: str = BOOTSTRAP
+    level: float = LEVEL
+    seed: int = DEFAULT_SEED
+    resamples: int = DEFAULT_RESAMPLES
 
 
 @dataclass
@@ -235,6 +282,8 @@ class RunResults(JsonBlock):
     config: ResultsConfig
     complexity_source: str | None = None  # label | stl | mixed | none
     unsplit: int = 0  # episodes in neither low nor high
+    intervals: dict[str, GroupSpans] | None = None  # same groups as ``results``; absent from older files
+    interval_method: IntervalMethod | None = None
     n_samples: SampleCounts = field(default_factory=SampleCounts, metadata=json_key("n-samples"))
     aborted: list[AbortedEpisode] = field(default_factory=list)
     calls: CallTotals = field(default_factory=CallTotals)
@@ -275,6 +324,10 @@ class RunResults(JsonBlock):
     def group(self, name: str) -> GroupMetrics | None:
         """One block of ``results`` (``all``, ``low``, ``high`` or a scene), or None."""
         return self.results.get(name)
+
+    def spans(self, name: str) -> GroupSpans | None:
+        """One block of ``intervals`` (a group of ``results``), or None (also for an older file without them)."""
+        return self.intervals.get(name) if self.intervals is not None else None
 
     def scene_names(self) -> list[str]:
         """The scene groups, in file order (the writer puts the authors' scenes first)."""
@@ -350,6 +403,19 @@ def parse_failures(records: list[EpisodeRecord]) -> dict[str, int]:
             DECIDE: sum(1 for r in records for s in r.steps if s.action not in ACTIONS or s.state is None)}
 
 
+def interval_blocks(records: list[EpisodeRecord], complexity: str, seed: int = DEFAULT_SEED,
+                    resamples: int = DEFAULT_RESAMPLES) -> dict[str, Any]:
+    """``intervals`` and ``interval_method`` as JSON: :func:`~taravln_local.protocol.intervals.intervals_by_group`
+    over the same groups as ``results``. An ok record holding a NaN or infinite metric is refused (one line):
+    such a value must never reach a mean."""
+    try:
+        by_group = intervals_by_group(records, complexity, seed, resamples)
+    except NonFiniteValue as exc:
+        raise UsageError(f"cannot summarise the run: {exc}") from None
+    method = IntervalMethod(seed=seed, resamples=resamples)
+    return {"intervals": {name: g.to_json() for name, g in by_group.items()}, "interval_method": method.to_json()}
+
+
 def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], prompt_hashes: dict[str, str],
                   profile: dict[str, Any] | None, started: float, complexity: str, limit: int | None = None,
                   backends: dict[str, Any] | None = None, bertscore: dict[str, Any] | None = None,
@@ -369,6 +435,7 @@ def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], promp
         "results": agg["results"],
         "complexity_source": agg["complexity_source"],
         "unsplit": agg["unsplit"],
+        **interval_blocks(records, complexity),
         "n-samples": {
             "original": n_in_dataset if n_in_dataset is not None else len(records),
             "selected": n_selected if n_selected is not None else len(records),

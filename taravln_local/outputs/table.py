@@ -1,14 +1,19 @@
 """The readable results table printed at the end of ``run`` and ``score``.
 
-    protocol faithful (tara) | complexity from label | 12 episodes, 0 aborted
-    group        n    SR      NE(m)   ISR     BERTScore
-    all         12    0.083   2.417   0.250   -
+Each metric is its point value with its 95% interval in brackets (``intervals`` of results.json; an
+older file without them prints the points alone), and a line under the table says how they were made:
+
+    protocol faithful (tara) | complexity from label | 12 scored, 0 aborted
+    group          n abrt  SR                     NE(m)                  ISR                    BERTScore
+    all           12    0  0.083 [0.015, 0.354]   2.417 [1.333, 3.500]   0.250 [0.100, 0.417]   -
     ...
+    95% intervals in brackets: SR wilson; NE, ISR, BERTScore bootstrap-percentile over episodes (2000 resamples, seed 0)
 """
 
 from __future__ import annotations
 
-from taravln_local.outputs.results import OVERALL, SPLITS, CallTotals, GroupMetrics, Profile, RunResults
+from taravln_local.outputs.results import (OVERALL, SPLITS, CallTotals, GroupMetrics, GroupSpans, IntervalMethod,
+                                           MetricSpan, Profile, RunResults)
 from taravln_local.stages import STAGES
 
 MAX_ABORTS_LISTED = 10
@@ -22,26 +27,49 @@ def _fmt(value: object, digits: int = 3) -> str:
     return str(value)
 
 
+def span_text(value: float | None, span: MetricSpan | None, digits: int = 3) -> str:
+    """``0.630 [0.606, 0.654]``: a point and its 95% interval, as the table and ``report`` print them."""
+    if value is None:
+        return "-"
+    if span is None or span.low is None or span.high is None:
+        return _fmt(value, digits)
+    return f"{_fmt(value, digits)} [{_fmt(span.low, digits)}, {_fmt(span.high, digits)}]"
+
+
+def method_text(method: IntervalMethod) -> str:
+    """How the intervals were made, in one phrase (the table's last line, the report's captions)."""
+    return (f"SR {method.SR}; NE, ISR, BERTScore {method.others} over episodes "
+            f"({method.resamples} resamples, seed {method.seed})")
+
+
 def format_table(results: RunResults) -> str:
     cfg, ns = results.config, results.n_samples
+    width = 22 if results.intervals is not None else 6
     lines = [
         f"protocol {cfg.protocol} ({cfg.protocol_variant}) | complexity from "
         f"{results.complexity_source} | {ns.effective} scored, {ns.aborted} aborted"
         + (f" | LIMITED to {ns.limit} episodes" if ns.limit else ""),
-        f"{'group':<11} {'n':>4} {'abrt':>4}  {'SR':>6}  {'NE(m)':>6}  {'ISR':>6}  {'BERTScore':>9}",
+        f"{'group':<11} {'n':>4} {'abrt':>4}  " + "  ".join(f"{h:<{width}}" for h in ("SR", "NE(m)", "ISR"))
+        + "  BERTScore",
     ]
     for name in [OVERALL, *results.scene_names(), *SPLITS]:
         g = results.group(name)
         if g is not None:
-            lines.append(_group_line(name, g))
+            lines.append(_group_line(name, g, results.spans(name), width))
+    if results.intervals is not None and results.interval_method is not None:
+        lines.append(f"{int(100 * results.interval_method.level)}% intervals in brackets: "
+                     + method_text(results.interval_method))
     lines += profile_lines(results.profile)
     lines += _notes(results)
     return "\n".join(lines)
 
 
-def _group_line(name: str, g: GroupMetrics) -> str:
-    return (f"{name:<11} {g.n:>4} {g.aborted:>4}  {_fmt(g.SR):>6}  {_fmt(g.NE):>6}  "
-            f"{_fmt(g.ISR):>6}  {_fmt(g.bertscore_f1, 4):>9}")
+def _group_line(name: str, g: GroupMetrics, spans: GroupSpans | None, width: int) -> str:
+    def cell(metric: str, digits: int = 3) -> str:
+        return span_text(getattr(g, metric), spans.metric(metric) if spans is not None else None, digits)
+
+    return (f"{name:<11} {g.n:>4} {g.aborted:>4}  "
+            + "  ".join(f"{cell(m):<{width}}" for m in ("SR", "NE", "ISR")) + f"  {cell('bertscore_f1', 4)}").rstrip()
 
 
 def _notes(results: RunResults) -> list[str]:

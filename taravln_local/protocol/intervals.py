@@ -83,7 +83,9 @@ def wilson(successes: int, n: int) -> MetricInterval:
     z2 = Z * Z
     centre = (p + z2 / (2 * n)) / (1 + z2 / n)
     half = Z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
-    return MetricInterval(p, centre - half, centre + half, math.sqrt(p * (1 - p) / n), WILSON, n)
+    # the bounds lie in [0, 1]; at p = 0 or 1 rounding would put one a hair outside (a printed "-0.000")
+    low, high = max(0.0, centre - half), min(1.0, centre + half)
+    return MetricInterval(p, low, high, math.sqrt(p * (1 - p) / n), WILSON, n)
 
 
 @dataclass(frozen=True)

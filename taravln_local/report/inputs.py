@@ -7,6 +7,10 @@ wrote ``results.json``, and the two must be equal, number for number. A folder w
 edited by hand, or whose samples file changed after the results were written (a resumed run killed
 before its summary), is refused with one line naming the first number that differs.
 
+The 95% intervals are recomputed from the records too, with the ``interval_method`` (seed, resamples)
+the file records, and must equal its ``intervals`` block; a folder written before intervals existed
+gets them computed here with the default seed and resamples, so every report shows them.
+
 Which records: those written under ``config.hash`` (a folder can hold older runs' lines), restricted
 to the run's selection (``scenes``, ``episodes``, ``limit``) in file order -- exactly the list, in the
 order, that ``run`` and ``score`` aggregated, so even float sums come out bit-identical.
@@ -14,6 +18,7 @@ order, that ``run`` and ``score`` aggregated, so even float sums come out bit-id
     run = read_input(Path("out/tara"))
     run.group("all").SR                      # 0.63 -- equal to aggregate(run.records)["results"]["all"]["SR"]
     run.records[0].episode_id, run.protocol  # ('farm_1', ('faithful', 'tara'))
+    run.spans("all").SR.low                  # the 95% interval, as results.json's intervals.all.SR.low
 """
 
 from __future__ import annotations
@@ -26,10 +31,13 @@ from taravln_local.data.load import episode_sort_key
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import UsageError
 from taravln_local.outputs.layout import RESULTS_NAME
-from taravln_local.outputs.results import GroupMetrics, ResultsConfig, ResultsFileError, RunResults
+from taravln_local.outputs.results import (GroupMetrics, GroupSpans, IntervalMethod, ResultsConfig, ResultsFileError,
+                                           RunResults, interval_blocks)
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES, aggregate
 from taravln_local.record import EpisodeRecord
+
+MAX_RESAMPLES = 100_000
 
 
 @dataclass
@@ -41,6 +49,7 @@ class RunInput:
     records: list[EpisodeRecord]
     name: str = ""
     by_id: dict[str, EpisodeRecord] = field(default_factory=dict, repr=False)
+    intervals: dict[str, GroupSpans] = field(default_factory=dict, repr=False)  # per group, from the records
 
     def __post_init__(self) -> None:
         self.by_id = {r.episode_id: r for r in self.records}
@@ -52,6 +61,15 @@ class RunInput:
     def group(self, name: str) -> GroupMetrics | None:
         """One block of ``results`` (``all``, ``low``, ``high`` or a scene), or None."""
         return self.results.group(name)
+
+    def spans(self, name: str) -> GroupSpans | None:
+        """The 95% intervals of one group (recomputed from the records, equal to results.json's), or None."""
+        return self.intervals.get(name)
+
+    @property
+    def interval_method(self) -> IntervalMethod:
+        """How the intervals were made: the file's ``interval_method``, else the defaults they were made with."""
+        return self.results.interval_method or IntervalMethod()
 
     @property
     def model_config(self) -> ResultsConfig:
@@ -128,7 +146,7 @@ def read_input(path: Path) -> RunInput:
     if complexity not in COMPLEXITY_CHOICES:
         raise UsageError(f"--inputs {path}: config.complexity {complexity!r} is not one of {COMPLEXITY_CHOICES}")
     check_agreement(path, results, records, complexity)
-    return RunInput(path, results, records)
+    return RunInput(path, results, records, intervals=checked_intervals(path, results, records, complexity))
 
 
 def check_agreement(path: Path, results: RunResults, records: list[EpisodeRecord], complexity: str) -> None:
@@ -143,6 +161,26 @@ def check_agreement(path: Path, results: RunResults, records: list[EpisodeRecord
     if diff:
         raise UsageError(f"--inputs {path}: {RESULTS_NAME} disagrees with {SAMPLES_NAME} ({diff}); "
                          "re-create it with `score --runs` on the folder")
+
+
+def checked_intervals(path: Path, results: RunResults, records: list[EpisodeRecord],
+                      complexity: str) -> dict[str, GroupSpans]:
+    """The intervals of ``records`` made as ``interval_method`` says; refused when results.json's differ."""
+    method = results.interval_method or IntervalMethod()
+    if not 2 <= method.resamples <= MAX_RESAMPLES:  # a hand-edited file must not make the report draw for hours
+        raise UsageError(f"--inputs {path}: interval_method.resamples is {method.resamples}; expected 2 to "
+                         f"{MAX_RESAMPLES}")
+    try:
+        computed = interval_blocks(records, complexity, method.seed, method.resamples)["intervals"]
+    except UsageError as exc:
+        raise UsageError(f"--inputs {path}: {exc}") from None
+    if results.intervals is not None:
+        written = {name: g.to_json() for name, g in results.intervals.items()}
+        diff = first_difference(written, computed, "intervals")
+        if diff:
+            raise UsageError(f"--inputs {path}: {RESULTS_NAME} disagrees with {SAMPLES_NAME} ({diff}); "
+                             "re-create it with `score --runs` on the folder")
+    return {name: GroupSpans.from_json(g, f"intervals.{name}") for name, g in computed.items()}
 
 
 def read_inputs(paths: list[Path]) -> list[RunInput]:

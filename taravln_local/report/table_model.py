@@ -12,6 +12,9 @@ a cell holds the number from the aggregation, and only the renderer rounds it.
 - Markdown rounds to the column's ``fmt`` (3 decimals for SR / NE / ISR, 4 for BERTScore) and
   escapes ``&``, ``<``, ``>`` and ``|`` in cells, so a ``<script>`` in a name stays text; in the
   caption and notes (prose) only what could open a tag or an entity is escaped;
+- an :class:`IntervalCell` (a 95% interval) prints as ``[0.606, 0.654]`` in the column's format, with
+  :data:`ZERO_MARK` after it when it is marked where it includes 0; the CSV gives the bounds as two
+  number columns of their own instead, so numbers stay numbers;
 - LaTeX rounds to ``tex_fmt`` (2 decimals, as the paper prints) and marks the best and second best
   of each ranked column.
 
@@ -36,6 +39,21 @@ FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
 _PLAIN_NUMBER = re.compile(r"[-+]?(\d+(\.\d*)?|\.\d+)([eE][-+]?\d+)?")
 #: In Markdown prose: a "<" that could open raw HTML or an autolink, an "&" that could start an entity.
 _PROSE_HTML = re.compile(r"<(?=[A-Za-z/!?])|&(?=[#A-Za-z0-9])")
+#: After an interval that includes 0 (a difference not told apart from none), where the column asks for it.
+ZERO_MARK = "†"
+
+
+@dataclass(frozen=True)
+class IntervalCell:
+    """A cell holding a 95% interval; ``mark_zero``: follow it with :data:`ZERO_MARK` when it includes 0."""
+
+    low: float
+    high: float
+    mark_zero: bool = False
+
+    @property
+    def includes_zero(self) -> bool:
+        return self.low <= 0.0 <= self.high
 
 
 @dataclass(frozen=True)
@@ -88,6 +106,9 @@ def fmt_value(value: Any, spec: str | None) -> str:
     """A cell for people: ``-`` for a missing value, numbers by ``spec``."""
     if value is None:
         return "-"
+    if isinstance(value, IntervalCell):
+        text = f"[{fmt_value(value.low, spec)}, {fmt_value(value.high, spec)}]"
+        return f"{text} {ZERO_MARK}" if value.mark_zero and value.includes_zero else text
     if spec and isinstance(value, (int, float)) and not isinstance(value, bool):
         return format(value, spec)
     return str(value)
@@ -100,6 +121,8 @@ def csv_value(value: Any) -> str:
         return ""
     if isinstance(value, float):
         return repr(value)
+    if isinstance(value, IntervalCell):  # a table gives its bounds columns of their own; this is a fallback
+        return f"[{value.low!r}, {value.high!r}]"
     text = str(value)
     if isinstance(value, (int, bool)) or text == "-" or _PLAIN_NUMBER.fullmatch(text):
         return text  # a number, or the report's own "nothing here"

@@ -9,7 +9,9 @@
 - :func:`latency_table` -- per-stage p50 / p95 per call and decisions per second, from ``profile``.
 
 Every number is the one in ``results.json`` (which :func:`~.inputs.read_input` checked against the
-records); nothing here computes a metric.
+records); nothing here computes a metric. Beside each point the Markdown and HTML forms give its 95%
+interval (``[0.606, 0.654]``, the printed table's form) and the CSV its bounds (``all_SR_low``,
+``all_SR_high``); LaTeX keeps the paper's layout, points only.
 
     runs = read_inputs([Path("out/random"), Path("out/tara")]); assign_names(runs)
     to_markdown(comparison_table(runs))
@@ -22,11 +24,11 @@ from typing import Any
 
 from taravln_local.data.episode import SCENES
 from taravln_local.outputs.results import Profile, StageProfile
-from taravln_local.outputs.table import PAPER_TRANSLATION_S
+from taravln_local.outputs.table import PAPER_TRANSLATION_S, method_text
 from taravln_local.protocol.revisions import ALL_WRONG, REVISIONS, revision
 from taravln_local.report import names
 from taravln_local.report.inputs import RunInput
-from taravln_local.report.table_model import Column, Table
+from taravln_local.report.table_model import Column, IntervalCell, Table
 from taravln_local.stages import STAGES
 
 TARA = revision("tara")
@@ -37,6 +39,7 @@ METRICS = {"SR": ("SR", "max", ".3f", ".2f"), "NE": ("NE", "min", ".3f", ".2f"),
            "ISR": ("ISR", "max", ".3f", ".2f"), "bertscore_f1": ("BERTScr.", None, ".4f", ".4f")}
 CSV_ONLY = frozenset({"csv"})
 NOT_TEX = frozenset({"md", "csv", "html"})
+SHOWN_NOT_TEX = frozenset({"md", "html"})  # an interval cell: the CSV has its bounds as numbers instead
 
 
 def assign_names(runs: list[RunInput]) -> None:
@@ -62,17 +65,40 @@ def _metrics_present(runs: list[RunInput], groups: list[str]) -> list[str]:
 
 def _metric_columns(prefix: str, group: str | None, metrics: list[str],
                     headers: dict[str, str] | None = None) -> list[Column]:
-    """A column per metric (``headers`` overrides :data:`METRICS`' header of some), then n and aborted (CSV)."""
-    cols = []
+    """A column per metric (``headers`` overrides :data:`METRICS`' header of some), each followed by its
+    interval's bounds (CSV); then each metric's 95% interval (Markdown, HTML: after the points, so the
+    points keep the paper's layout, and LaTeX shows them alone); then n and aborted (CSV)."""
+    cols, intervals = [], []
     for m in metrics:
         header, better, fmt, tex_fmt = METRICS[m]
-        cols.append(Column(f"{prefix}_{m}", (headers or {}).get(m, header), group, better, fmt, tex_fmt))
-    return cols + [Column(f"{prefix}_n", "n", group, forms=CSV_ONLY),
-                   Column(f"{prefix}_aborted", "aborted", group, forms=CSV_ONLY)]
+        header = (headers or {}).get(m, header)
+        cols += [Column(f"{prefix}_{m}", header, group, better, fmt, tex_fmt),
+                 Column(f"{prefix}_{m}_low", f"{header} low", group, forms=CSV_ONLY),
+                 Column(f"{prefix}_{m}_high", f"{header} high", group, forms=CSV_ONLY)]
+        intervals.append(Column(f"{prefix}_{m}_ci", f"{header} 95% CI", group, fmt=fmt, forms=SHOWN_NOT_TEX))
+    return cols + intervals + [Column(f"{prefix}_n", "n", group, forms=CSV_ONLY),
+                               Column(f"{prefix}_aborted", "aborted", group, forms=CSV_ONLY)]
 
 
 def _metric_cells(run: RunInput, group: str, metrics: list[str]) -> list[Any]:
-    return [_metric(run, group, m) for m in [*metrics, "n", "aborted"]]
+    """The cells of :func:`_metric_columns`: points with their bounds, the intervals, n and aborted."""
+    points: list[Any] = []
+    intervals: list[IntervalCell | None] = []
+    for m in metrics:
+        spans = run.spans(group)
+        span = spans.metric(m) if spans is not None else None
+        bounded = span is not None and span.low is not None and span.high is not None
+        points += [_metric(run, group, m), span.low if bounded else None, span.high if bounded else None]
+        intervals.append(IntervalCell(span.low, span.high) if bounded else None)
+    return points + intervals + [_metric(run, group, "n"), _metric(run, group, "aborted")]
+
+
+def interval_text(runs: list[RunInput]) -> str:
+    """How the intervals were made (one phrase when every run made them alike, else per run)."""
+    methods = {method_text(r.interval_method) for r in runs}
+    how = next(iter(methods)) if len(methods) == 1 else "; ".join(f"{r.name}: {method_text(r.interval_method)}"
+                                                                   for r in runs)
+    return f"95% intervals (in the Markdown, HTML and CSV forms): {how}"
 
 
 # --------------------------------------------------------------------------------------- captions
@@ -161,7 +187,7 @@ def comparison_table(runs: list[RunInput]) -> Table:
         rows.append(row)
     caption = (f"Comparison on the low-complexity portion, the high-complexity portion and the whole of the "
                f"{dataset_text(runs)} ({split_text(runs)}); {protocol_text(runs)}; "
-               f"{counts_text(runs, ['low', 'high', 'all'], ['low', 'high', 'all'])}.")
+               f"{counts_text(runs, ['low', 'high', 'all'], ['low', 'high', 'all'])}; {interval_text(runs)}.")
     notes = ["↑ and ↓: higher and lower is better; BERTScore is not ranked: it shows how much the translator "
              "rewrote, not how well."]
     return Table("table_comparison", "Table 1 -- comparison", columns, rows, caption, coverage_notes(runs) + notes)
@@ -195,7 +221,7 @@ def ablation_table(rows_in: list[RunInput]) -> Table:
     rows = [[i, label, r.name, str(r.path)] + _metric_cells(r, "all", metrics)
             for i, (r, label) in enumerate(zip(rows_in, ablation_labels(rows_in)), 1)]
     caption = (f"Ablation of the translation principles on the whole of the {dataset_text(rows_in)}; "
-               f"{protocol_text(rows_in)}; {counts_text(rows_in, ['all'], ['all'])}. "
+               f"{protocol_text(rows_in)}; {counts_text(rows_in, ['all'], ['all'])}; {interval_text(rows_in)}. "
                "'+' adds one principle to the baseline (the translator off).")
     return Table("table_ablation", "Table 2 -- translation principles", columns, rows, caption,
                  coverage_notes(rows_in))
@@ -217,7 +243,7 @@ def per_scene_table(runs: list[RunInput]) -> Table:
         for s in scenes:
             row += _metric_cells(r, s, ["SR", "NE"])
         rows.append(row)
-    caption = f"SR↑ and NE↓ per scene; {protocol_text(runs)}; {dataset_text(runs)}."
+    caption = f"SR↑ and NE↓ per scene; {protocol_text(runs)}; {dataset_text(runs)}; {interval_text(runs)}."
     return Table("per_scene", "Per scene", columns, rows, caption, coverage_notes(runs))
 
 
