@@ -424,6 +424,7 @@ def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], promp
     """``config`` is the whole config block (with ``hash``, ``command`` and ``dataset_path``); ``runs_path``
     (``score``: the folder it read) is written last. The file is assembled as JSON and read back, so a
     built :class:`RunResults` is exactly what a later :meth:`RunResults.read` of it gives."""
+    spans = interval_blocks(records, complexity)  # first: it refuses a record no mean may include
     agg = aggregate(records, complexity)
     aborted = [r for r in records if not r.ok]
     totals = call_totals(records)
@@ -435,7 +436,7 @@ def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], promp
         "results": agg["results"],
         "complexity_source": agg["complexity_source"],
         "unsplit": agg["unsplit"],
-        **interval_blocks(records, complexity),
+        **spans,
         "n-samples": {
             "original": n_in_dataset if n_in_dataset is not None else len(records),
             "selected": n_selected if n_selected is not None else len(records),

@@ -5,7 +5,10 @@ same episodes) must draw exactly alike, so a recorded ``seed`` and ``resamples``
 
 The draws, reproducible in any language with a Mersenne Twister: ``rng = random.Random(seed)``; each
 replicate draws ``n`` indices ``int(rng.random() * n)``, in order, and evaluates the statistic on
-them. The interval is the 2.5th and 97.5th percentile of the replicates (linear interpolation between
+them. The indices point into the episodes sorted in the authors' order (:data:`episode_order`:
+scene, then number), never into the order a run happened to finish them in, so ``run`` (whose
+samples file is in completion order, which depends on the batch size) and ``score`` of its folder
+draw the same episodes. The interval is the 2.5th and 97.5th percentile of the replicates (linear interpolation between
 order statistics, numpy's default); the stderr their sample standard deviation. A replicate whose
 statistic is undefined (a ratio over Σtotal <= 0) still uses its draws but is left out, so
 ``MetricInterval.resamples`` says how many replicates the interval came from.
@@ -25,11 +28,18 @@ import statistics
 from dataclasses import asdict, dataclass
 from typing import Callable, Mapping, Sequence
 
+from taravln_local.data.load import episode_sort_key
+
 LEVEL = 0.95
 DEFAULT_SEED = 0
 DEFAULT_RESAMPLES = 2000
 BOOTSTRAP = "bootstrap-percentile"
 PAIRED_BOOTSTRAP = "paired-bootstrap-percentile"
+
+def episode_order(episode_id: str) -> tuple[int, str, int]:
+    """The sort key of the episodes the indices point into (the authors' order, as ``discover_episodes``)."""
+    return episode_sort_key(episode_id)
+
 
 #: a statistic of one draw: the drawn indices in, a value (or None: undefined for this draw) out
 Statistic = Callable[[list[int]], float | None]

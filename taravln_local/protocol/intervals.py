@@ -37,7 +37,8 @@ from taravln_local.data.episode import SCENES
 from taravln_local.protocol.aggregate import (COMPLEXITY_CHOICES, HIGH_SUBTASKS, LOW_SUBTASKS, complexity_count,
                                               group_stats)
 from taravln_local.protocol.bootstrap import (BOOTSTRAP, DEFAULT_RESAMPLES, DEFAULT_SEED, LEVEL, MetricInterval,
-                                              Statistic, bootstrap_all, from_replicates, mean_of, ratio_of)
+                                              Statistic, bootstrap_all, episode_order, from_replicates, mean_of,
+                                              ratio_of)
 from taravln_local.record import EpisodeRecord
 
 Z = statistics.NormalDist().inv_cdf(0.5 + LEVEL / 2)  # 1.959963984540054
@@ -124,8 +125,10 @@ def group_intervals(records: Iterable[EpisodeRecord], seed: int = DEFAULT_SEED,
                     resamples: int = DEFAULT_RESAMPLES) -> GroupIntervals:
     """Intervals for one group's records (any status: only the ok ones count, as in the means)."""
     records = list(records)
-    ok = scored(records)
-    stats = group_stats(records)  # the points: the aggregate's own floats
+    checked = scored(records)  # before any sum: a None or NaN never reaches one
+    stats = group_stats(records)  # the points: the aggregate's own floats, summed in the records' order
+    # the draws: over the episodes in a fixed order, whatever order the records came in (see .bootstrap)
+    ok = sorted(checked, key=lambda r: episode_order(r.episode_id))
     plans: dict[str, tuple[float, int, Statistic]] = {
         "SR": (stats["SR"], len(ok), mean_of([r.SR for r in ok])),
         "NE": (stats["NE"], len(ok), mean_of([r.NE for r in ok])),

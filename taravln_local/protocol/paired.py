@@ -32,7 +32,8 @@ from fractions import Fraction
 from typing import Sequence
 
 from taravln_local.protocol.bootstrap import (DEFAULT_RESAMPLES, DEFAULT_SEED, PAIRED_BOOTSTRAP, MetricInterval,
-                                              Statistic, bootstrap_all, from_replicates, mean_of, ratio_of)
+                                              Statistic, bootstrap_all, episode_order, from_replicates, mean_of,
+                                              ratio_of)
 from taravln_local.protocol.intervals import check_scored
 from taravln_local.record import EpisodeRecord
 
@@ -61,14 +62,15 @@ def _by_id(records: Sequence[EpisodeRecord], run: str) -> dict[str, EpisodeRecor
 
 def match_episodes(a: Sequence[EpisodeRecord],
                    b: Sequence[EpisodeRecord]) -> list[tuple[EpisodeRecord, EpisodeRecord]]:
-    """``(A's record, B's record)`` per episode id, in A's order; refuses different episode sets."""
+    """``(A's record, B's record)`` per episode id, in the authors' episode order (the draws' order, see
+    :mod:`.bootstrap`); refuses different episode sets."""
     by_a, by_b = _by_id(a, "A"), _by_id(b, "B")
     only_a, only_b = by_a.keys() - by_b.keys(), by_b.keys() - by_a.keys()
     if only_a or only_b:
         raise EpisodeSetMismatch(
             f"paired comparison refused: {len(only_a) + len(only_b)} episode ids differ between the runs "
             f"({len(only_a)} only in A, {len(only_b)} only in B, e.g. {sorted(only_a | only_b)[0]!r})")
-    return [(rec, by_b[eid]) for eid, rec in by_a.items()]
+    return [(by_a[eid], by_b[eid]) for eid in sorted(by_a, key=episode_order)]
 
 
 def _difference(of_b: Statistic, of_a: Statistic) -> Statistic:

@@ -11,7 +11,7 @@ recomputed from the records with the aggregation that wrote ``results.json`` and
 
 Modules, one concept each: :mod:`.inputs` (read and check a folder), :mod:`.names` (what a run is
 called), :mod:`.table_model` (a table as data; Markdown, CSV), :mod:`.tables` (the paper's tables),
-:mod:`.latex`, :mod:`.html`, :mod:`.charts` (Figure 3, latency), :mod:`.episode_pick` (which
+:mod:`.paired_table` (runs against a baseline), :mod:`.latex`, :mod:`.html`, :mod:`.charts` (Figure 3, latency), :mod:`.episode_pick` (which
 episodes), :mod:`.frames` (the dataset side), :mod:`.instruction_diff`, :mod:`.timeline` (Figure 4),
 :mod:`.build` (all of it), :mod:`.command` (the CLI's ``ReportConfig``).
 """
@@ -21,15 +21,17 @@ from __future__ import annotations
 from pathlib import Path
 
 
-def build_report(inputs: list[Path], output_path: Path, episodes: list[str] | None = None) -> Path:
+def build_report(inputs: list[Path], output_path: Path, episodes: list[str] | None = None,
+                 baseline: str | None = None) -> Path:
     """Write the report of ``inputs`` into ``output_path``; returns its ``index.html`` (see :mod:`.build`).
+    ``baseline`` names the paired table's baseline row (default: the first input).
 
     Raises :class:`~taravln_local.errors.UsageError` (one line) for inputs that cannot be read, whose
     ``results.json`` disagrees with their records, or that mix protocols, variants or datasets.
     """
     from taravln_local.report.build import build_report as _build
 
-    return _build(inputs, output_path, episodes)
+    return _build(inputs, output_path, episodes, baseline)
 
 
 __all__ = ["build_report"]

@@ -5,12 +5,14 @@ It reads each input with :func:`~.inputs.read_input` (results.json checked again
 refuses inputs under different protocols, protocol variants or datasets, names the runs, and writes:
 
     table_comparison.{md,csv,tex}   Table 1 layout            per_scene.{md,csv}
+    table_paired.{md,csv,tex}       each run against the baseline (``--baseline``), over the same episodes
     table_ablation.{md,csv,tex}     Table 2 layout (*)        latency.{md,png}  (png: runs with a profile)
     ablation.png                    Figure 3 layout (*)       episodes/<episode_id>.png  Figure 4 layout
     index.html                      all of the above
 
 (*) only when the inputs hold an ablation (two principle sets, the translator off counting as one);
-otherwise ``index.html`` says it was skipped and why.
+otherwise ``index.html`` says it was skipped and why. The paired table needs two inputs; one over a
+different episode set than the baseline is left out of it with one line (:mod:`.paired_table`).
 
     index = build_report([Path("out/random"), Path("out/agrivln"), Path("out/tara")], Path("out/report"))
     index.name   # 'index.html'
@@ -28,6 +30,7 @@ from taravln_local.report import charts, html, latex, tables
 from taravln_local.report.episode_pick import pick_episodes
 from taravln_local.report.inputs import RunInput, check_comparable, read_inputs
 from taravln_local.report.instruction_diff import diff_words
+from taravln_local.report.paired_table import paired_table, pick_baseline
 from taravln_local.report.table_model import Table, to_csv, to_markdown
 from taravln_local.report.timeline import draw_timeline
 
@@ -63,17 +66,21 @@ def _check_output(out: Path, runs: list[RunInput]) -> None:
                              f"of its own (e.g. {r.path / 'report'})")
 
 
-def build_report(inputs: list[Path], output_path: Path, episodes: list[str] | None = None) -> Path:
-    """Write the report of ``inputs`` into ``output_path``; returns the path of its ``index.html``."""
+def build_report(inputs: list[Path], output_path: Path, episodes: list[str] | None = None,
+                 baseline: str | None = None) -> Path:
+    """Write the report of ``inputs`` into ``output_path``; returns the path of its ``index.html``.
+    ``baseline`` names the paired table's baseline row (default: the first input)."""
     charts.require_matplotlib()
-    return write_report(read_inputs([Path(p) for p in inputs]), output_path, episodes)
+    return write_report(read_inputs([Path(p) for p in inputs]), output_path, episodes, baseline)
 
 
-def write_report(runs: list[RunInput], output_path: Path, episodes: list[str] | None = None) -> Path:
+def write_report(runs: list[RunInput], output_path: Path, episodes: list[str] | None = None,
+                 baseline: str | None = None) -> Path:
     """:func:`build_report` for inputs already read with :func:`~.inputs.read_inputs`."""
     charts.require_matplotlib()
     check_comparable(runs)
     tables.assign_names(runs)
+    base = pick_baseline(runs, baseline)  # an unknown label is refused before anything is written
     out = Path(output_path)
     _check_output(out, runs)
     out.mkdir(parents=True, exist_ok=True)
@@ -83,6 +90,8 @@ def write_report(runs: list[RunInput], output_path: Path, episodes: list[str] | 
     files = _table_files(out, comparison, "tab:comparison", wide=True)
     sections.append(html.Section("comparison", "Table 1 -- comparison",
                                  html.table_html(comparison) + html.files_html(files)))
+
+    sections.append(_paired_section(out, runs, base))
 
     ablation_rows = tables.ablation_runs(runs)
     if ablation_rows:
@@ -113,6 +122,18 @@ def write_report(runs: list[RunInput], output_path: Path, episodes: list[str] | 
     index = out / INDEX
     index.write_text(html.render_page("T-araVLN report", intro, sections), encoding="utf-8")
     return index
+
+
+def _paired_section(out: Path, runs: list[RunInput], baseline: RunInput) -> html.Section:
+    title = f"Paired comparison -- against {baseline.name}"
+    if len(runs) < 2:
+        return html.Section("paired", title, '<p class="skip">Skipped: a paired comparison needs two inputs.</p>')
+    table, refused = paired_table(runs, baseline)
+    if table is None:  # every other input covers different episodes: nothing to pair, and said so
+        body = "".join(f'<p class="note">{html.esc(line)}</p>' for line in refused)
+        return html.Section("paired", title, body)
+    files = _table_files(out, table, "tab:paired", wide=True)
+    return html.Section("paired", title, html.table_html(table) + html.files_html(files))
 
 
 def _episodes(out: Path, runs: list[RunInput], episodes: list[str] | None) -> str:

@@ -2,6 +2,7 @@
 
     python -m taravln_local.eval report --inputs out/random out/fixed out/tara --output_path out/report
     python -m taravln_local.eval report --inputs out/agrivln out/tara --output_path out/r --episodes farm_1,farm_2
+    python -m taravln_local.eval report --inputs out/agrivln out/tara --output_path out/r --baseline out/tara
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ class ReportConfig:
     output_path: str = option(None, "where the report goes (tables, charts, episodes/, index.html)")
     episodes: str | None = option(None, "comma-separated episode ids to draw timelines of (default: the few "
                                         "where two runs disagree most)", takes="list")
+    baseline: str | None = option(None, "the paired table's baseline row: a run's name as the report shows it, or "
+                                        "its folder (default: the first input)")
 
     def __post_init__(self) -> None:
         check_fields(self, ("inputs", "output_path"))
@@ -35,6 +38,6 @@ class ReportConfig:
 def report_command(cfg: ReportConfig) -> Path:
     from taravln_local.report import build_report
 
-    index = build_report([Path(p) for p in cfg.inputs], Path(cfg.output_path), cfg.episode_list)
+    index = build_report([Path(p) for p in cfg.inputs], Path(cfg.output_path), cfg.episode_list, cfg.baseline)
     print(f"report: {index.resolve()}")
     return index

@@ -22,7 +22,8 @@ from taravln_local.report.table_model import (
 
 _ESCAPES = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
             "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}",
-            "↑": r"$\uparrow$", "↓": r"$\downarrow$", "≥": r"$\geq$", "≤": r"$\leq$", "–": "--", "—": "---"}
+            "↑": r"$\uparrow$", "↓": r"$\downarrow$", "≥": r"$\geq$", "≤": r"$\leq$", "–": "--", "—": "---",
+            "Δ": r"$\Delta$", "†": r"$^\dagger$"}
 _ARROWS = {"max": r"$\uparrow$", "min": r"$\downarrow$"}
 
 
