@@ -14,17 +14,16 @@ from __future__ import annotations
 import logging
 import re
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 from taravln_local.backends.base import Generation
+from taravln_local.bertscore import score_translations
 from taravln_local.data.episode import Episode
 from taravln_local.errors import EpisodeAborted
 from taravln_local.messages import Conversation
 from taravln_local.record import EpisodeRecord, generation_facts
+from taravln_local.runner.loop_stages import Stages
 from taravln_local.stages import STL, TRANSLATE
-
-if TYPE_CHECKING:  # the runner's wiring; imported for the annotations only
-    from taravln_local.runner.loop import Stages
 
 log = logging.getLogger(__name__)
 
@@ -92,23 +91,6 @@ def translate(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> 
     if stages.bertscorer is not None and live:
         score_translations(stages.bertscorer, [p.record for p in live])
     return live, failures
-
-
-def score_translations(bertscorer, records: list[EpisodeRecord]) -> None:
-    """BERTScore F1 of each translation against what the model read (``bertscore_f1``) and, for an A2A-MI
-    run, against the clean instruction too (``bertscore_f1_clean``: how much of the injected mistake the
-    translator repaired). ``run`` and ``score --bertscore on`` both call this."""
-    scored = [r for r in records if r.after_instruction is not None and r.before_instruction is not None]
-    if not scored:
-        return
-    for r, f1 in zip(scored, bertscorer.score([r.after_instruction for r in scored],
-                                              [r.before_instruction for r in scored])):
-        r.bertscore_f1 = f1
-    clean = [r for r in scored if r.clean_instruction is not None]
-    if clean:
-        for r, f1 in zip(clean, bertscorer.score([r.after_instruction for r in clean],
-                                                 [r.clean_instruction for r in clean])):
-            r.bertscore_f1_clean = f1
 
 
 def build_subtask_lists(stages: Stages, preps: list[Preparation],
