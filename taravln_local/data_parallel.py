@@ -7,11 +7,14 @@ sets up ``torch.distributed`` (NCCL on CUDA, gloo on CPU). ``run`` then gives ra
 (``pipeline.py``, ``outputs/part_files.py``).
 
 A plain process (no launcher, or a world of one) never imports torch here: :func:`ranks` returns
-:class:`SingleProcess`, whose collectives are the identity, so the one-process path is unchanged.
+:class:`SingleProcess`, whose collectives are the identity, so the one-process path is unchanged and
+``run`` never asks how many ranks there are -- it only calls the collectives:
 
-    r = ranks()                        # SingleProcess() or TorchRanks(PartialState)
-    todo = r.broadcast(todo if r.is_main else None)   # rank 0's value on every rank
-    mine = todo[r.rank::r.world]
+    r = ranks(shared=(UsageError,))    # SingleProcess() or TorchRanks(PartialState)
+    todo = r.on_main(make_todo)        # run on rank 0; its value (or its UsageError) on every rank
+    backend = r.on_every(load, undo=close)  # on every rank; one rank's UsageError ends them all
+    share = r.share(todo, n_selected)  # this rank's slice, and what its progress bar counts
+    profile = r.pooled_profile(profiler)    # the barrier: one profile of the whole run
     payloads = r.gather(my_profile)    # [rank 0's, rank 1's, ...] on every rank
 """
 
@@ -20,10 +23,16 @@ from __future__ import annotations
 import atexit
 import logging
 import os
+from dataclasses import dataclass
 from datetime import timedelta
-from typing import Any
+from typing import Any, Callable, TypeVar
+
+from taravln_local.profiling import Profiler, ranked_summary
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
+#: the exceptions a step may raise that every rank re-raises (one line of text each, see ``on_main``)
+Shared = tuple[type[Exception], ...]
 
 #: the environment variables a launcher sets to the world size (the ones accelerate reads too)
 WORLD_SIZE_VARS = ("WORLD_SIZE", "PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "MV2_COMM_WORLD_SIZE")
@@ -60,10 +69,22 @@ def default_cuda_device_map() -> str:
     return f"cuda:{local_rank()}" if launched_world_size() > 1 else "auto"
 
 
+@dataclass(frozen=True)
+class Share:
+    """One rank's part of a run's to-do list, and what its progress bar counts (to ``total``, from ``already``)."""
+
+    mine: list[str]
+    total: int
+    already: int
+
+
 class SingleProcess:
-    """World of one: the collectives return what they are given."""
+    """World of one: the collectives return what they are given, and a step just runs."""
 
     rank, world, is_main = 0, 1, True
+
+    def __init__(self, shared: Shared = ()):
+        self.shared = shared
 
     def broadcast(self, obj: Any) -> Any:
         return obj
@@ -71,11 +92,28 @@ class SingleProcess:
     def gather(self, obj: Any) -> list[Any]:
         return [obj]
 
+    def on_main(self, step: Callable[..., T], *args: Any) -> T:
+        return step(*args)
+
+    def on_every(self, step: Callable[..., T], *args: Any, undo: Callable[[T], None] | None = None) -> T:
+        return step(*args)
+
+    def share(self, todo: list[str], n_selected: int) -> Share:
+        """All of it; the bar counts every selected episode, those done before this run included."""
+        return Share(list(todo), n_selected, n_selected - len(todo))
+
+    def pooled_profile(self, profiler: Profiler) -> dict[str, Any]:
+        return profiler.summary()
+
 
 class TorchRanks:
-    """Several ranks, through ``accelerate.PartialState`` (which initialises the process group)."""
+    """Several ranks, through ``accelerate.PartialState`` (which initialises the process group).
 
-    def __init__(self) -> None:
+    ``shared``: the exceptions :meth:`on_main` / :meth:`on_every` pass from the rank that raised one to every
+    rank (as type name and message); any other exception stays on its rank, and the launcher ends the rest."""
+
+    def __init__(self, shared: Shared = ()) -> None:
+        self.shared = shared
         import torch
         from accelerate import PartialState
 
@@ -106,6 +144,50 @@ class TorchRanks:
         dist.all_gather_object(out, obj)
         return out
 
+    def on_main(self, step: Callable[..., T], *args: Any) -> T:
+        """``step(*args)`` on rank 0; its value -- or the shared error it raised -- on every rank."""
+        outcome: Any = None
+        if self.is_main:
+            try:
+                outcome = ("ok", step(*args))
+            except self.shared as exc:
+                outcome = ("error", (type(exc).__name__, str(exc)))
+        kind, value = self.broadcast(outcome)
+        if kind == "error":
+            self._raise(value)
+        return value
+
+    def on_every(self, step: Callable[..., T], *args: Any, undo: Callable[[T], None] | None = None) -> T:
+        """``step(*args)`` on every rank; when it raised a shared error on any rank, every rank raises the
+        first (in rank order), after ``undo(value)`` where its own step had succeeded."""
+        value, error = None, None
+        try:
+            value = step(*args)
+        except self.shared as exc:
+            error = (type(exc).__name__, str(exc))
+        errors = [e for e in self.gather(error) if e is not None]
+        if errors:
+            if error is None and undo is not None:
+                undo(value)
+            self._raise(errors[0])
+        return value
+
+    def _raise(self, error: tuple[str, str]) -> None:
+        kind, text = error
+        raise {e.__name__: e for e in self.shared}[kind](text)
+
+    def share(self, todo: list[str], n_selected: int) -> Share:
+        """``todo[rank::world]``; the bar counts this rank's episodes (rank 0's is the one shown)."""
+        mine = todo[self.rank::self.world]
+        log.info("data parallel: %d ranks share %d episodes; the progress bar shows rank 0's %d",
+                 self.world, len(todo), len(mine))
+        return Share(mine, len(mine), 0)
+
+    def pooled_profile(self, profiler: Profiler) -> dict[str, Any]:
+        """Every rank's profile pooled (``profiling.ranked_summary``); also the barrier after which every
+        rank's records are in its part file."""
+        return ranked_summary(self.gather((profiler.stages, profiler.summary())))
+
 
 def _leave_group() -> None:
     """Tear the process group down before the interpreter does: a rank that exits with gloo's threads still
@@ -117,8 +199,13 @@ def _leave_group() -> None:
         dist.destroy_process_group()
 
 
-def ranks() -> SingleProcess | TorchRanks:
-    """This process's place in the launched world (see the module docstring)."""
+#: a run's world, one process or several ranks (both offer the same collectives)
+World = SingleProcess | TorchRanks
+
+
+def ranks(shared: Shared = ()) -> World:
+    """This process's place in the launched world (see the module docstring); ``shared``: the exceptions a
+    step on one rank passes to every rank."""
     if launched_world_size() <= 1:
-        return SingleProcess()
-    return TorchRanks()
+        return SingleProcess(shared)
+    return TorchRanks(shared)

@@ -27,7 +27,8 @@ from chat_server import ChatServer
 from test_output_folder import _hold_lock
 from test_resume_after_kill import scripted_models
 from taravln_local.eval.cli import main
-from taravln_local.outputs.part_files import fold_part_files, part_path, part_paths
+from taravln_local.outputs.layout import FolderLayout
+from taravln_local.outputs.part_files import fold_part_files
 
 pytest.importorskip("accelerate")
 ENV = {**os.environ, "HF_HUB_OFFLINE": "1", "CI": "true", "OMP_NUM_THREADS": "1"}  # torchrun sets 1 per rank too
@@ -76,7 +77,7 @@ def test_two_ranks_give_one_process_records_and_results_and_the_profile_shows_bo
 
     ids = [r["episode_id"] for r in _lines(two / "samples_a2a.jsonl")]
     assert sorted(ids) == sorted(TINY[-1].split(",")) and len(ids) == len(set(ids))  # each exactly once
-    assert part_paths(two) == []  # merged, then removed
+    assert FolderLayout(two).parts() == []  # merged, then removed
     assert _by_id(two) == _by_id(one)  # answers, steps, scores: the same records
     a, b = (json.loads((o / "results.json").read_text()) for o in (one, two))
     assert _untimed(b) == _untimed(a)  # results, calls, config and its hash (the world size is not in it)
@@ -109,7 +110,7 @@ def test_a_rank_killed_part_way_resumes_as_one_process_with_each_episode_once(tm
     with ChatServer(responder=scripted_models, lifetime_s=110) as server:
         proc = subprocess.Popen(_torchrun(*_server_cmd(ds, out, server.base_url)), env=ENV,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        part1 = part_path(out, 1)
+        part1 = FolderLayout(out).part(1)
         deadline = time.monotonic() + 90
         while len(_lines(part1)) < 1 and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.02)
@@ -117,7 +118,7 @@ def test_a_rank_killed_part_way_resumes_as_one_process_with_each_episode_once(tm
         rank1 = json.loads((out / ".taravln.rank1.lock").read_text())["pid"]  # the rank's own lock names it
         os.kill(rank1, signal.SIGKILL)
         assert proc.wait(timeout=60) != 0  # torchrun ends rank 0 and reports the failure
-        left = len(_lines(part1)) + len(_lines(part_path(out, 0)))
+        left = len(_lines(part1)) + len(_lines(FolderLayout(out).part(0)))
         assert 1 <= left < 6 and not (out / "results.json").exists()
 
         rerun = subprocess.run(_plain(*_server_cmd(ds, out, server.base_url)), env=ENV, capture_output=True,
@@ -130,7 +131,7 @@ def test_a_rank_killed_part_way_resumes_as_one_process_with_each_episode_once(tm
 
     resumed = _lines(out / "samples_a2a.jsonl")
     assert sorted(r["episode_id"] for r in resumed) == sorted(f"farm_{k + 1}" for k in range(6))  # once each
-    assert part_paths(out) == []
+    assert FolderLayout(out).parts() == []
     uninterrupted = _by_id(clean_out)
     assert {r["episode_id"]: _untimed(r) for r in resumed} == uninterrupted
     a, b = (json.loads((o / "results.json").read_text()) for o in (out, clean_out))
@@ -161,8 +162,8 @@ def _split_into_parts(out: Path) -> list[str]:
     part files (one cut mid-line, as a SIGKILL mid-write leaves it), no results."""
     lines = (out / "samples_a2a.jsonl").read_text().splitlines(keepends=True)
     (out / "samples_a2a.jsonl").write_text("".join(lines[:2]))
-    part_path(out, 0).write_text(lines[2])
-    part_path(out, 1).write_text(lines[3] + lines[4][:40])  # the 5th record was being written
+    FolderLayout(out).part(0).write_text(lines[2])
+    FolderLayout(out).part(1).write_text(lines[3] + lines[4][:40])  # the 5th record was being written
     (out / "results.json").unlink()
     return [json.loads(l)["episode_id"] for l in lines]
 
@@ -179,7 +180,7 @@ def test_one_process_resumes_from_part_files_and_merges_each_episode_once(tmp_pa
     after = _lines(out / "samples_a2a.jsonl")
     assert [r["episode_id"] for r in after[:4]] == ids[:4]  # merged first, in order; the re-run ones after
     assert sorted(r["episode_id"] for r in after) == sorted(ids)
-    assert _by_id(out) == before and part_paths(out) == []
+    assert _by_id(out) == before and FolderLayout(out).parts() == []
 
 
 def test_a_fold_cut_short_before_removing_the_parts_duplicates_nothing(tmp_path):
@@ -187,17 +188,17 @@ def test_a_fold_cut_short_before_removing_the_parts_duplicates_nothing(tmp_path)
     out = tmp_path / "o"
     assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "random"]) == 0
     lines = (out / "samples_a2a.jsonl").read_text().splitlines(keepends=True)
-    part_path(out, 0).write_text(lines[0] + lines[2])  # already merged, then the fold died before unlinking
+    FolderLayout(out).part(0).write_text(lines[0] + lines[2])  # already merged, then the fold died before unlinking
     assert fold_part_files(out) == 0
     assert (out / "samples_a2a.jsonl").read_text().splitlines(keepends=True) == lines
-    assert part_paths(out) == []
+    assert FolderLayout(out).parts() == []
 
 
 def test_resume_off_discards_part_files_too(tmp_path):
     ds = write_farm_episodes(tmp_path / "ds", 3)
     out = tmp_path / "o"
     assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "random"]) == 0
-    part_path(out, 1).write_text((out / "samples_a2a.jsonl").read_text().splitlines(keepends=True)[0])
+    FolderLayout(out).part(1).write_text((out / "samples_a2a.jsonl").read_text().splitlines(keepends=True)[0])
     assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "random",
                  "--resume", "off"]) == 0
-    assert len(_lines(out / "samples_a2a.jsonl")) == 3 and part_paths(out) == []
+    assert len(_lines(out / "samples_a2a.jsonl")) == 3 and FolderLayout(out).parts() == []

@@ -25,18 +25,17 @@ from typing import Any
 
 from taravln_local.errors import UsageError
 from taravln_local.identity import config_diff
-from taravln_local.outputs.part_files import part_paths
+from taravln_local.outputs.layout import CONFIG_NAME, SAMPLES_NAME, FolderLayout
 from taravln_local.outputs.results import write_json
-from taravln_local.outputs.samples import SAMPLES_NAME, RecordQueries
+from taravln_local.outputs.samples import RecordQueries
 
-CONFIG_NAME = "run_config.json"
 log = logging.getLogger(__name__)
 
 
 def read_run_config(out: Path) -> dict[str, Any] | None:
     """The ``run_config.json`` of a folder ``run`` wrote into, or None (missing or unreadable)."""
     try:
-        data = json.loads((Path(out) / CONFIG_NAME).read_text(encoding="utf-8"))
+        data = json.loads(FolderLayout(out).run_config.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
     return data if isinstance(data, dict) and isinstance(data.get("config_hash"), str) else None
@@ -47,13 +46,13 @@ def check_output_folder(out: Path, config_hash: str, config: dict[str, Any], res
     """Refuse to resume into a folder that belongs to another config (by its run_config.json or its records)."""
     if not resume:
         return  # the old run is discarded at claim time
+    config_file = FolderLayout(out).run_config
     previous = read_run_config(out)
     counts = samples.config_hashes()
     foreign = {h: n for h, n in counts.items() if h != config_hash}
     if not foreign and (previous is None or previous["config_hash"] == config_hash):
-        if previous is None and (out / CONFIG_NAME).exists():
-            log.warning("%s: unreadable; its records all match this config, so it is written again",
-                        out / CONFIG_NAME)
+        if previous is None and config_file.exists():
+            log.warning("%s: unreadable; its records all match this config, so it is written again", config_file)
         return
     if previous is not None and previous["config_hash"] != config_hash and not counts:
         log.info("%s: the earlier run (config %s) wrote no episode; this run takes the folder over",
@@ -62,7 +61,7 @@ def check_output_folder(out: Path, config_hash: str, config: dict[str, Any], res
     other = previous["config_hash"] if previous is not None and previous["config_hash"] != config_hash \
         else max(foreign, key=foreign.get)
     if previous is None:
-        witness = f"{CONFIG_NAME} is {'unreadable' if (out / CONFIG_NAME).exists() else 'missing'}"
+        witness = f"{CONFIG_NAME} is {'unreadable' if config_file.exists() else 'missing'}"
         differs = "unknown (no readable config to compare)"
     elif previous["config_hash"] == other:
         witness = f"its {CONFIG_NAME} says {other}"
@@ -81,9 +80,10 @@ def check_output_folder(out: Path, config_hash: str, config: dict[str, Any], res
 
 def claim_output_folder(out: Path, config_hash: str, config: dict[str, Any], resume: bool) -> None:
     """Write ``run_config.json`` (atomically); with ``resume`` off, first discard the folder's earlier run."""
+    layout = FolderLayout(out)
     if not resume:
-        for name in (SAMPLES_NAME, "results.json", "profile.json"):
-            (out / name).unlink(missing_ok=True)
-        for part in part_paths(out):  # a launched run's part files
+        for path in (layout.samples, layout.results, layout.profile):
+            path.unlink(missing_ok=True)
+        for part in layout.parts():  # a launched run's part files
             part.unlink()
-    write_json(out / CONFIG_NAME, {"config_hash": config_hash, "config": config})
+    write_json(layout.run_config, {"config_hash": config_hash, "config": config})

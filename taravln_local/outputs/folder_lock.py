@@ -12,7 +12,7 @@ second command can say so and exit 2.
 Where ``fcntl`` does not exist (Windows) the lock is skipped with a warning.
 
 Under a launcher (several ranks, ``outputs/part_files.py``) rank 0 holds this folder lock for the whole run
-and every other rank r its own ``OUT/.taravln.rank<r>.lock`` (``FolderLock(out, "run", name=rank_lock_name(r))``),
+and every other rank r its own ``OUT/.taravln.rank<r>.lock`` (``RunFolder(out).lock("run", rank=r)``),
 so a second command on a busy folder still exits 2, whatever its world size.
 """
 
@@ -27,8 +27,8 @@ from pathlib import Path
 from typing import IO, Any
 
 from taravln_local.errors import UsageError
+from taravln_local.outputs.layout import LOCK_NAME
 
-LOCK_FILE = ".taravln.lock"
 log = logging.getLogger(__name__)
 
 try:
@@ -47,13 +47,8 @@ def prepare_output_folder(out: Path) -> None:
         raise UsageError(f"--output_path {out}: cannot create the folder ({exc.strerror or exc})") from None
 
 
-def rank_lock_name(rank: int) -> str:
-    """The lock file rank ``rank`` (> 0) of a launched run holds beside rank 0's folder lock."""
-    return f".taravln.rank{rank}.lock"
-
-
 class FolderLock:
-    def __init__(self, out: Path, command: str, name: str = LOCK_FILE):
+    def __init__(self, out: Path, command: str, name: str = LOCK_NAME):
         self.out = Path(out)
         self.command = command
         self.name = name

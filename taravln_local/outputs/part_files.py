@@ -8,11 +8,13 @@ config hash -- never by rank: the resume may have another world size, or be one 
 
 The parts are folded in at two points, both by the one process that holds the folder lock:
 
-    log = RunLog(out)                     # check the folder and find what is done (samples + parts)
+    log = RunLog(SamplesFile(layout.samples), layout)  # check the folder, find what is done (samples + parts)
     ...build the backends, claim the folder...
     fold_part_files(out)                  # what a killed run left goes into samples_a2a.jsonl first
-    ...every rank appends to SamplesFile(part_path(out, rank))...
+    ...every rank appends to SamplesFile(layout.part(rank))...
     fold_part_files(out)                  # rank 0, after the barrier: this run's records
+
+(:class:`~taravln_local.outputs.run_folder.RunFolder` does these steps for ``run``.)
 
 Folding at the claim keeps the order right: the parts then only ever hold the current attempt's records,
 each episode on one rank, all newer than the samples file. A fold appends every part line the samples
@@ -24,40 +26,27 @@ from __future__ import annotations
 
 import logging
 import os
-import re
 from pathlib import Path
 from typing import Iterator
 
-from taravln_local.outputs.samples import SAMPLES_NAME, RecordQueries, SamplesFile, _line
+from taravln_local.outputs.layout import FolderLayout
+from taravln_local.outputs.samples import RecordQueries, SamplesFile, _line
 from taravln_local.record import EpisodeRecord
 
 log = logging.getLogger(__name__)
-PART_RE = re.compile(r"^samples\.rank(\d+)\.jsonl$")
-
-
-def part_path(out: Path, rank: int) -> Path:
-    return Path(out) / f"samples.rank{rank}.jsonl"
-
-
-def part_paths(out: Path) -> list[Path]:
-    """The part files in the folder, in rank order."""
-    out = Path(out)
-    if not out.is_dir():
-        return []
-    found = [(int(m.group(1)), p) for p in out.iterdir() if (m := PART_RE.match(p.name)) and p.is_file()]
-    return [p for _, p in sorted(found)]
 
 
 class RunLog(RecordQueries):
     """``samples_a2a.jsonl`` followed by the part files: the records of a folder, oldest first.
 
     Reads like :class:`SamplesFile` (``records``, ``latest_by_episode``, ``config_hashes``); with no part
-    file it *is* the samples file."""
+    file it *is* the samples file. ``samples`` is the folder's open samples file (opening one cuts a
+    partial last line, so the caller opens it once, under the folder lock)."""
 
-    def __init__(self, out: Path):
-        self.samples = SamplesFile(Path(out) / SAMPLES_NAME)
-        self.path = self.samples.path
-        self.parts = [SamplesFile(p) for p in part_paths(out)]
+    def __init__(self, samples: SamplesFile, layout: FolderLayout):
+        self.samples = samples
+        self.path = samples.path
+        self.parts = [SamplesFile(p) for p in layout.parts()]
 
     def records(self) -> Iterator[EpisodeRecord]:
         for f in (self.samples, *self.parts):
@@ -66,11 +55,11 @@ class RunLog(RecordQueries):
 
 def fold_part_files(out: Path) -> int:
     """Append the part files' records to ``samples_a2a.jsonl`` (see the module docstring); the number added."""
-    out = Path(out)
-    parts = part_paths(out)
+    layout = FolderLayout(Path(out))
+    parts = layout.parts()
     if not parts:
         return 0
-    samples = SamplesFile(out / SAMPLES_NAME)  # (cuts a partial last line, as any open does)
+    samples = SamplesFile(layout.samples)  # (cuts a partial last line, as any open does)
     kept = samples.path.read_bytes() if samples.path.exists() else b""  # kept byte for byte
     seen = {_line(r) for r in samples.records()}
     added = []
@@ -92,7 +81,3 @@ def fold_part_files(out: Path) -> int:
     log.info("merged %d records from %d part files into %s", len(added), len(parts), samples.path)
     return len(added)
 
-
-def missing_episodes(selected: list[str], done: dict[str, EpisodeRecord]) -> list[str]:
-    """Selected episodes with no record after the merge (a rank that lost work): named in the error."""
-    return [e for e in selected if e not in done]

@@ -4,10 +4,12 @@ The file is the run's write-ahead log: resuming reads it back and skips every ep
 under the same config hash (not "the folder exists", which is how the authors' runner silently
 loses crashed episodes). A line cut short by a crash is dropped on open, so appending stays valid.
 
-    samples = SamplesFile(out / SAMPLES_NAME)
+    samples = SamplesFile(FolderLayout(out).samples)
     done = samples.latest_by_episode(config_hash)       # {episode_id: EpisodeRecord}
     samples.append(record)
-    SamplesFile.write_all(other / SAMPLES_NAME, records)  # a whole file at once (score)
+    SamplesFile.write_all(FolderLayout(other).samples, records)  # a whole file at once (score)
+
+Inside a run the folder's :class:`~taravln_local.outputs.run_folder.RunFolder` opens this file.
 """
 
 from __future__ import annotations
@@ -18,10 +20,10 @@ import os
 from pathlib import Path
 from typing import Iterable, Iterator
 
+from taravln_local.outputs.layout import SAMPLES_NAME  # noqa: F401  (re-exported: score, report, sweep read it)
 from taravln_local.record import EpisodeRecord
 from taravln_local.text_safety import dumps
 
-SAMPLES_NAME = "samples_a2a.jsonl"
 log = logging.getLogger(__name__)
 
 

@@ -19,7 +19,7 @@ memory is free for the next model), and every one that is left when the sweep en
 A backend that cannot be built fails every variant that needs it with the same one-line reason, without
 trying to load it again. BERTScore encoders are pooled the same way, by (model, layers).
 
-    pool = ModelPool([v.config for v in variants])
+    pool = ModelPool([v.config for v in variants])  # backends_for(cfg): build_backends(cfg, make=pool.backend)
     for i, v in enumerate(variants):
         run_evaluation(v.config, backends=pool.backends_for, bertscorers=pool.bertscorer)
         pool.done_with(i)
@@ -34,14 +34,14 @@ as ``llm_model`` in every row, as the shipped experiment files do. The pool warn
 from __future__ import annotations
 
 import logging
-from typing import Any
 
 from taravln_local.backends.answer_cache import AnswerCache, CachingBackend
 from taravln_local.backends.base import Backend, BackendError
-from taravln_local.backends.registry import create_backend
+from taravln_local.bertscore import BertScorer, ScorerCache
 from taravln_local.config import RunConfig
 from taravln_local.identity import output_model_args
-from taravln_local.pipeline import BackendRequest, backend_requests
+from taravln_local.runner.backend_pair import (BackendPair, BackendRequest, backend_requests, build_backends,
+                                               create_requested)
 
 log = logging.getLogger(__name__)
 
@@ -78,19 +78,17 @@ class ModelPool:
                 self._last[key] = i
         self._built: dict[PoolKey, CachingBackend | BackendError] = {}
         self._built_args: dict[PoolKey, dict[str, str]] = {}
-        self._scorers: dict[tuple[Any, Any], tuple[Any, str | None]] = {}
+        self._scorers = ScorerCache()
         self._warn_shared_models()
 
     # ------------------------------------------------------------------ backends
-    def backends_for(self, cfg: RunConfig) -> tuple[Backend, Backend | None]:
-        """What :func:`taravln_local.pipeline.build_backends` gives, from the pool (the pool closes them)."""
-        nav, llm = backend_requests(cfg)
-        navigator = self._get(nav)
-        if llm is not None:
-            return navigator, self._get(llm)
-        return navigator, (navigator if navigator.needs_language else None)
+    def backends_for(self, cfg: RunConfig) -> BackendPair:
+        """``build_backends`` with the pool as the factory: each backend from the pool (the pool closes them)."""
+        return build_backends(cfg, make=self.backend)
 
-    def _get(self, request: BackendRequest) -> Backend:
+    def backend(self, request: BackendRequest) -> Backend:
+        """The pool's backend for ``request``: built on first use for every stage any variant asks of it,
+        wrapped in the shared answer cache; the pool closes it."""
         key = pool_key(request)
         built = self._built.get(key)
         if isinstance(built, BackendError):
@@ -103,7 +101,7 @@ class ModelPool:
         log.info("building backend %s for %s (used by %d variant%s)", _describe(key), ", ".join(sorted(stages)),
                  users, "" if users == 1 else "s")
         try:
-            inner = create_backend(request.name, request.args, stages)
+            inner = create_requested(BackendRequest(request.name, request.args, stages))
         except BackendError as exc:
             self._built[key] = exc
             raise
@@ -150,11 +148,6 @@ class ModelPool:
             self._close(key)
 
     # ----------------------------------------------------------------- BERTScore
-    def bertscorer(self, model: Any, layers: Any) -> tuple[Any, str | None]:
+    def bertscorer(self, model: str | None, layers: int | None) -> tuple[BertScorer | None, str | None]:
         """``bertscore.load_bertscorer`` once per (model, layers); a failure's reason is kept too."""
-        key = (model, layers)
-        if key not in self._scorers:
-            from taravln_local.bertscore import load_bertscorer
-
-            self._scorers[key] = load_bertscorer(model, layers)
-        return self._scorers[key]
+        return self._scorers.load(model, layers)

@@ -1,0 +1,79 @@
+"""The backends a run needs, and the one function that builds them (``run`` and ``sweep`` alike).
+
+A run has a navigator backend (``--model``) and, for the translator and the subtask list, either a separate
+language backend (``--llm_model``) or the navigator's own -- unless the navigator is an action policy
+(Random / Fixed), which needs no language at all. Which backends and for which stages is
+:func:`backend_requests`; building them is :func:`build_backends`, whose ``make`` says how one request
+becomes a backend: a plain run creates it from the registry, a sweep's ``ModelPool`` hands out the one it
+already loaded for an earlier variant.
+
+    pair = build_backends(cfg)                     # BackendPair(navigator, llm or None), ours to close
+    pair = build_backends(cfg, make=pool.backend)  # the pool's: the pool closes them
+    pair.describe()                                # the ``backends`` block of results.json
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable, NamedTuple
+
+from taravln_local.backends.base import Backend, parse_model_args
+from taravln_local.backends.registry import create_backend
+from taravln_local.config import RunConfig
+from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STL, TRANSLATE
+
+
+@dataclass(frozen=True)
+class BackendRequest:
+    """One backend a run needs: its registry name, its parsed ``--model_args`` and the stages it serves."""
+
+    name: str
+    args: dict[str, str]
+    stages: frozenset[str]
+
+
+class BackendPair(NamedTuple):
+    """(navigator backend, translator/STL backend or None for action policies); the llm may be the navigator."""
+
+    navigator: Backend
+    llm: Backend | None
+
+    def close(self) -> None:
+        """Close each backend once (the navigator may serve the language stages too)."""
+        self.navigator.close()
+        if self.llm is not None and self.llm is not self.navigator:
+            self.llm.close()
+
+    def describe(self) -> dict[str, Any]:
+        return {"navigator": self.navigator.describe(), "llm": self.llm.describe() if self.llm is not None else None}
+
+
+#: how a request becomes a backend (see the module docstring)
+MakeBackend = Callable[[BackendRequest], Backend]
+
+
+def backend_requests(cfg: RunConfig) -> tuple[BackendRequest, BackendRequest | None]:
+    """(the navigator's backend, a separate translator/STL backend or None: then the navigator's serves them,
+    unless it is an action policy, which needs no language at all)."""
+    nav_args = parse_model_args(cfg.model_args)
+    if cfg.model == "random":
+        nav_args.setdefault("seed", str(cfg.seed))
+    if cfg.llm_model:
+        return (BackendRequest(cfg.model, nav_args, frozenset({DECIDE})),
+                BackendRequest(cfg.llm_model, parse_model_args(cfg.llm_model_args), LANGUAGE_STAGES))
+    stages = frozenset({DECIDE, STL} | ({TRANSLATE} if cfg.translator == "on" else set()))
+    return BackendRequest(cfg.model, nav_args, stages), None
+
+
+def create_requested(request: BackendRequest) -> Backend:
+    """A new backend from the registry (``model_args`` are validated here; a bad one raises BackendError)."""
+    return create_backend(request.name, request.args, request.stages)
+
+
+def build_backends(cfg: RunConfig, make: MakeBackend = create_requested) -> BackendPair:
+    """The run's backends, each made by ``make``."""
+    nav, llm = backend_requests(cfg)
+    navigator = make(nav)
+    if llm is not None:
+        return BackendPair(navigator, make(llm))
+    return BackendPair(navigator, navigator if navigator.needs_language else None)

@@ -1,0 +1,74 @@
+"""A run's config turned into what the episode loop needs: its :class:`~taravln_local.runner.loop.Stages`,
+the function that loads an episode, and the BERTScore encoder (with the ``bertscore`` block of the results).
+
+Everything that depends on the protocol, its variant (the evaluator revision: decide horizon, missing-state
+rule, docs/evaluator.md section 5) and the stage switches is decided here, once, so the loop only runs:
+
+    parts = wire_loop(cfg, plan.root, plan.prompts, backends)
+    Runner(parts.stages, cfg.batch_size, on_record).run(episode_ids, load=parts.load)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any, Callable
+
+from taravln_local.answer_grammar import ANSWER_FORMATS
+from taravln_local.backends.base import GenerationConfig
+from taravln_local.bertscore import ScorerSource, scorer_for_run
+from taravln_local.config import RunConfig
+from taravln_local.data.episode import Episode
+from taravln_local.data.load import load_episode
+from taravln_local.data.validate import check_frame_readable
+from taravln_local.protocol.revisions import revision
+from taravln_local.roles.navigator import Navigator
+from taravln_local.roles.prompt_set import PromptSet
+from taravln_local.roles.subtask_state import SubtaskTracker
+from taravln_local.roles.subtasks import SubtaskListBuilder
+from taravln_local.roles.translator import Translator
+from taravln_local.runner.backend_pair import BackendPair
+from taravln_local.runner.loop_stages import Stages
+from taravln_local.stages import DECIDE, STL, TRANSLATE
+
+
+@dataclass
+class LoopParts:
+    """What :func:`wire_loop` gives: the loop's stages, its episode loader, and the results' bertscore block."""
+
+    stages: Stages
+    load: Callable[[str], Episode]
+    bertscore: dict[str, Any]
+
+
+def generation_configs(cfg: RunConfig) -> dict[str, GenerationConfig]:
+    """Per stage: the token budget, the seed, and with ``--guided on`` the stage's answer grammar."""
+    budget = {TRANSLATE: cfg.llm_max_new_tokens, STL: cfg.llm_max_new_tokens, DECIDE: cfg.max_new_tokens}
+    return {stage: GenerationConfig(max_new_tokens=n, seed=cfg.seed,
+                                    answer_format=ANSWER_FORMATS[stage] if cfg.guided == "on" else None)
+            for stage, n in budget.items()}
+
+
+def wire_loop(cfg: RunConfig, root: Path, prompts: PromptSet, backends: BackendPair,
+              bertscorers: ScorerSource | None = None) -> LoopParts:
+    """The loop's parts for ``cfg`` over the dataset at ``root``; ``bertscorers`` loads the encoder (default:
+    ``bertscore.load_bertscorer``; a sweep passes its shared cache)."""
+    mode, rev = cfg.protocol, revision(cfg.protocol_variant)
+    translator = Translator(prompts, cfg.principle_list, mode) if cfg.translator == "on" else None
+    uses_translator = backends.llm is not None and translator is not None
+    bertscorer, bertscore_info = scorer_for_run(uses_translator, cfg.bertscore != "off", cfg.bertscore_model,
+                                                cfg.bertscore_layers, bertscorers)
+    stages = Stages(
+        navigator_backend=backends.navigator, llm_backend=backends.llm,
+        translator=translator if backends.llm is not None else None,
+        stl_builder=SubtaskListBuilder(prompts, mode), navigator=Navigator(prompts, mode),
+        tracker_factory=lambda stl, eid: SubtaskTracker(stl, mode, episode_id=eid, none_keeps=rev.state_none_keeps),
+        check_frame=partial(check_frame_readable, root=root, follow_links=cfg.follow_links),
+        generation=generation_configs(cfg),
+        protocol=cfg.protocol, variant=cfg.protocol_variant, early_stop=cfg.early_stop == "on",
+        bertscorer=bertscorer, complexity=cfg.complexity, stl_fallback=cfg.stl_fallback,
+    )
+    load = partial(load_episode, root, strict=mode == "corrected", follow_links=cfg.follow_links,
+                   horizon=rev.horizon, instruction_field=cfg.instruction_field)
+    return LoopParts(stages, load, bertscore_info)
