@@ -44,7 +44,9 @@ from taravln_local.config import _opt, check_fields
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
+from taravln_local.pipeline import run_evaluation
 from taravln_local.sweep.experiment import DERIVED, REPORT_FOLDER, Variant, load_experiment
+from taravln_local.sweep.models import ModelPool
 
 log = logging.getLogger(__name__)
 
@@ -166,9 +168,6 @@ def _reused_line(results: dict[str, Any]) -> str | None:
 def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list[VariantOutcome]:
     """Run the experiment; raises :class:`UsageError` (exit 2) or :class:`IncompleteRun` (exit 3) at the end
     when some variant could not run or hit internal errors (see the module docstring)."""
-    from taravln_local.pipeline import run_evaluation
-    from taravln_local.sweep.models import ModelPool
-
     experiment = load_experiment(cfg.config, cfg.output_path, overrides)
     variants = select_variants(experiment.variants, cfg.variant_list)
     if overrides:
@@ -176,7 +175,18 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
                  ", ".join(f"--{k} {v}" for k, v in sorted(overrides.items())))
     log.info("sweep %s: %d variant%s into %s", experiment.path, len(variants), "" if len(variants) == 1 else "s",
              experiment.output_path)
+    outcomes, todo = _keep_finished(variants)
+    outcomes.update(_run_variants(todo))
+    ordered = [outcomes[v.slug] for v in variants]
+    report_failed = cfg.report == "on" and not _report(ordered, experiment.output_path / REPORT_FOLDER)
+    _summary(experiment, ordered)
+    _raise_for(ordered, report_failed)
+    return ordered
 
+
+def _keep_finished(variants: list[Variant]) -> tuple[dict[str, VariantOutcome], list[Variant]]:
+    """The variants whose folder already holds their finished run (kept, their table printed) or that cannot
+    be planned (failed, one line each), by slug; and the variants left to run, in order."""
     outcomes: dict[str, VariantOutcome] = {}
     todo: list[Variant] = []
     for v in variants:
@@ -194,51 +204,68 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
                  v.name, v.config.output_path, kept["config"]["hash"])
         print(f"== {v.name} ({v.config.output_path}, finished earlier)")
         print(format_table(kept))
+    return outcomes, todo
 
+
+def _run_variants(todo: list[Variant]) -> dict[str, VariantOutcome]:
+    """Each variant through ``run_evaluation`` with the models of one pool; a failure is one line and the
+    sweep goes on. Every backend is closed once its last variant has run, and all are at the end."""
+    outcomes: dict[str, VariantOutcome] = {}
     pool = ModelPool([v.config for v in todo])
     try:
         for i, v in enumerate(todo):
             print(f"== {v.name} ({v.config.output_path}) [{i + 1}/{len(todo)}]", flush=True)
             try:
-                results = run_evaluation(v.config, backends=pool.backends_for, bertscorers=pool.bertscorer)
-                outcomes[v.slug] = VariantOutcome(v, "ran")
-                line = _reused_line(results)
-                if line:
-                    print(line)
-            except (UsageError, BackendError) as exc:
-                outcomes[v.slug] = VariantOutcome(v, "failed")
-                _error(f"variant {v.name!r}: {exc}")
-            except IncompleteRun as exc:
-                outcomes[v.slug] = VariantOutcome(v, "incomplete")
-                _error(f"variant {v.name!r}: {exc}")
+                outcomes[v.slug] = _run_variant(v, pool)
             finally:
                 pool.done_with(i)
     finally:
         pool.close()
+    return outcomes
 
-    ordered = [outcomes[v.slug] for v in variants]
-    report_error = None
-    if cfg.report == "on":
-        inputs = [Path(o.variant.config.output_path) for o in ordered if o.has_results]
-        if inputs:
-            try:
-                for index in write_reports(inputs, experiment.output_path / REPORT_FOLDER):
-                    print(f"report: {index}")
-            except UsageError as exc:
-                report_error = str(exc)
-                _error(f"report: {exc}")
-    _summary(experiment, ordered)
+
+def _run_variant(v: Variant, pool: ModelPool) -> VariantOutcome:
+    try:
+        results = run_evaluation(v.config, backends=pool.backends_for, bertscorers=pool.bertscorer)
+    except (UsageError, BackendError) as exc:
+        _error(f"variant {v.name!r}: {exc}")
+        return VariantOutcome(v, "failed")
+    except IncompleteRun as exc:
+        _error(f"variant {v.name!r}: {exc}")
+        return VariantOutcome(v, "incomplete")
+    line = _reused_line(results)
+    if line:
+        print(line)
+    return VariantOutcome(v, "ran")
+
+
+def _report(ordered: list[VariantOutcome], output_path: Path) -> bool:
+    """``report`` over the variants that have results; False when it failed (said in one line)."""
+    inputs = [Path(o.variant.config.output_path) for o in ordered if o.has_results]
+    if not inputs:
+        return True
+    try:
+        for index in write_reports(inputs, output_path):
+            print(f"report: {index}")
+    except UsageError as exc:
+        _error(f"report: {exc}")
+        return False
+    return True
+
+
+def _raise_for(ordered: list[VariantOutcome], report_failed: bool) -> None:
+    """The sweep's exit: UsageError (2) when a variant could not run or the report failed, IncompleteRun (3)
+    when every variant ran but some hit internal errors."""
     failed = [o for o in ordered if o.status == "failed"]
-    if failed or report_error:
+    if failed or report_failed:
         what = [f"{len(failed)} of {len(ordered)} variants could not run ({', '.join(o.variant.slug for o in failed)})"
                 ] if failed else []
-        raise UsageError("; ".join(what + (["the report failed"] if report_error else [])) +
+        raise UsageError("; ".join(what + (["the report failed"] if report_failed else [])) +
                          "; the lines above say why; the same command runs what is missing")
     incomplete = [o for o in ordered if o.status == "incomplete"]
     if incomplete:
         raise IncompleteRun(f"{len(incomplete)} variants have episodes that hit an internal error "
                             f"({', '.join(o.variant.slug for o in incomplete)}); the same command retries them")
-    return ordered
 
 
 def _summary(experiment: Any, outcomes: list[VariantOutcome]) -> None:
