@@ -40,7 +40,7 @@ from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
 from taravln_local.protocol.scoring import score_record
 from taravln_local.record import EpisodeRecord
-from taravln_local.runner.prepare import score_translations
+from taravln_local.bertscore import score_translations
 from taravln_local.stages import LOAD
 
 if TYPE_CHECKING:
