@@ -103,7 +103,7 @@ def test_the_old_budget_flags_still_parse_but_are_not_listed(capsys):
 
 
 def test_generation_settings_reach_the_stages():
-    from taravln_local.pipeline import generation_configs
+    from taravln_local.runner.wiring import generation_configs
 
     gen = generation_configs(parse("--gen_kwargs", "max_new_tokens=7", "--llm_max_new_tokens", "9", "--guided"))
     assert (gen["decide"].max_new_tokens, gen["translate"].max_new_tokens, gen["stl"].max_new_tokens) == (7, 9, 9)
