@@ -192,6 +192,9 @@ class ModelCard:
     image_tokens_640x360: int | None = None
     max_pixels: int | None = None
     chat_quirks: dict[str, Any] = field(default_factory=dict)
+    #: the publisher's sampling advice as values (``temperature``, ``top_p``, ``top_k``,
+    #: ``repetition_penalty``) plus ``source``: what ``--gen_kwargs preset=card`` samples with; empty: none
+    recommended_sampling: dict[str, Any] = field(default_factory=dict)
     gguf_file: str | None = None
     source: str | None = None
     install: str | None = None
@@ -219,6 +222,7 @@ class ModelCard:
             raise ValueError(f"{where}: source must look like 'pip:<distribution>'")
         if not isinstance(self.chat_quirks, dict):
             raise ValueError(f"{where}: chat_quirks must be a mapping")
+        _check_sampling(where, self.recommended_sampling)
         _billions(self.parameters)
         _billions(self.embedding_parameters)
 
@@ -235,9 +239,29 @@ class ModelCard:
             raise ValueError(f"{source}: missing required fields {missing}")
         known = set(cls.__dataclass_fields__) - {"body", "path", "raw"}
         kwargs = {k: v for k, v in meta.items() if k in known}
-        if kwargs.get("chat_quirks") is None:
-            kwargs["chat_quirks"] = {}
+        for key in ("chat_quirks", "recommended_sampling"):
+            if kwargs.get(key) is None:
+                kwargs[key] = {}
         return cls(**kwargs, body=body, path=path, raw=meta)
+
+
+_SAMPLING_TYPES = {"temperature": (int, float), "top_p": (int, float), "top_k": (int,),
+                   "repetition_penalty": (int, float), "source": (str,)}
+
+
+def _check_sampling(where: str, sampling: Any) -> None:
+    """``recommended_sampling``: a mapping of known knobs to numbers, with a ``source`` once it holds any."""
+    if not isinstance(sampling, dict):
+        raise ValueError(f"{where}: recommended_sampling must be a mapping")
+    for key, value in sampling.items():
+        types = _SAMPLING_TYPES.get(key)
+        if types is None or isinstance(value, bool) or not isinstance(value, types):
+            raise ValueError(f"{where}: recommended_sampling.{key}={value!r}: the keys are "
+                             f"{', '.join(_SAMPLING_TYPES)} (numbers; source text)")
+    if sampling and not sampling.get("temperature"):
+        raise ValueError(f"{where}: recommended_sampling needs a temperature > 0")
+    if sampling and "source" not in sampling:
+        raise ValueError(f"{where}: recommended_sampling needs a source (where the values come from)")
 
 
 def cards_dir() -> Path:

@@ -32,6 +32,7 @@ from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import UsageError
 from taravln_local.gen_kwargs import GenKwargs
 from taravln_local.roles.prompt_set import PRINCIPLES as PRINCIPLE_NAMES
+from taravln_local.sampling_presets import resolve_presets
 from taravln_local.secret_args import refuse_secrets
 from taravln_local.stages import STL_FALLBACKS
 
@@ -103,6 +104,7 @@ class RunConfig:
             raise UsageError(f"--scenes: unknown {bad_scenes}; choose from {','.join(SCENE_NAMES)}")
         for name in ("model_args", "llm_model_args"):
             refuse_secrets(name, getattr(self, name))
+        self.gen_kwargs, self.llm_gen_kwargs = resolve_presets(self)  # explicit values before anything hashes
 
     @property
     def principle_list(self) -> list[str]:

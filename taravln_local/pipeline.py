@@ -108,12 +108,12 @@ def build_backends(cfg: RunConfig) -> tuple[Backend, Backend | None]:
 
 
 def generation_configs(cfg: RunConfig) -> dict[str, GenerationConfig]:
-    """Per stage: its role's ``--gen_kwargs`` (the token budget), the seed, and with ``--guided`` the stage's
-    answer grammar."""
+    """Per stage: its role's ``--gen_kwargs`` (token budget, sampling), the seed (the role's, else the run's),
+    and with ``--guided`` the stage's answer grammar."""
     from taravln_local.answer_grammar import ANSWER_FORMATS
 
     settings = {TRANSLATE: cfg.llm_gen_kwargs, STL: cfg.llm_gen_kwargs, DECIDE: cfg.gen_kwargs}
-    return {stage: GenerationConfig(**gen.settings(), seed=cfg.seed,
+    return {stage: GenerationConfig(**{**gen.settings(), "seed": cfg.seed if gen.seed is None else gen.seed},
                                     answer_format=ANSWER_FORMATS[stage] if cfg.guided else None)
             for stage, gen in settings.items()}
 

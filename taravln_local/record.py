@@ -34,9 +34,10 @@ ABORTED = "aborted"
 # answer cut at the token limit (finish_reason "length") must be visible; raw texts are kept elsewhere.
 # ``cached``: the answer was reused from an earlier variant of a sweep (backends/answer_cache.py).
 # ``refused_facts``: server facts of the wrong type or size, recorded as unknown (backends/server_facts.py).
+# ``sample_seed``: the seed a sampled answer drew with, from (seed, episode, stage, step) (sample_seeds.py).
 GENERATION_FACTS = ("finish_reason", "visual_tokens", "tries", "retry_reasons", "served_model", "guided",
                     "prefix_cached_tokens", "replaced_code_points", "truncated_chars", "oom_batch_size",
-                    "cached", "refused_facts")
+                    "cached", "refused_facts", "sample_seed")
 
 
 def generation_facts(gen: Any) -> dict[str, Any]:

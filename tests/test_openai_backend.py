@@ -65,11 +65,15 @@ def test_image_conversation_sends_jpeg_data_url_last(tmp_path):
     c = Conversation(system="You are a navigator.", user=[TextPart("<subtask_list>walk</subtask_list>"),
                                                           ImagePart(frame)], meta={"stage": "decide", "time": "0'0"})
     with ChatServer() as server, backend_for(server, roles=("decide",)) as backend:
-        [gen] = backend.chat([c], GenerationConfig(max_new_tokens=8, seed=7, temperature=0.3))
+        sampled = GenerationConfig(max_new_tokens=8, seed=7, temperature=0.3)
+        [gen] = backend.chat([c], sampled)
         [req] = server.chat_requests
     assert gen.error is None and gen.text == "echo: <subtask_list>walk</subtask_list>"
     body = req.body
-    assert body["model"] == "vlm-y" and body["seed"] == 7 and body["temperature"] == 0.3
+    # a sampled request carries its own seed, derived from the run's seed and the request (sample_seeds.py)
+    seed = sampled.request_seed(c.meta)
+    assert body["model"] == "vlm-y" and body["seed"] == seed != 7 and body["temperature"] == 0.3
+    assert gen.extra["sample_seed"] == seed
     system, user = body["messages"]
     assert system == {"role": "system", "content": "You are a navigator."}
     assert user["role"] == "user"

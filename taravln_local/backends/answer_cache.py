@@ -13,10 +13,12 @@ What an answer is keyed on -- everything that decides it, and nothing else:
 - the backend's ``describe()`` as it was when the wrapper was made (model ids, dtype, quantization, ...).
   Taken once: some figures in it change while it runs (the hf grammar compile time, a settled out-of-memory
   batch size), and a key that changes with them would never hit,
-- the ``GenerationConfig`` (token budget, seed, answer grammar).
+- the ``GenerationConfig``: token budget, answer grammar, and every sampling setting with the seed
+  (``to_dict()`` holds each field, so a sampled answer is never served for a greedy request or another seed).
 
-Only greedy decoding (``temperature == 0``) is cached: a sampled answer asked twice is two answers. An answer
-the backend gave up on (``error`` set) is not cached, so a later variant asks again.
+A sampled answer is cached too: its seed is derived from (seed, episode, stage, step)
+(:mod:`taravln_local.sample_seeds`), all in the key, so asking again would draw the same answer: reusing it
+changes nothing but the time. An answer the backend gave up on (``error`` set) is not cached, so a later variant asks again.
 
 A reused answer is a copy of the first one with ``extra["cached"] = True`` (recorded with the episode, see
 ``record.GENERATION_FACTS``) and ``latency_s = 0``; the profiler leaves it out of the stage's calls, tokens
@@ -99,7 +101,7 @@ class CachingBackend:
 
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
         stage = conversations[0].meta.get("stage") if conversations else None
-        if stage not in self.stages or generation.temperature != 0:
+        if stage not in self.stages:
             return self.inner.chat(conversations, generation)
         keys = [conversation_key(stage, c, self._identity, generation) for c in conversations]
         out: list[Generation | None] = [None] * len(conversations)

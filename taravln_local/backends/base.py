@@ -15,11 +15,12 @@ A backend is told which stage a conversation belongs to through ``Conversation.m
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Mapping, Protocol, runtime_checkable
 
 from taravln_local.errors import BackendError
 from taravln_local.messages import Conversation
 from taravln_local.model_args import parse_model_args
+from taravln_local.sample_seeds import request_seed
 
 # re-exported: both live in neutral modules (report/ reads model_args without importing backends/)
 __all__ = ["Backend", "BackendError", "Generation", "GenerationConfig", "parse_model_args"]
@@ -29,15 +30,35 @@ __all__ = ["Backend", "BackendError", "Generation", "GenerationConfig", "parse_m
 class GenerationConfig:
     """Decoding settings; ``temperature == 0`` means greedy (the default, so runs repeat).
 
+    Sampling (``temperature > 0``) is reproducible per request: each conversation samples with
+    :meth:`request_seed`, derived from ``seed`` and the conversation's identity (:mod:`taravln_local.sample_seeds`),
+    so its answer never depends on the batch it came in. ``top_k`` None or 0 and ``top_p`` 1.0 filter
+    nothing; ``repetition_penalty`` None leaves the backend's own (hf: the checkpoint's generation config).
+
     ``answer_format`` (an :class:`~taravln_local.answer_grammar.AnswerFormat`, with ``--guided on``)
     constrains the answer to its stage's grammar, in each backend's native form; None: free text.
+
+        gen = GenerationConfig(max_new_tokens=64, temperature=0.7, top_p=0.8, seed=3)
+        gen.request_seed(conversation.meta)      # the seed this conversation samples with
     """
 
     max_new_tokens: int = 256
     temperature: float = 0.0
     top_p: float = 1.0
+    top_k: int | None = None
+    repetition_penalty: float | None = None
     seed: int | None = None
     answer_format: Any = None
+
+    @property
+    def sampled(self) -> bool:
+        return self.temperature > 0
+
+    def request_seed(self, meta: Mapping[str, object]) -> int | None:
+        """The seed of one request: derived per conversation when sampling, else ``seed`` as it is."""
+        if not self.sampled:
+            return self.seed
+        return request_seed(self.seed or 0, meta)
 
     def to_dict(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}

@@ -2,7 +2,8 @@
 
 One ``chat`` call is one ``model.generate`` call (or one per chunk when a ``batch_size`` cap is set, or
 smaller ones after running out of memory: ``hf_oom.py``): prompts are left-padded with an attention mask,
-greedy when ``temperature == 0``, and only the new tokens are decoded. ``<think>…</think>`` reasoning
+greedy when ``temperature == 0``, else sampled with one generator per row seeded from the request
+(``hf_sampling.py``: the answer never depends on the batch), and only the new tokens are decoded. ``<think>…</think>`` reasoning
 (DeepSeek-R1 distills, Qwen3) is stripped from the returned text; the raw decode stays in
 ``Generation.extra["raw"]``.
 
@@ -27,6 +28,7 @@ from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_tok
 from taravln_local.backends.hf_oom import OOMBackoff
 from taravln_local.backends.hf_kv_reserve import reserved_cache
 from taravln_local.backends.hf_prefix import PrefixCache, ReusePlan, cache_kwarg, common_prefix
+from taravln_local.backends.hf_sampling import row_sampler
 from taravln_local.backends.hf_weights import load_weights
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
@@ -107,15 +109,15 @@ class HFModel:
         return ids
 
     def generation_config(self, gen: GenerationConfig):
-        """The checkpoint's generation config with our decoding settings on top."""
+        """The checkpoint's generation config with our decoding settings on top. Always the greedy loop:
+        sampling is the row sampler's (``hf_sampling.py``), so transformers' own warpers stay off. Clearing
+        the sampling knobs also keeps transformers from warning that they are ignored."""
         cfg = copy.deepcopy(self.model.generation_config)
         cfg.max_new_tokens = gen.max_new_tokens
         cfg.pad_token_id = self.tokenizer.pad_token_id
-        if gen.temperature > 0:
-            cfg.do_sample, cfg.temperature, cfg.top_p = True, gen.temperature, gen.top_p
-        else:
-            # Greedy. Clearing the sampling knobs keeps transformers from warning that they are ignored.
-            cfg.do_sample, cfg.temperature, cfg.top_p, cfg.top_k = False, None, None, None
+        cfg.do_sample, cfg.temperature, cfg.top_p, cfg.top_k = False, None, None, None
+        if gen.repetition_penalty is not None:  # unset: the checkpoint's, as greedy runs always had
+            cfg.repetition_penalty = gen.repetition_penalty
         return cfg
 
     def input_device(self):
@@ -184,10 +186,13 @@ class HFModel:
         if ok:
             if plan is not None and not self._reuse_checked:
                 plan = self._check_reuse(conversations, inputs, plan, gen)
-            new, prompt_tokens, timing = self._generate(inputs, plan, gen)
+            seeds = [gen.request_seed(conversations[i].meta) for i in ok] if gen.sampled else None
+            new, prompt_tokens, timing = self._generate(inputs, plan, gen, seeds)
             stops = self.stop_ids()
             for row, i in enumerate(ok):
                 results[i] = self._finish(new[row], int(prompt_tokens[row]), stops, gen, extras[i])
+                if seeds is not None:
+                    results[i].extra["sample_seed"] = seeds[row]
                 results[i].extra["timing"] = timing  # one dict per batch: the profiler counts it once
                 if plan is not None:
                     results[i].extra["prefix_cached_tokens"] = plan.cached_per_row[row]
@@ -200,8 +205,9 @@ class HFModel:
                 g.extra["guided"] = True
         return results  # type: ignore[return-value]
 
-    def _generate(self, inputs: Any, plan: ReusePlan | None, gen: GenerationConfig):
-        """One ``generate``: (new token ids per row, prompt tokens per row, the prefill/decode timing)."""
+    def _generate(self, inputs: Any, plan: ReusePlan | None, gen: GenerationConfig, seeds: list[int] | None = None):
+        """One ``generate``: (new token ids per row, prompt tokens per row, the prefill/decode timing);
+        ``seeds``: one per row when sampling."""
         import torch
 
         dtype, device = self.input_dtype(), self.input_device()
@@ -217,12 +223,15 @@ class HFModel:
         if gen.seed is not None:
             torch.manual_seed(gen.seed)
         clock = _first_token_clock()
+        processors = [clock, *self.guide.processors(gen)]
+        if seeds is not None:  # last: it samples from what the grammar left
+            processors.append(row_sampler(gen, seeds))
         t_generate = time.perf_counter()
         with torch.inference_mode(), warnings.catch_warnings():
             # bitsandbytes 8-bit on CPU warns at every matmul that it casts inputs to float16.
             warnings.filterwarnings("ignore", message=r"MatMul8bitLt: inputs will be cast")
             sequences = self.model.generate(**batch, generation_config=self.generation_config(gen),
-                                            logits_processor=[clock, *self.guide.processors(gen)], **reuse)
+                                            logits_processor=processors, **reuse)
         if sequences.is_cuda:
             torch.cuda.synchronize()
         t_end = time.perf_counter()

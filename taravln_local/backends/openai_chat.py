@@ -43,6 +43,12 @@ log, ``describe()`` or error text; where a server echoes it (in an answer, its r
 it is replaced by ``[REDACTED]`` before the Generation leaves the backend (``extra["redacted_secrets"]``
 counts them). A key sent over plain ``http://`` to a host that is not loopback is warned about once.
 
+Sampling (``temperature > 0`` in ``--gen_kwargs``): every request carries its own ``seed``, derived from the
+run's seed and the request's episode, stage and step (:mod:`taravln_local.sample_seeds`; recorded per answer
+as ``sample_seed``), so a sampled answer does not depend on which requests share the server with it. ``top_k``
+and ``repetition_penalty`` go out in the engine's spelling (llama.cpp: ``repeat_penalty``) and are refused for
+``server=openai``, whose API has neither; ``describe()["seed_support"]`` says how far the engine honours a seed.
+
 ``Generation.latency_s`` is the time of the try that answered (the model's speed, for tokens/s);
 ``extra["wall_s"]`` adds the failed tries and back-off waits, ``extra["tries"]`` counts the tries.
 
@@ -107,6 +113,12 @@ SAMPLING_BLOCKS = ("options", "sampling_params")
 # where the server is and how patiently we talk to it: a new port or timeout is the same run
 LOCATION_ARGS = ("base_url", "concurrency", "timeout", "max_retries", "backoff", "max_response_mb", "api_key_env",
                  "server")
+
+# the request field of a sampling knob where a server's name differs from ours
+SAMPLER_FIELDS = {"llamacpp": {"repetition_penalty": "repeat_penalty"}}
+# what a per-request seed is worth per engine (recorded with a sampled run's backend description)
+SEED_SUPPORT = {"vllm": "per request", "sglang": "per request", "llamacpp": "per request",
+                "openai": "best effort: OpenAI documents seed as not guaranteeing the same answer"}
 
 # a /models listing of hundreds of models is some 50 KiB; a larger one is not worth reading to guess the engine
 MAX_MODELS_BYTES = 1024 * 1024
@@ -223,8 +235,8 @@ def _refuse_sampling(body: dict[str, Any], source: str) -> None:
         if key is not None:
             raise BackendError(
                 f"openai: {source} may not set {prefix}{key}: generation settings come from the run (token "
-                f"budgets --max_new_tokens / --llm_max_new_tokens, greedy decoding, --seed), where the answer "
-                f"cache and the config hash see them")
+                f"budgets and sampling in --gen_kwargs / --llm_gen_kwargs, --seed), where the answer cache and "
+                f"the config hash see them")
 
 
 # ----------------------------------------------------------------------------------- answer parsing
@@ -306,6 +318,7 @@ class OpenAIChatBackend:
         self._server: str | None = None
         self._server_lock = threading.Lock()
         self._refused_seen: set[str] = set()
+        self._sampled = False  # a sampled request went out: describe() says how far its seed holds
 
     # -- protocol
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
@@ -321,7 +334,8 @@ class OpenAIChatBackend:
         return {"backend": NAME, "base_url": s.base_url, "models": dict(s.models),
                 "concurrency": s.concurrency, "timeout_s": s.timeout_s, "max_retries": s.retry.max_retries,
                 "backoff_s": s.retry.backoff_s, "max_response_bytes": s.max_response_bytes,
-                "extra_body": dict(s.extra_body), "server": self._server or s.server}
+                "extra_body": dict(s.extra_body), "server": self._server or s.server,
+                **({"seed_support": self.seed_support()} if self._sampled else {})}
 
     def close(self) -> None:
         self._pool.shutdown(wait=True)
@@ -342,12 +356,32 @@ class OpenAIChatBackend:
             "temperature": generation.temperature,
             "top_p": generation.top_p,
         }
-        if generation.seed is not None:
-            body["seed"] = generation.seed
+        seed = generation.request_seed(conv.meta)  # sampling: this request's own seed (sample_seeds.py)
+        if seed is not None:
+            body["seed"] = seed
+        body.update(self.sampler_fields(generation))
         body.update(self.settings.extra_body)
         if generation.answer_format is not None:
             body.update(guided_fields(self.server_kind(), generation.answer_format))
         return body
+
+    # -- sampling
+    def sampler_fields(self, generation: GenerationConfig) -> dict[str, Any]:
+        """top_k and the repetition penalty in the server's spelling; a neutral value is not sent (the chat
+        completions API has neither knob, and no engine changes anything for top_k 0 or a penalty of 1)."""
+        wanted = {"top_k": generation.top_k or None, "repetition_penalty": generation.repetition_penalty}
+        wanted = {k: v for k, v in wanted.items() if v is not None and v != 1.0}
+        if not wanted:
+            return {}
+        kind = self.server_kind()
+        if kind == "openai":
+            raise BackendError(f"openai: the OpenAI API has no {' or '.join(wanted)}; drop it from --gen_kwargs / "
+                               f"--llm_gen_kwargs, or name the engine with --model_args server=vllm|sglang|llamacpp")
+        return {SAMPLER_FIELDS.get(kind, {}).get(k, k): v for k, v in wanted.items()}
+
+    def seed_support(self) -> str:
+        """How far a per-request seed fixes a sampled answer on this server (written into results.json)."""
+        return SEED_SUPPORT.get(self.server_kind(), SEED_SUPPORT["vllm"])
 
     # -- guided decoding
     def server_kind(self) -> str:
@@ -390,6 +424,9 @@ class OpenAIChatBackend:
             return self._redacted(Generation(text="", error=f"openai: cannot read image: {type(exc).__name__}: {exc}",
                                              error_transient=False))
         gen = self._redacted(self._request(body))
+        if generation.sampled:
+            gen.extra["sample_seed"] = body["seed"]
+            self._sampled = True
         if generation.answer_format is not None:
             self._check_guided(gen)
             gen.extra["guided"] = True
