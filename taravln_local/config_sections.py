@@ -64,9 +64,10 @@ class GenerationOptions:
     guided = Option(False, "grammar-constrained answers for the translator, the subtask list and the navigator, "
                     "in each backend's native form (hf: xgrammar; openai: per server=)", role=OUTPUT, form=ON_OFF)
     gen_kwargs = Option(GenKwargs(max_new_tokens=256), "navigator generation settings, k=v,k=v: max_new_tokens "
-                        "(default 256: the budget of one decision)", role=OUTPUT, form=GenKwargsForm(""))
+                        "(default 256: the budget of one decision), temperature, top_p, top_k, repetition_penalty, "
+                        "seed (default --seed), preset=greedy|card|authors (default greedy)", role=OUTPUT, form=GenKwargsForm(""))
     llm_gen_kwargs = Option(GenKwargs(max_new_tokens=1024), "translator and subtask-list generation settings, "
-                            "k=v,k=v: max_new_tokens (default 1024)", role=OUTPUT, form=GenKwargsForm("llm_"))
+                            "k=v,k=v: max_new_tokens (default 1024) and the sampling settings of --gen_kwargs", role=OUTPUT, form=GenKwargsForm("llm_"))
 
 
 class OutputOptions:
