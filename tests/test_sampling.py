@@ -17,7 +17,7 @@ from taravln_local.config_fields import merge_layers
 from taravln_local.errors import UsageError
 from taravln_local.identity import config_hash
 from taravln_local.messages import Conversation, ImagePart, TextPart
-from taravln_local.pipeline import generation_configs
+from taravln_local.runner.wiring import generation_configs
 from taravln_local.sample_seeds import request_seed
 
 EXTRA = {"dataset_path": "/data/A2A", "prompt_hashes": {"navigator_system": "abc"}}
