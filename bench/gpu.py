@@ -31,9 +31,9 @@ sys.path.insert(0, str(HERE.parent))  # run from a checkout without installing
 from ceiling import matmul_flops  # noqa: E402  (bench/ is on sys.path when this script runs)
 from report import write_report  # noqa: E402
 
-from taravln_local.backends.hf_kv_reserve import reserved_cache  # noqa: E402
-from taravln_local.backends.hf_prefix import PrefixCache, cache_kwarg  # noqa: E402
-from taravln_local.backends.hf_vision import frame_start, mrope_reuse_inputs, mrope_text_positions  # noqa: E402
+from taravln_local.backends.hf.kv_reserve import reserved_cache  # noqa: E402
+from taravln_local.backends.hf.prefix import PrefixCache, cache_kwarg  # noqa: E402
+from taravln_local.backends.hf.vision import frame_start, mrope_reuse_inputs, mrope_text_positions  # noqa: E402
 
 A2A_DECISIONS = 234_000  # ~1,560 episodes at the authors' horizon (design estimate, see bench/README.md)
 SHRINK_TEXT = {"hidden_size": 64, "intermediate_size": 128, "num_hidden_layers": 2, "num_attention_heads": 4,
@@ -104,7 +104,7 @@ def decision_inputs(model, config, batch: int, text_tokens: int, shared_tokens: 
 
 
 def generate(model, inputs: dict, new_tokens: int, **extra):
-    """One ``generate`` as the hf backend runs it: its KV cache grows in place (hf_kv_reserve.py)."""
+    """One ``generate`` as the hf backend runs it: its KV cache grows in place (backends/hf/kv_reserve.py)."""
     if not extra:
         own = reserved_cache(model, new_tokens)
         extra = {} if own is None else {cache_kwarg(model): own}

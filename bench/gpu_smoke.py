@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     from PIL import Image
 
     from taravln_local.backends.base import GenerationConfig
-    from taravln_local.backends.hf import create
+    from taravln_local.backends.hf.backend import create
     from taravln_local.messages import Conversation, ImagePart, TextPart
 
     frame = Path(tempfile.mkdtemp(prefix="gpu_smoke_")) / "frame_0'0.jpg"

@@ -21,7 +21,7 @@ os.environ.setdefault("TQDM_DISABLE", "1")
 from report import write_report  # noqa: E402
 
 from taravln_local.backends.base import GenerationConfig  # noqa: E402
-from taravln_local.backends.hf import create  # noqa: E402
+from taravln_local.backends.hf.backend import create  # noqa: E402
 from taravln_local.data.instructions import DEMO_EPISODES  # noqa: E402
 from taravln_local.roles import PRINCIPLES, PromptSet, Translator  # noqa: E402
 

@@ -157,7 +157,7 @@ def test_hf_guided_answers_parse_with_real_and_tiny_models(tmp_path):
     pytest.importorskip("xgrammar")
     from PIL import Image
 
-    from taravln_local.backends.hf import create
+    from taravln_local.backends.hf.backend import create
     from taravln_local.testing import smollm2_gguf
 
     if smollm2_gguf() is None:

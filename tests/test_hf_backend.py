@@ -17,7 +17,7 @@ import pytest
 pytest.importorskip("transformers")
 
 from taravln_local.backends.base import BackendError, GenerationConfig  # noqa: E402
-from taravln_local.backends.hf import create  # noqa: E402
+from taravln_local.backends.hf.backend import create  # noqa: E402
 from taravln_local.reasoning import strip_think  # noqa: E402
 from taravln_local.messages import Conversation, ImagePart, TextPart  # noqa: E402
 
@@ -107,8 +107,8 @@ def llm_backend():
 
 
 def test_import_is_lazy():
-    code = ("import sys, taravln_local, taravln_local.backends.hf, taravln_local.backends.hf_loading, "
-            "taravln_local.backends.hf_text, taravln_local.backends.hf_vision, taravln_local.testing\n"
+    code = ("import sys, taravln_local, taravln_local.backends.hf.backend, taravln_local.backends.hf.loading, "
+            "taravln_local.backends.hf.text, taravln_local.backends.hf.vision, taravln_local.testing\n"
             "print(sorted(m for m in ('torch', 'transformers', 'bitsandbytes') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
@@ -169,7 +169,7 @@ def test_text_roles_share_one_llm_and_batch(llm_backend):
     with counting_generate(model) as calls:
         batch = llm_backend.chat(convs, GREEDY)
     assert len(calls) == 1
-    assert_prefix_then_padding(calls[0])  # the shared system turn is prefilled once (hf_prefix.py)
+    assert_prefix_then_padding(calls[0])  # the shared system turn is prefilled once (backends/hf/prefix.py)
     assert all(g.extra["prefix_cached_tokens"] >= 16 for g in batch)
     alone = [llm_backend.chat([c], GREEDY)[0] for c in convs]
     assert [g.text for g in batch] == [g.text for g in alone]
@@ -276,7 +276,7 @@ def test_bfloat16_on_cpu(frames):
 
 def test_videoless_processor_matches_stock(frames):
     """The processor used where torchvision is missing gives the same inputs as the stock one."""
-    from taravln_local.backends.hf_loading import LoadOptions, load_processor, read_config, resolve_source
+    from taravln_local.backends.hf.loading import LoadOptions, load_processor, read_config, resolve_source
 
     src, opts = resolve_source("tiny:qwen3-vl"), LoadOptions.from_args({})
     config = read_config(src, False)
@@ -292,7 +292,7 @@ def test_videoless_processor_matches_stock(frames):
 
 
 def test_gguf_sources_split_into_folder_and_file(tmp_path):
-    from taravln_local.backends.hf_loading import resolve_source
+    from taravln_local.backends.hf.loading import resolve_source
 
     gguf = tmp_path / "model.Q4.gguf"
     gguf.write_bytes(b"GGUF")
@@ -306,8 +306,8 @@ def test_gguf_sources_split_into_folder_and_file(tmp_path):
 def test_card_quirks_reach_the_chat_template():
     """A card's ``system_prompt: avoid`` folds the system turn into the user turn; ``enable_thinking``
     goes to the chat template (our tiny template ignores it, Qwen3's reads it)."""
-    from taravln_local.backends.hf_loading import LoadOptions, ModelSource, resolve_source
-    from taravln_local.backends.hf_text import TextModel
+    from taravln_local.backends.hf.loading import LoadOptions, ModelSource, resolve_source
+    from taravln_local.backends.hf.text import TextModel
 
     tiny = resolve_source("tiny:qwen2")
     card = {"name": "r1-like", "chat_quirks": {"system_prompt": "avoid", "enable_thinking": False}}
@@ -320,7 +320,7 @@ def test_card_quirks_reach_the_chat_template():
 
 
 def test_card_name_and_gguf_path_are_the_same_weights():
-    from taravln_local.backends.hf_loading import resolve_source
+    from taravln_local.backends.hf.loading import resolve_source
     from taravln_local.testing import smollm2_gguf
 
     gguf = smollm2_gguf()

@@ -20,7 +20,7 @@ pytest.importorskip("transformers")
 torch = pytest.importorskip("torch")
 
 from taravln_local.backends.base import BackendError, GenerationConfig  # noqa: E402
-from taravln_local.backends.hf import create  # noqa: E402
+from taravln_local.backends.hf.backend import create  # noqa: E402
 from taravln_local.eval.cli import main  # noqa: E402
 from taravln_local.messages import Conversation, ImagePart, TextPart  # noqa: E402
 from taravln_local.record import generation_facts  # noqa: E402
@@ -231,7 +231,7 @@ MPS_OOM = RuntimeError("MPS backend out of memory (MPS allocated: 17.2 GB, other
     (ValueError("out of memory"), False),
 ])
 def test_what_counts_as_out_of_memory(error, caught):
-    from taravln_local.backends.hf_oom import is_out_of_memory
+    from taravln_local.backends.hf.oom import is_out_of_memory
 
     assert is_out_of_memory(error) is caught
 

@@ -1,4 +1,4 @@
-"""The in-place KV cache (hf_kv_reserve.py): answers as with transformers' own cache, token for token, and
+"""The in-place KV cache (backends/hf/kv_reserve.py): answers as with transformers' own cache, token for token, and
 no re-copy of the cache while an answer fits its reserve."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("transformers")
 
-from taravln_local.backends.hf_kv_reserve import reserved_cache, reserved_layer_class  # noqa: E402
-from taravln_local.backends.hf_prefix import cache_kwarg  # noqa: E402
+from taravln_local.backends.hf.kv_reserve import reserved_cache, reserved_layer_class  # noqa: E402
+from taravln_local.backends.hf.prefix import cache_kwarg  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from taravln_local.backends.base import GenerationConfig
-from taravln_local.backends.hf_prefix import MIN_PREFIX_TOKENS, PrefixCache, common_prefix
+from taravln_local.backends.hf.prefix import MIN_PREFIX_TOKENS, PrefixCache, common_prefix
 from taravln_local.messages import Conversation
 
 pytest.importorskip("transformers")
@@ -21,7 +21,7 @@ def convs(users, system=SYSTEM):
 
 
 def both(model_name: str, users, max_new_tokens=24):
-    from taravln_local.backends.hf import create
+    from taravln_local.backends.hf.backend import create
 
     out = {}
     for flag in ("on", "off"):
@@ -70,7 +70,7 @@ def test_vlm_reuses_its_text_system_turn_with_the_same_answers(kind, tmp_path):
     computed for the whole layout, the greedy answers are those of a plain batch."""
     from PIL import Image
 
-    from taravln_local.backends.hf import create
+    from taravln_local.backends.hf.backend import create
     from taravln_local.roles import Navigator, PromptSet
 
     frame = tmp_path / "f.jpg"
@@ -94,7 +94,7 @@ def test_the_one_time_check_turns_reuse_off_when_answers_would_change(caplog):
     otherwise would produce) is caught by the first reused batch: reuse goes off, the answers stay right."""
     import torch
 
-    from taravln_local.backends.hf import create
+    from taravln_local.backends.hf.backend import create
 
     backend = create({"llm": "tiny:qwen2"}, frozenset({"translate"}))
     model = backend.models["llm"]
@@ -139,7 +139,7 @@ def test_navigator_steps_reuse_their_episode_prefix_up_to_the_frame(tmp_path):
     """The next step of an episode repeats its prompt up to the frame: only the frame is prefilled again,
     whether the row is cached already, built in this batch, or both kinds share a batch; the answers are
     those of a run without reuse."""
-    from taravln_local.backends.hf import create
+    from taravln_local.backends.hf.backend import create
 
     args = {"vlm": "tiny:qwen2.5-vl", "max_pixels": "57600"}
     on = create({**args, "prefix_cache": "on"}, frozenset({"decide"}))
@@ -164,7 +164,7 @@ def test_navigator_steps_reuse_their_episode_prefix_up_to_the_frame(tmp_path):
 
 
 def test_row_prefixes_are_evicted_least_recently_used_but_never_from_the_batch_using_them(tmp_path):
-    from taravln_local.backends.hf import create
+    from taravln_local.backends.hf.backend import create
 
     on = create({"vlm": "tiny:qwen2.5-vl", "max_pixels": "57600"}, frozenset({"decide"}))
     off = create({"vlm": "tiny:qwen2.5-vl", "max_pixels": "57600", "prefix_cache": "off"}, frozenset({"decide"}))
@@ -182,7 +182,7 @@ def test_row_prefixes_are_evicted_least_recently_used_but_never_from_the_batch_u
 def test_out_of_memory_releases_the_row_prefixes_and_halves_their_budget(tmp_path):
     import torch
 
-    from taravln_local.backends.hf import create
+    from taravln_local.backends.hf.backend import create
 
     on = create({"vlm": "tiny:qwen2.5-vl", "max_pixels": "57600", "prefix_cache_mb": "64"}, frozenset({"decide"}))
     vlm = on.models["vlm"]

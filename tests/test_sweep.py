@@ -1,7 +1,7 @@
 """``sweep``: every variant of an experiment file in one process, each model loaded once, answers that variants
 share computed once, a finished sweep run again asks no model anything, a failing variant does not stop the rest.
 
-Model loads and model calls are counted by spying on the real functions (``hf._load``, the backends' ``chat``,
+Model loads and model calls are counted by spying on the real functions (``hf.backend._load``, the backends' ``chat``,
 the registry's ``create`` functions): each spy records the call and runs the real code.
 """
 
@@ -246,7 +246,7 @@ def test_hf_sweep_loads_each_model_once_and_computes_shared_translations_once(tm
     """demo.toml's shape on tiny random models: one hf backend (LLM + VLM) for three rows."""
     pytest.importorskip("transformers")
     from taravln_local import bertscore
-    from taravln_local.backends import hf
+    from taravln_local.backends.hf import backend as hf_backend
 
     use_minilm = bertscore.minilm_path() is not None
     exp = write(tmp_path / "exp.toml", f"""
@@ -275,8 +275,8 @@ protocol_variant = "agrivln"
 name = "AgriVLN"
 translator = "off"
 """)
-    loads = spy(monkeypatch, hf, "_load")
-    chats = spy(monkeypatch, hf.HFBackend, "chat")
+    loads = spy(monkeypatch, hf_backend, "_load")
+    chats = spy(monkeypatch, hf_backend.HFBackend, "chat")
     scorers = spy(monkeypatch, bertscore, "load_bertscorer")
     assert main(["sweep", "--config", str(exp), "--report", "off"]) == 0
     assert sorted(call[0].name for call in loads) == ["tiny:qwen2", "tiny:qwen2.5-vl"]  # each model once

@@ -19,7 +19,7 @@ import importlib
 from taravln_local.backends.base import Backend, BackendError
 
 MODEL_MAPPING: dict[str, str] = {
-    "hf": "taravln_local.backends.hf:create",
+    "hf": "taravln_local.backends.hf.backend:create",
     "openai": "taravln_local.backends.openai_chat:create",
     "replay": "taravln_local.backends.replay:create",
     "random": "taravln_local.backends.baselines:create_random",

@@ -23,6 +23,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from taravln_local.testing.tokenizer import build_tokenizer, special_token_ids
+
 KINDS = ("qwen2.5-vl", "qwen3-vl", "qwen2")
 
 #: Bump when the configs below change, so stale cached folders are not reused.
@@ -95,8 +97,6 @@ def build_tiny(kind: str, out_dir: str | os.PathLike, seed: int = 0) -> Path:
     _check_kind(kind)
     import torch
     from transformers import GenerationConfig
-
-    from taravln_local.testing.tokenizer import build_tokenizer, special_token_ids
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -214,7 +214,7 @@ def _save_processor(kind: str, tok, out: Path) -> None:
 
     Without torchvision (a CPU-only torch) the stock Qwen-VL processors cannot be built because of their
     video processor; we then save the PIL image processor and the tokenizer on their own, which
-    ``backends.hf_loading.load_processor`` reads back with a video-less processor class.
+    ``backends.hf.loading.load_processor`` reads back with a video-less processor class.
     """
     settings = _QWEN25_IMAGE if kind == "qwen2.5-vl" else _QWEN3_IMAGE
     try:

@@ -12,13 +12,13 @@ Two kinds of prefix are kept, both as KV caches of batch 1:
   cached yet is built on top of the shared one, for all missing rows of the batch in one right-padded
   forward pass (no padding mask: each real token only sees the real ones before it). Row prefixes live
   in a least-recently-used store bounded by ``prefix_cache_mb``; the shared ones are never evicted.
-  Running out of memory drops them all and halves their budget (``release_rows``, via ``hf_oom.py``).
+  Running out of memory drops them all and halves their budget (``release_rows``, via ``oom.py``).
 
 Left padding would shift the prefix to a different position in every row, so a reused batch is laid
 out *prefix, padding, suffix*: row ``i``'s cached ``P_i`` tokens sit at positions 0..P_i-1, the padding
 is masked out, and the model numbers positions from the attention mask, so each suffix continues at
 ``P_i``. The batch's cache is assembled once into buffers that already hold room for the suffix and the
-answer (``hf_kv_reserve.py``), so no step copies it again. Greedy outputs are the same as without reuse
+answer (``kv_reserve.py``), so no step copies it again. Greedy outputs are the same as without reuse
 (tests check it token for token); ``prefix_cache=off`` turns it off. Qwen-VL navigators get their
 multimodal rotary positions computed for the whole reused layout. The first reused batch of each model
 is checked against a plain one (``HFModel._check_reuse``): a transformers version that numbers positions
@@ -39,7 +39,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from taravln_local.backends.hf_kv_reserve import reserve_in_place, seated_layer
+from taravln_local.backends.hf.kv_reserve import reserve_in_place, seated_layer
 
 MIN_PREFIX_TOKENS = 16  # below this a copy of the cache costs more than the prefill it saves
 CPU_ROW_BUDGET_MB = 2048  # row prefixes kept in host memory

@@ -1,7 +1,7 @@
 """A causal LM in-process (translator and STL roles), plus the batched-generation core both HF models share.
 
 One ``chat`` call is one ``model.generate`` call (or one per chunk when a ``batch_size`` cap is set, or
-smaller ones after running out of memory: ``hf_oom.py``): prompts are left-padded with an attention mask,
+smaller ones after running out of memory: ``oom.py``): prompts are left-padded with an attention mask,
 greedy when ``temperature == 0``, and only the new tokens are decoded. ``<think>…</think>`` reasoning
 (DeepSeek-R1 distills, Qwen3) is stripped from the returned text; the raw decode stays in
 ``Generation.extra["raw"]``.
@@ -10,7 +10,7 @@ greedy when ``temperature == 0``, and only the new tokens are decoded. ``<think>
     [gen] = model.chat([conversation], GenerationConfig(max_new_tokens=64))
     gen.text, gen.prompt_tokens, gen.completion_tokens, gen.extra["raw"]
 
-``VisionModel`` (``hf_vision.py``) subclasses :class:`HFModel` and only changes how a batch is encoded.
+``VisionModel`` (``vision.py``) subclasses :class:`HFModel` and only changes how a batch is encoded.
 """
 
 from __future__ import annotations
@@ -22,12 +22,12 @@ import warnings
 from typing import Any
 
 from taravln_local.backends.base import Generation, GenerationConfig
-from taravln_local.backends.hf_guidance import GrammarGuide
-from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_tokenizer, model_kwargs
-from taravln_local.backends.hf_oom import OOMBackoff
-from taravln_local.backends.hf_kv_reserve import reserved_cache
-from taravln_local.backends.hf_prefix import PrefixCache, ReusePlan, cache_kwarg, common_prefix
-from taravln_local.backends.hf_weights import load_weights
+from taravln_local.backends.hf.guidance import GrammarGuide
+from taravln_local.backends.hf.loading import LoadOptions, ModelSource, load_tokenizer, model_kwargs
+from taravln_local.backends.hf.oom import OOMBackoff
+from taravln_local.backends.hf.kv_reserve import reserved_cache
+from taravln_local.backends.hf.prefix import PrefixCache, ReusePlan, cache_kwarg, common_prefix
+from taravln_local.backends.hf.weights import load_weights
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
 
@@ -125,7 +125,7 @@ class HFModel:
         """Floating inputs (pixel values) are cast to this; None leaves them alone (token ids only)."""
         return None
 
-    # -- prefix reuse (hf_prefix.py) --------------------------------------------------------------------
+    # -- prefix reuse (prefix.py) --------------------------------------------------------------------
     def render(self, conv: Conversation) -> str:
         """The conversation as the model's chat template writes it, generation prompt included."""
         raise NotImplementedError
@@ -207,7 +207,7 @@ class HFModel:
         dtype, device = self.input_dtype(), self.input_device()
         if plan is None:
             batch = inputs.to(device=device, **({"dtype": dtype} if dtype is not None else {}))
-            own = reserved_cache(self.model, gen.max_new_tokens)  # grows in place (hf_kv_reserve.py)
+            own = reserved_cache(self.model, gen.max_new_tokens)  # grows in place (kv_reserve.py)
             reuse: dict[str, Any] = {} if own is None else {cache_kwarg(self.model): own}
         else:
             batch = {"input_ids": plan.input_ids, "attention_mask": plan.attention_mask, **plan.extra_inputs}
@@ -228,7 +228,7 @@ class HFModel:
         t_end = time.perf_counter()
         first = clock.first or t_end
         new = sequences[:, batch["input_ids"].shape[1]:].tolist()
-        # Building new row prefixes (hf_prefix.py) is prefill work too, done just before generate.
+        # Building new row prefixes (prefix.py) is prefill work too, done just before generate.
         built_s, built = (plan.build_s, plan.built_tokens) if plan is not None else (0.0, 0)
         return new, batch["attention_mask"].sum(dim=1).tolist(), {"prefill_s": first - t_generate + built_s,
                                                                    "decode_s": t_end - first, "built_tokens": built}

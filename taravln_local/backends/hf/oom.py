@@ -8,7 +8,7 @@ that ran out at 8 starts the next batches at 4 instead of running out at every s
 does not fit even alone gets ``Generation.error`` ("out of memory at batch size 1 (...)") with
 ``error_transient=False`` -- retrying it on resume would only repeat it -- and its episode is aborted with
 that reason. Before each retry, ``release`` gives back what the model keeps between calls (the navigator's
-per-episode prefixes, ``hf_prefix.py``). Answers produced while a backoff is in effect carry
+per-episode prefixes, ``prefix.py``). Answers produced while a backoff is in effect carry
 ``extra["oom_batch_size"]`` (the size of the batch they came from: it lands in the records). Greedy answers are the same as without the backoff
 (answers do not depend on what else is in the batch, a test checks it); seeded sampling draws per batch,
 so a split batch samples differently, as any change of batch size does.

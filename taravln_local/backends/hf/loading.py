@@ -4,7 +4,7 @@ Everything that decides *which* weights load and *how* lives here, so it is writ
 once (``describe()``) and tested once: the model name -> source resolution (model card, ``tiny:``
 factory, local folder, ``.gguf`` file, hub id), dtype / device_map defaults, bitsandbytes 4/8-bit,
 attention implementation, ``trust_remote_code`` and the processor class. Which weight *files* may load
-(safetensors or GGUF; pickles only with ``allow_pickle=1``) is ``hf_weights.py``.
+(safetensors or GGUF; pickles only with ``allow_pickle=1``) is ``weights.py``.
 
     opts = LoadOptions.from_args({"dtype": "auto", "quant": "4bit", "max_pixels": "57600"})
     src = resolve_source("tiny:qwen2.5-vl")          # ModelSource(path=..., random_weights=True)
@@ -21,9 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from taravln_local.data_parallel import default_cuda_device_map
+from taravln_local import cards
 from taravln_local.backends.base import BackendError
-from taravln_local.backends.hf_weights import one_line, weights_kwargs
+from taravln_local.backends.hf.weights import one_line, weights_kwargs
+from taravln_local.data_parallel import default_cuda_device_map
+from taravln_local.testing.tiny_models import KINDS, tiny_model_path
 
 log = logging.getLogger(__name__)
 
@@ -68,10 +70,10 @@ class LoadOptions:
     max_pixels: int | None = None
     min_pixels: int | None = None
     trust_remote_code: bool = False
-    allow_pickle: bool = False  # load pickled .bin weights too (hf_weights.py); off: safetensors / GGUF only
+    allow_pickle: bool = False  # load pickled .bin weights too (weights.py); off: safetensors / GGUF only
     batch_size: int | None = None
     prefix_cache: bool = True  # prefill the shared system turn once (text models; greedy outputs unchanged)
-    prefix_cache_mb: int | None = None  # navigator per-episode prefixes kept (hf_prefix.py); None: GPU/5, 2 GiB CPU
+    prefix_cache_mb: int | None = None  # navigator per-episode prefixes kept (prefix.py); None: GPU/5, 2 GiB CPU
     cuda: bool = False
     resolved_dtype: str = field(init=False, default="float32")
 
@@ -162,8 +164,6 @@ def resolve_source(name: str, gguf_file: str | None = None) -> ModelSource:
         raise BackendError("hf: empty model name")
     if name.startswith("tiny:"):
         return _tiny(name)
-    from taravln_local import cards
-
     try:
         resolved = cards.resolve(name)
     except ValueError as exc:  # ModelResolutionError: an unknown name, or a card whose weights are missing
@@ -176,8 +176,6 @@ def resolve_source(name: str, gguf_file: str | None = None) -> ModelSource:
 
 
 def _tiny(name: str) -> ModelSource:
-    from taravln_local.testing.tiny_models import KINDS, tiny_model_path
-
     kind = name.removeprefix("tiny:")
     if kind not in KINDS:
         raise BackendError(f"hf: unknown tiny model {name!r}; choose tiny:{', tiny:'.join(KINDS)}")

@@ -14,13 +14,13 @@ multimodal model) is loaded once and serves every stage. Names: a model card, a 
     python -m taravln_local.eval run --dataset demo --output_path out/hf --model hf \\
         --model_args llm=smollm2-135m-instruct-gguf,vlm=tiny:qwen2.5-vl
 
-Other keys (see ``hf_loading.KNOWN_ARGS``): dtype (auto|bfloat16|float16|float32; auto = bf16 on CUDA,
+Other keys (see ``loading.KNOWN_ARGS``): dtype (auto|bfloat16|float16|float32; auto = bf16 on CUDA,
 fp32 on CPU), device_map (auto on CUDA -- cuda:<local_rank> under a launcher -- else cpu), quant
 (4bit|8bit, bitsandbytes), attn_implementation, max_pixels, min_pixels, gguf_file (for llm),
 trust_remote_code (default false), allow_pickle (default false: only safetensors / GGUF weights load, see
-``hf_weights.py``), batch_size (a cap: bigger batches are split into chunks, one generate each),
+``weights.py``), batch_size (a cap: bigger batches are split into chunks, one generate each),
 prefix_cache (on|off, default on: each model prefills its shared system turn once per run, and the
-navigator each episode's prompt up to its frame, see ``hf_prefix.py``), prefix_cache_mb (how much of
+navigator each episode's prompt up to its frame, see ``prefix.py``), prefix_cache_mb (how much of
 those per-episode prefixes is kept; default a fifth of the GPU's memory, 2048 on CPU).
 
 Importing this module imports neither torch nor transformers: that happens in ``create``.
@@ -28,9 +28,14 @@ Importing this module imports neither torch nor transformers: that happens in ``
 
 from __future__ import annotations
 
+import gc
 from typing import Any
 
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
+from taravln_local.backends.hf.loading import LoadOptions, ModelSource, is_multimodal, read_config, resolve_source
+from taravln_local.backends.hf.text import HFModel, TextModel
+from taravln_local.backends.hf.vision import VisionModel
+from taravln_local.backends.hf.weights import one_line
 from taravln_local.messages import Conversation
 from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STAGES
 
@@ -44,13 +49,13 @@ class HFBackend:
     name = "hf"
     needs_language = True
 
-    def __init__(self, models: dict[str, Any], stage_to_model: dict[str, str], opts: Any):
+    def __init__(self, models: dict[str, HFModel], stage_to_model: dict[str, str], opts: LoadOptions):
         self.models = models
         self.stage_to_model = stage_to_model
         self.opts = opts
         self._closed_description: dict[str, Any] | None = None
 
-    def model_for(self, stage: str):
+    def model_for(self, stage: str) -> HFModel:
         slot = self.stage_to_model.get(stage)
         if slot is None:
             raise BackendError(f"hf: stage {stage!r} was not requested when the backend was created "
@@ -100,8 +105,6 @@ class HFBackend:
                 seen.add(id(m))
                 m.close()
         self.models = {}
-        import gc
-
         gc.collect()
         try:
             import torch
@@ -112,22 +115,15 @@ class HFBackend:
             pass
 
 
-def _load(src: Any, opts: Any, want: str):
+def _load(src: ModelSource, opts: LoadOptions, want: str) -> HFModel:
     """A TextModel or VisionModel for ``src``; ``want`` ("llm" / "vlm") only decides the error messages."""
-    from taravln_local.backends.hf_loading import is_multimodal, read_config
-    from taravln_local.backends.hf_weights import one_line
-
     config = read_config(src, opts.trust_remote_code)
     try:
         if is_multimodal(config):
-            from taravln_local.backends.hf_vision import VisionModel
-
             return VisionModel(src, opts, config)
         if want == "vlm":
             raise BackendError(f"hf: vlm={src.name!r} is a text-only model ({config.get('model_type')}); "
                                "the navigator needs an image-text-to-text model")
-        from taravln_local.backends.hf_text import TextModel
-
         return TextModel(src, opts)
     except BackendError:
         raise
@@ -137,8 +133,6 @@ def _load(src: Any, opts: Any, want: str):
 
 def create(args: dict[str, str], stages: frozenset[str]) -> HFBackend:
     """Build the backend for ``stages`` (a subset of translate / stl / decide) from ``--model_args``."""
-    from taravln_local.backends.hf_loading import LoadOptions, resolve_source
-
     unknown = set(stages) - set(STAGES)
     if unknown:
         raise BackendError(f"hf: unknown stages {sorted(unknown)}; stages are {', '.join(STAGES)}")
@@ -155,7 +149,7 @@ def create(args: dict[str, str], stages: frozenset[str]) -> HFBackend:
         sources["llm"] = resolve_source(args["llm"], args.get("gguf_file") or None)
     if need_vlm:
         sources["vlm"] = resolve_source(args["vlm"])
-    models: dict[str, Any] = {}
+    models: dict[str, HFModel] = {}
     if "llm" in sources and "vlm" in sources and sources["llm"].key == sources["vlm"].key:
         models["llm"] = models["vlm"] = _load(sources["vlm"], opts, "vlm")  # one multimodal model, every role
     else:

@@ -24,10 +24,10 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.backends.base import BackendError
-from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_processor, model_kwargs
-from taravln_local.backends.hf_prefix import PrefixCache
-from taravln_local.backends.hf_text import HFModel
-from taravln_local.backends.hf_weights import load_weights
+from taravln_local.backends.hf.loading import LoadOptions, ModelSource, load_processor, model_kwargs
+from taravln_local.backends.hf.prefix import PrefixCache
+from taravln_local.backends.hf.text import HFModel
+from taravln_local.backends.hf.weights import load_weights
 from taravln_local.data.frame_image import MAX_FRAME_BYTES
 from taravln_local.data.safe_files import read_regular
 from taravln_local.messages import Conversation
