@@ -25,7 +25,7 @@ from taravln_local.errors import UsageError
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
 from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS
 from taravln_local.roles.prompt_set import PRINCIPLES as PRINCIPLE_NAMES
-from taravln_local.runner.prepare import STL_FALLBACKS
+from taravln_local.runner.language_stages import STL_FALLBACKS
 from taravln_local.secret_args import refuse_secrets
 
 

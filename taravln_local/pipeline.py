@@ -48,9 +48,9 @@ from taravln_local.outputs.part_files import RunLog, fold_part_files, missing_ep
 from taravln_local.outputs.samples import RecordQueries, SamplesFile
 from taravln_local.outputs.table import format_table
 from taravln_local.profiling import Profiler, ranked_summary
+from taravln_local.progress import ProgressBar
 from taravln_local.record import EpisodeRecord
 from taravln_local.runner.loop import Runner, Stages
-from taravln_local.runner.progress import ProgressBar
 from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STL, TRANSLATE
 
 log = logging.getLogger(__name__)

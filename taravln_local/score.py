@@ -38,7 +38,7 @@ from taravln_local.outputs.table import format_table
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
 from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS, score_record
 from taravln_local.record import EpisodeRecord
-from taravln_local.runner.prepare import score_translations
+from taravln_local.runner.language_stages import score_translations
 from taravln_local.stages import LOAD
 
 log = logging.getLogger(__name__)

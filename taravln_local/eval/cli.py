@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     score = sub.add_parser("score", help="score finished runs (the authors' layout or ours)")
     add_arguments(score, ScoreConfig)
-    from taravln_local.report.command import ReportConfig
+    from taravln_local.report.report_command import ReportConfig
 
     report = sub.add_parser("report", help="tables, charts and episode timelines of finished output folders")
     add_arguments(report, ReportConfig)
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
 
             run_evaluation(config_from_args(ns, RunConfig))
         elif ns.command == "report":
-            from taravln_local.report.command import ReportConfig, report_command
+            from taravln_local.report.report_command import ReportConfig, report_command
 
             report_command(config_from_args(ns, ReportConfig))
         elif ns.command == "sweep":

@@ -15,7 +15,8 @@ One concept per module:
 - :mod:`.staging` -- an episode written beside the dataset, validated, then renamed into place;
 - :mod:`.fingerprint` -- what an episode was made from, so an unchanged one is skipped;
 - :mod:`.checks` -- the data layer's validation, faithful and strict, as one list of problems;
-- :mod:`.report` and :mod:`.progress` -- the summary and the progress line;
+- :mod:`.prepare_summary` -- what was done, counted, and its one-line summary (the progress line is
+  :mod:`taravln_local.progress`, shared with ``run``);
 - :mod:`.command` -- ``PrepareConfig`` and the two commands;
 - :mod:`.example` -- a generated video and labels to try it all with.
 """

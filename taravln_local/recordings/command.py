@@ -34,13 +34,13 @@ from taravln_local.config import _opt, check_fields
 from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.safe_files import Confinement
 from taravln_local.errors import UsageError
+from taravln_local.progress import PrepareProgress
 from taravln_local.protocol.revisions import longest_horizon
 from taravln_local.recordings.checks import episode_problems
 from taravln_local.recordings.fingerprint import SIDECAR, VERSION, fingerprint, read_sidecar, same, write_sidecar
 from taravln_local.recordings.fit import FITS, HEIGHT, WIDTH
 from taravln_local.recordings.labels import LabelEntry, past_video_end, read_labels
-from taravln_local.recordings.progress import PrepareProgress
-from taravln_local.recordings.report import Report
+from taravln_local.recordings.prepare_summary import PrepareSummary
 from taravln_local.recordings.staging import JPEG_QUALITY, StagedEpisode, Staging
 
 log = logging.getLogger(__name__)
@@ -133,7 +133,7 @@ class _Run:
         self.cfg, self.dataset, self.videos, self.progress = cfg, dataset, videos, progress
         self.inside = Confinement.of(dataset)
         self.settings = cfg.settings()
-        self.report = Report("prepare")
+        self.report = PrepareSummary("prepare")
 
     def problem(self, line: str) -> None:
         self.progress.clear()
@@ -239,7 +239,7 @@ class _Run:
                 "the longest horizon, --protocol_variant agrivln's); record at least 1.2 s past the STOP start")
 
 
-def prepare_dataset(cfg: PrepareConfig) -> Report:
+def prepare_dataset(cfg: PrepareConfig) -> PrepareSummary:
     """Prepare every labels entry of ``cfg``; problems are logged one line each and counted."""
     from taravln_local.outputs.folder_lock import FolderLock
     from taravln_local.recordings.frames import import_av
@@ -270,7 +270,7 @@ def prepare_dataset(cfg: PrepareConfig) -> Report:
 
 
 # ----------------------------------------------------------------------------------------------- check
-def check_dataset(cfg: PrepareConfig) -> Report:
+def check_dataset(cfg: PrepareConfig) -> PrepareSummary:
     """Validate every episode folder under ``cfg.output_path`` as ``run`` would (both modes, every frame
     the decision loop reads decoded); writes nothing."""
     from taravln_local.data.load import discover_episodes
@@ -278,7 +278,7 @@ def check_dataset(cfg: PrepareConfig) -> Report:
     root = Path(cfg.output_path)
     ids = discover_episodes(root)  # UsageError: missing root, or no episode folder in it
     inside = Confinement.of(root, cfg.follow_links)
-    report = Report("check", episodes=len(ids))
+    report = PrepareSummary("check", episodes=len(ids))
     progress = PrepareProgress(len(ids), cfg.progress)
     for eid in ids:
         progress.start(eid)

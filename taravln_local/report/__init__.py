@@ -12,8 +12,8 @@ recomputed from the records with the aggregation that wrote ``results.json`` and
 Modules, one concept each: :mod:`.inputs` (read and check a folder), :mod:`.names` (what a run is
 called), :mod:`.table_model` (a table as data; Markdown, CSV), :mod:`.tables` (the paper's tables),
 :mod:`.latex`, :mod:`.html`, :mod:`.charts` (Figure 3, latency), :mod:`.episode_pick` (which
-episodes), :mod:`.frames` (the dataset side), :mod:`.instruction_diff`, :mod:`.timeline` (Figure 4),
-:mod:`.build` (all of it), :mod:`.command` (the CLI's ``ReportConfig``).
+episodes), :mod:`.episode_source` (the dataset side), :mod:`.instruction_diff`, :mod:`.timeline` (Figure 4),
+:mod:`.build` (all of it), :mod:`.report_command` (the CLI's ``ReportConfig``).
 """
 
 from __future__ import annotations

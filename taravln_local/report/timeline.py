@@ -10,7 +10,7 @@ Top to bottom, for one run or two (``A`` and ``B``, see :mod:`.episode_pick`):
 3. subtask states over time, from each record's ``state_log`` (pending / doing / done);
 4. the original instruction and each translation, the translator's edits highlighted (difflib).
 
-Without the dataset (see :mod:`.frames`) parts 1 and 2 lose frames and labels and say so.
+Without the dataset (see :mod:`.episode_source`) parts 1 and 2 lose frames and labels and say so.
 The figure is laid out by hand in inches (no automatic layout), so long runs of text wrap at a width
 measured once on the canvas and nothing overlaps whatever the episode's length.
 
@@ -30,7 +30,7 @@ from taravln_local.protocol.judge import VARIANT_START
 from taravln_local.record import EpisodeRecord
 from taravln_local.report import names
 from taravln_local.report.charts import DPI, new_figure, save
-from taravln_local.report.frames import EpisodeSource, open_episode
+from taravln_local.report.episode_source import EpisodeSource, open_episode
 from taravln_local.report.inputs import RunInput
 from taravln_local.report.instruction_diff import diff_words
 from taravln_local.timecode import to_seconds

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from taravln_local.actions import STOP
 from taravln_local.record import EpisodeRecord, StepRecord
 from taravln_local.roles.subtask_state import SubtaskTracker
-from taravln_local.runner.prepare import Preparation
+from taravln_local.runner.language_stages import Preparation
 from taravln_local.timecode import Timecode
 
 STOP_BREAK = 3  # the authors break after the third [STOP], cumulative

@@ -41,7 +41,7 @@ from taravln_local.roles.subtask_state import SubtaskTracker
 from taravln_local.roles.subtasks import SubtaskListBuilder
 from taravln_local.roles.translator import Translator
 from taravln_local.runner.active import ActiveEpisode
-from taravln_local.runner.prepare import Failure, Preparation, build_subtask_lists, translate
+from taravln_local.runner.language_stages import Failure, Preparation, build_subtask_lists, translate
 from taravln_local.stages import DECIDE, LOAD, SCORE, STL, TRANSLATE
 from taravln_local.text_safety import cap, sanitize
 

@@ -17,7 +17,7 @@ from typing import Any
 
 
 @dataclass
-class Report:
+class PrepareSummary:
     command: str  # "prepare" or "check"
     episodes: int = 0  # entries of the labels file, or episode folders checked
     prepared: int = 0
