@@ -29,7 +29,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any, Callable, Union
 
-from taravln_local.actions import ACTIONS
+from taravln_local.actions import ACTIONS, CHANGES, STATES
 from taravln_local.stages import DECIDE, STL, TRANSLATE
 
 # --- bounds: characters of free text (about 4 characters a token for English BPE) ------------------------
@@ -38,8 +38,6 @@ AFTER_CHARS = 400
 DECIDE_THOUGHT_CHARS = 120
 STL_MAX_STEPS = 6
 STL_FIELD_CHARS = 80
-STATES = ("pending", "doing", "done")
-CHANGES = (("pending", "doing"), ("doing", "done"))  # the only transitions the navigator prompt allows
 
 
 # --- the grammar tree ---------------------------------------------------------------------------------

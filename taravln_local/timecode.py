@@ -81,3 +81,14 @@ def horizon_imac(stop_start_time: float) -> list[Timecode]:
     steps past ``sst`` (the float sum decides at the boundary, e.g. 6.2 + 0.4 = 6.6000000000000005)."""
     max_time = stop_start_time + 0.4
     return _walk(lambda t: t.seconds + t.tenths / 10 < max_time)
+
+
+#: every revision's horizon (``protocol/revisions.py`` picks one per variant; a test keeps the two equal)
+HORIZONS = (horizon_tara, horizon_agrivln, horizon_imac)
+
+
+def longest_horizon(stop_start_time: float) -> list[Timecode]:
+    """The longest decision horizon of any ``--protocol_variant``: the frames that every variant's ``run``
+    finds, so the demo set and ``prepare`` write them all. AgriVLN HEAD's reaches ``int(sst)+1'8`` when the
+    fraction of sst is above .6, else ``int(sst)'8`` like T-araVLN's; IMAC's never goes further."""
+    return max((horizon(stop_start_time) for horizon in HORIZONS), key=len)

@@ -1,6 +1,7 @@
 import pytest
 
-from taravln_local.timecode import Timecode, horizon_tara, to_seconds
+from taravln_local.protocol.revisions import REVISIONS
+from taravln_local.timecode import HORIZONS, Timecode, horizon_tara, longest_horizon, to_seconds
 
 
 def test_authors_conversion_quirks():
@@ -18,3 +19,11 @@ def test_grid_and_horizon():
     # sst 2.9 -> frames 0'0 .. 2'8, i.e. 5 * (int(sst) + 1) steps
     h = horizon_tara(2.9)
     assert len(h) == 15 and str(h[0]) == "0'0" and str(h[-1]) == "2'8"
+
+
+def test_the_longest_horizon_covers_every_revision():
+    """``longest_horizon`` (what the demo set and ``prepare`` write) reads timecode's horizons; they must be
+    exactly the revisions' horizons, so a new revision with a new horizon cannot be left out of it."""
+    assert {r.horizon for r in REVISIONS.values()} == set(HORIZONS)
+    for sst in (0.8, 6.2, 6.8, 7.0, 7.6):
+        assert longest_horizon(sst) == max((r.horizon(sst) for r in REVISIONS.values()), key=len)

@@ -36,8 +36,7 @@ from taravln_local.data import render
 from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.instructions import DEMO_EPISODES, DemoEpisode, Landmark
 from taravln_local.data.load import discover_episodes, load_episode
-from taravln_local.protocol.revisions import longest_horizon
-from taravln_local.timecode import Timecode
+from taravln_local.timecode import Timecode, longest_horizon
 
 DEMO_VERSION = 2  # 2: frames and oracle answers cover every variant's decision horizon
 MARKER = ".demo-complete.json"

@@ -23,11 +23,11 @@ duplicate anything), replaces the samples file atomically, and then deletes the 
 from __future__ import annotations
 
 import logging
-import os
 import re
 from pathlib import Path
 from typing import Iterator
 
+from taravln_local.outputs.atomic_file import write_atomically
 from taravln_local.outputs.samples import SAMPLES_NAME, RecordQueries, SamplesFile, _line
 from taravln_local.record import EpisodeRecord
 
@@ -81,12 +81,7 @@ def fold_part_files(out: Path) -> int:
                 seen.add(line)
                 added.append(line)
     if added:
-        tmp = samples.path.with_name(samples.path.name + ".tmp")
-        with open(tmp, "wb") as f:
-            f.write(kept + "".join(added).encode("utf-8"))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, samples.path)
+        write_atomically(samples.path, kept + "".join(added).encode("utf-8"))
     for path in parts:
         path.unlink(missing_ok=True)
     log.info("merged %d records from %d part files into %s", len(added), len(parts), samples.path)

@@ -6,7 +6,6 @@ layout) and ``run`` produce the same file shape.
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 import time
@@ -16,6 +15,7 @@ from typing import Any
 
 import taravln_local
 from taravln_local.actions import ACTIONS
+from taravln_local.outputs.atomic_file import write_atomically
 from taravln_local.protocol.aggregate import aggregate
 from taravln_local.record import EpisodeRecord
 from taravln_local.stages import DECIDE, STL, TRANSLATE
@@ -127,9 +127,7 @@ def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], promp
 
 def write_json(path: Path, data: Any) -> None:
     """``data`` as indented JSON at ``path``, written beside it and renamed into place (atomic)."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(dumps(data, indent=2, default=str), encoding="utf-8")
-    os.replace(tmp, path)
+    write_atomically(path, dumps(data, indent=2, default=str))
 
 
 def write_results(out: Path, results: dict[str, Any]) -> None:

@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 from typing import Iterable, Iterator
 
+from taravln_local.outputs.atomic_file import write_atomically
 from taravln_local.record import EpisodeRecord
 from taravln_local.text_safety import dumps
 
@@ -122,10 +123,4 @@ class SamplesFile(RecordQueries):
         """Replace ``path`` with exactly ``records`` (written beside it, then renamed into place)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        with open(tmp, "w", encoding="utf-8") as f:
-            for record in records:
-                f.write(_line(record))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        write_atomically(path, "".join(_line(record) for record in records))

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from taravln_local.protocol.aggregate import FIXED_GROUPS
+
 
 def _fmt(value: Any, digits: int = 3) -> str:
     if value is None:
@@ -29,7 +31,8 @@ def format_table(results: dict[str, Any]) -> str:
         + (f" | LIMITED to {ns['limit']} episodes" if ns.get("limit") else ""),
         f"{'group':<11} {'n':>4} {'abrt':>4}  {'SR':>6}  {'NE(m)':>6}  {'ISR':>6}  {'BERTScore':>9}",
     ]
-    order = ["all"] + [k for k in groups if k not in ("all", "low", "high")] + ["low", "high"]
+    whole, *halves = FIXED_GROUPS
+    order = [whole] + [k for k in groups if k not in FIXED_GROUPS] + halves
     for name in order:
         g = groups.get(name)
         if g is None:

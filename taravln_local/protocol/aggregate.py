@@ -37,6 +37,8 @@ from taravln_local.record import EpisodeRecord
 COMPLEXITY_CHOICES = ("auto", "label", "stl")
 LOW_SUBTASKS = 2  # low complexity: exactly two subtasks
 HIGH_SUBTASKS = 3  # high complexity: three or more
+#: the groups every results block has besides one per scene: the whole set, then low and high complexity
+FIXED_GROUPS = ("all", "low", "high")
 
 
 def _mean(values: Sequence[float]) -> float | None:

@@ -73,13 +73,6 @@ REVISIONS: dict[str, Revision] = {r.name: r for r in (
 VARIANTS = tuple(REVISIONS)  # the --protocol_variant choices
 
 
-def longest_horizon(stop_start_time: float) -> list[Timecode]:
-    """The longest decision horizon of any ``--protocol_variant``: the frames that every variant's ``run``
-    finds. AgriVLN HEAD's reaches ``int(sst)+1'8`` when the fraction of sst is above .6, else ``int(sst)'8``
-    like T-araVLN's; IMAC's never goes further."""
-    return max((r.horizon(stop_start_time) for r in REVISIONS.values()), key=len)
-
-
 def revision(name: str) -> Revision:
     if name not in REVISIONS:
         raise ValueError(f"unknown protocol variant {name!r}; expected one of {list(VARIANTS)}")

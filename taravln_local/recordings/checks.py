@@ -18,7 +18,7 @@ from pathlib import Path
 from taravln_local.data.safe_files import Confinement
 from taravln_local.data.validate import check_frame_readable, validate_episode_dir
 from taravln_local.errors import EpisodeAborted
-from taravln_local.protocol.revisions import longest_horizon
+from taravln_local.timecode import longest_horizon
 
 UPSTREAM_CHECK = "upstream_label_check"
 

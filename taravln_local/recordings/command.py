@@ -35,13 +35,13 @@ from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.safe_files import Confinement
 from taravln_local.errors import UsageError
 from taravln_local.progress import PrepareProgress
-from taravln_local.protocol.revisions import longest_horizon
 from taravln_local.recordings.checks import episode_problems
 from taravln_local.recordings.fingerprint import SIDECAR, VERSION, fingerprint, read_sidecar, same, write_sidecar
 from taravln_local.recordings.fit import FITS, HEIGHT, WIDTH
 from taravln_local.recordings.labels import LabelEntry, past_video_end, read_labels
 from taravln_local.recordings.prepare_summary import PrepareSummary
 from taravln_local.recordings.staging import JPEG_QUALITY, StagedEpisode, Staging
+from taravln_local.timecode import longest_horizon
 
 log = logging.getLogger(__name__)
 

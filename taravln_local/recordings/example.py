@@ -30,8 +30,8 @@ from typing import Callable, Sequence
 
 from PIL import Image
 
-from taravln_local.protocol.revisions import longest_horizon
 from taravln_local.recordings.frames import import_av
+from taravln_local.timecode import longest_horizon
 
 EPISODE = "greenhouse_1"
 VIDEO_NAME = "greenhouse_walk.mp4"

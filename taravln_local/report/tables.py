@@ -22,6 +22,7 @@ from typing import Any
 
 from taravln_local.data.episode import SCENES
 from taravln_local.outputs.table import PAPER_TRANSLATION_S
+from taravln_local.protocol.aggregate import FIXED_GROUPS
 from taravln_local.protocol.revisions import ALL_WRONG, REVISIONS, revision
 
 TARA = revision("tara")
@@ -196,7 +197,7 @@ def ablation_table(rows_in: list[RunInput]) -> Table:
 
 
 def scenes_of(runs: list[RunInput]) -> list[str]:
-    present = {k for r in runs for k in (r.results.get("results") or {}) if k not in ("all", "low", "high")}
+    present = {k for r in runs for k in (r.results.get("results") or {}) if k not in FIXED_GROUPS}
     return [s for s in SCENES if s in present] + sorted(present - set(SCENES))
 
 

@@ -12,10 +12,10 @@ authors' parsing, quirks included) or ``"corrected"`` (see each module's docstri
     conv = Navigator(prompts).conversation("farm_1", "0'0", tracker.merged("0'0"), frame_path)
 """
 
-from taravln_local.actions import ACTIONS
+from taravln_local.actions import ACTIONS, STATES
 from taravln_local.roles.navigator import Decision, Navigator
 from taravln_local.roles.prompt_set import PRINCIPLES, PromptSet
-from taravln_local.roles.subtask_state import STATES, SubtaskTracker
+from taravln_local.roles.subtask_state import SubtaskTracker
 from taravln_local.roles.subtasks import SubtaskListBuilder
 from taravln_local.roles.tags import MODES
 from taravln_local.roles.translator import Translation, Translator

@@ -42,16 +42,15 @@ import copy
 import re
 from typing import Any
 
+from taravln_local.actions import CHANGES, STATES
 from taravln_local.errors import EpisodeAborted
 from taravln_local.roles.tags import check_mode
 from taravln_local.timecode import to_seconds
 
-STATES = ("pending", "doing", "done")
 #: Change phrases read from one corrected-mode answer (an honest one has one or two).
 MAX_CHANGES = 8
 #: Characters of the state text kept in each rejection.
 REJECTED_TEXT_CHARS = 200
-_ALLOWED = {("pending", "doing"), ("doing", "done")}
 
 _FAITHFUL_CHANGE = re.compile(r"NO\.(\d+)\s+changes from (\w+)\s+to (\w+)")
 _CORRECTED_CHANGE = re.compile(
@@ -218,7 +217,7 @@ class SubtaskTracker:
                 self._reject(time_str, state, f"unknown state in {_brief(old, 40)} -> {_brief(to, 40)}")
             elif str(item["state"]).lower() != old:
                 self._reject(time_str, state, f"subtask NO.{step} is {_brief(item['state'], 40)}, not {_brief(old, 40)}")
-            elif (old, to) not in _ALLOWED:
+            elif (old, to) not in CHANGES:
                 self._reject(time_str, state, f"transition {old} -> {to} not allowed")
             else:
                 item["state"] = to
