@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import re
 
+from taravln_local.backends.base import BackendError, parse_model_args
 from taravln_local.backends.credentials import looks_secret, url_credentials
 from taravln_local.errors import UsageError
 
@@ -37,8 +38,6 @@ def secret_problems(items: dict[str, str]) -> list[str]:
 
 def refuse_secrets(name: str, text: str | None) -> None:
     """Raise :class:`UsageError` when ``--name`` (``k=v,k=v``) carries a credential."""
-    from taravln_local.backends.base import BackendError, parse_model_args
-
     try:
         items = parse_model_args(text)
     except BackendError as exc:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from taravln_local.data.demo import ensure_demo_dataset
 from taravln_local.data.load import discover_episodes
 
 DEMO = "demo"
@@ -19,8 +20,6 @@ DEMO = "demo"
 def resolve_dataset_root(dataset: str | Path, cache_dir: Path | None = None) -> Path:
     """Absolute dataset folder; raises ``UsageError`` (one line) when it holds no episode folder."""
     if str(dataset) == DEMO:
-        from taravln_local.data.demo import ensure_demo_dataset  # Pillow drawing, only when asked
-
         return ensure_demo_dataset(cache_dir).resolve()
     root = Path(dataset).expanduser()
     discover_episodes(root)  # raises UsageError with the one-line reason

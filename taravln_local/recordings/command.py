@@ -32,12 +32,15 @@ from typing import Any
 
 from taravln_local.config import _opt, check_fields
 from taravln_local.data.episode import Segment, first_stop_start
+from taravln_local.data.load import discover_episodes
 from taravln_local.data.safe_files import Confinement
 from taravln_local.errors import UsageError
+from taravln_local.outputs.folder_lock import FolderLock
 from taravln_local.progress import PrepareProgress
 from taravln_local.recordings.checks import episode_problems
 from taravln_local.recordings.fingerprint import SIDECAR, VERSION, fingerprint, read_sidecar, same, write_sidecar
-from taravln_local.recordings.fit import FITS, HEIGHT, WIDTH
+from taravln_local.recordings.fit import FITS, HEIGHT, WIDTH, fit_image
+from taravln_local.recordings.frames import VideoError, import_av, sample_video
 from taravln_local.recordings.labels import LabelEntry, past_video_end, read_labels
 from taravln_local.recordings.prepare_summary import PrepareSummary
 from taravln_local.recordings.staging import JPEG_QUALITY, StagedEpisode, Staging
@@ -181,8 +184,6 @@ class _Run:
             staged.discard()
 
     def _make(self, entry: LabelEntry, video: Path, fp: dict[str, Any], staged: StagedEpisode) -> bool:
-        from taravln_local.recordings.fit import fit_image
-        from taravln_local.recordings.frames import VideoError, sample_video
 
         label = entry.data["label"]
         staged.write_json(entry.info(), label)
@@ -241,8 +242,6 @@ class _Run:
 
 def prepare_dataset(cfg: PrepareConfig) -> PrepareSummary:
     """Prepare every labels entry of ``cfg``; problems are logged one line each and counted."""
-    from taravln_local.outputs.folder_lock import FolderLock
-    from taravln_local.recordings.frames import import_av
 
     import_av()  # one line naming the extra, before anything is read or written
     entries, label_problems = read_labels(Path(cfg.labels or ""))
@@ -273,7 +272,6 @@ def prepare_dataset(cfg: PrepareConfig) -> PrepareSummary:
 def check_dataset(cfg: PrepareConfig) -> PrepareSummary:
     """Validate every episode folder under ``cfg.output_path`` as ``run`` would (both modes, every frame
     the decision loop reads decoded); writes nothing."""
-    from taravln_local.data.load import discover_episodes
 
     root = Path(cfg.output_path)
     ids = discover_episodes(root)  # UsageError: missing root, or no episode folder in it

@@ -30,6 +30,10 @@ from typing import Callable, Sequence
 
 from PIL import Image
 
+from taravln_local.data import render
+from taravln_local.data.demo import _BY_ID, _segments, demo_labels, demo_world, oracle_responses
+from taravln_local.data.episode import first_stop_start
+from taravln_local.errors import UsageError
 from taravln_local.recordings.frames import import_av
 from taravln_local.timecode import longest_horizon
 
@@ -70,8 +74,6 @@ def write_video(path: Path, times: Sequence[Fraction | float], draw: Callable[[i
 
 def example_entry() -> dict:
     """The labels entry of the example episode (the demo's ``greenhouse_1``)."""
-    from taravln_local.data.demo import _BY_ID, demo_labels
-
     ep = _BY_ID[EPISODE]
     return {"episode_id": EPISODE, "video": VIDEO_NAME, "instruction": ep.instruction, "length": ep.length,
             "label": demo_labels(ep)}
@@ -79,18 +81,12 @@ def example_entry() -> dict:
 
 def example_responses() -> dict:
     """Replay answers of a perfect agent for the example episode (the demo set's oracle)."""
-    from taravln_local.data.demo import _BY_ID, _segments, demo_labels, oracle_responses
-
     ep = _BY_ID[EPISODE]
     return {EPISODE: oracle_responses(ep, _segments(demo_labels(ep)))}
 
 
 def write_example(folder: Path, fps: int = 30, size: tuple[int, int] = (1280, 720)) -> dict[str, Path]:
     """Write the example video, its labels file and its replay answers into ``folder``."""
-    from taravln_local.data import render
-    from taravln_local.data.demo import _BY_ID, _segments, demo_world
-    from taravln_local.data.episode import first_stop_start
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     entry = example_entry()
@@ -117,8 +113,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("folder")
     parser.add_argument("--fps", type=int, default=30)
     ns = parser.parse_args(argv)
-    from taravln_local.errors import UsageError
-
     try:
         paths = write_example(Path(ns.folder), fps=ns.fps)
     except UsageError as e:

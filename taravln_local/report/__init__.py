@@ -9,6 +9,9 @@ recomputed from the records with the aggregation that wrote ``results.json`` and
 
     python -m taravln_local.eval report --inputs out/random out/tara --output_path out/report
 
+``build_report`` raises :class:`~taravln_local.errors.UsageError` (one line) for inputs that cannot be
+read, whose ``results.json`` disagrees with their records, or that mix protocols, variants or datasets.
+
 Modules, one concept each: :mod:`.inputs` (read and check a folder), :mod:`.names` (what a run is
 called), :mod:`.table_model` (a table as data; Markdown, CSV), :mod:`.tables` (the paper's tables),
 :mod:`.latex`, :mod:`.html`, :mod:`.charts` (Figure 3, latency), :mod:`.episode_pick` (which
@@ -16,20 +19,6 @@ episodes), :mod:`.episode_source` (the dataset side), :mod:`.instruction_diff`, 
 :mod:`.build` (all of it), :mod:`.report_command` (the CLI's ``ReportConfig``).
 """
 
-from __future__ import annotations
-
-from pathlib import Path
-
-
-def build_report(inputs: list[Path], output_path: Path, episodes: list[str] | None = None) -> Path:
-    """Write the report of ``inputs`` into ``output_path``; returns its ``index.html`` (see :mod:`.build`).
-
-    Raises :class:`~taravln_local.errors.UsageError` (one line) for inputs that cannot be read, whose
-    ``results.json`` disagrees with their records, or that mix protocols, variants or datasets.
-    """
-    from taravln_local.report.build import build_report as _build
-
-    return _build(inputs, output_path, episodes)
-
+from taravln_local.report.build import build_report
 
 __all__ = ["build_report"]

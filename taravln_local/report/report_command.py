@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.config import _opt, check_fields
+from taravln_local.report.build import build_report
 
 
 @dataclass
@@ -33,8 +34,6 @@ class ReportConfig:
 
 
 def report_command(cfg: ReportConfig) -> Path:
-    from taravln_local.report import build_report
-
     index = build_report([Path(p) for p in cfg.inputs], Path(cfg.output_path), cfg.episode_list)
     print(f"report: {index.resolve()}")
     return index

@@ -44,7 +44,11 @@ from taravln_local.config import _opt, check_fields
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
+from taravln_local.pipeline import plan_run, run_evaluation
+from taravln_local.report.build import write_report
+from taravln_local.report.inputs import comparable_key, read_inputs
 from taravln_local.sweep.experiment import DERIVED, REPORT_FOLDER, Variant, load_experiment
+from taravln_local.sweep.models import ModelPool
 
 log = logging.getLogger(__name__)
 
@@ -102,8 +106,6 @@ def finished_results(cfg: Any) -> dict[str, Any] | None:
     """The folder's ``results.json`` when it already is this config's finished run (see the module
     docstring), else None. Raises what planning the run raises (an unreadable dataset, unknown episodes),
     which ``run`` would raise too."""
-    from taravln_local.pipeline import plan_run
-
     if cfg.resume != "on":
         return None
     out = Path(cfg.output_path)
@@ -130,10 +132,7 @@ def finished_results(cfg: Any) -> dict[str, Any] | None:
 def write_reports(inputs: list[Path], output_path: Path) -> list[Path]:
     """``report`` over the variants' folders: one report when they share a protocol, variant and dataset (the
     report refuses to mix them in one table), else one per group in ``output_path/<protocol>-<variant>[-k]``.
-    Returns the ``index.html`` paths. (Imported here: matplotlib loads only when a report is written.)"""
-    from taravln_local.report.build import write_report
-    from taravln_local.report.inputs import comparable_key, read_inputs
-
+    Returns the ``index.html`` paths."""
     groups: dict[tuple, list] = {}
     for run in read_inputs(inputs) if inputs else []:
         groups.setdefault(comparable_key(run), []).append(run)
@@ -166,9 +165,6 @@ def _reused_line(results: dict[str, Any]) -> str | None:
 def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list[VariantOutcome]:
     """Run the experiment; raises :class:`UsageError` (exit 2) or :class:`IncompleteRun` (exit 3) at the end
     when some variant could not run or hit internal errors (see the module docstring)."""
-    from taravln_local.pipeline import run_evaluation
-    from taravln_local.sweep.models import ModelPool
-
     experiment = load_experiment(cfg.config, cfg.output_path, overrides)
     variants = select_variants(experiment.variants, cfg.variant_list)
     if overrides:
