@@ -14,17 +14,15 @@ from __future__ import annotations
 import logging
 import re
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 from taravln_local.backends.base import Generation
 from taravln_local.data.episode import Episode
 from taravln_local.errors import EpisodeAborted
 from taravln_local.messages import Conversation
 from taravln_local.record import EpisodeRecord, generation_facts
+from taravln_local.runner.episode_stages import Stages
 from taravln_local.stages import STL, TRANSLATE
-
-if TYPE_CHECKING:  # the runner's wiring; imported for the annotations only
-    from taravln_local.runner.loop import Stages
 
 log = logging.getLogger(__name__)
 

@@ -24,11 +24,9 @@ from __future__ import annotations
 
 import logging
 from collections import deque
-from dataclasses import dataclass
-from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterable
+from typing import Callable, Iterable
 
-from taravln_local.backends.base import Backend, Generation, GenerationConfig
+from taravln_local.backends.base import Backend, Generation
 from taravln_local.data.episode import Episode, scene_of
 from taravln_local.errors import EpisodeAborted
 from taravln_local.messages import Conversation
@@ -36,39 +34,13 @@ from taravln_local.profiling import Profiler
 from taravln_local.protocol.revisions import revision
 from taravln_local.protocol.scoring import outcome_decided, score_record
 from taravln_local.record import EpisodeRecord, StepRecord, generation_facts
-from taravln_local.roles.navigator import Navigator
-from taravln_local.roles.subtask_state import SubtaskTracker
-from taravln_local.roles.subtasks import SubtaskListBuilder
-from taravln_local.roles.translator import Translator
 from taravln_local.runner.active import ActiveEpisode
+from taravln_local.runner.episode_stages import Stages
 from taravln_local.runner.language_stages import Failure, Preparation, build_subtask_lists, translate
 from taravln_local.stages import DECIDE, LOAD, SCORE, STL, TRANSLATE
 from taravln_local.text_safety import cap, sanitize
 
-if TYPE_CHECKING:
-    from taravln_local.bertscore import BertScorer
-
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class Stages:
-    """Everything the loop needs to turn an episode into a record."""
-
-    navigator_backend: Backend
-    llm_backend: Backend | None  # None for action policies (Random / Fixed)
-    translator: Translator | None  # None with --translator off, or for a policy
-    stl_builder: SubtaskListBuilder
-    navigator: Navigator
-    tracker_factory: Callable[[list[dict], str], SubtaskTracker]  # (subtask list, episode id) -> tracker
-    check_frame: Callable[[Path], None]  # raises EpisodeAborted for a frame that cannot be sent
-    generation: dict[str, GenerationConfig]  # per stage: budget, seed, and the answer grammar when guided
-    protocol: str = "faithful"
-    variant: str = "tara"
-    early_stop: bool = True
-    bertscorer: BertScorer | None = None
-    complexity: str = "auto"
-    stl_fallback: str = "abort"  # "single": an unparsable subtask list becomes one subtask
 
 
 def _safe(gens: list[Generation]) -> list[Generation]:
