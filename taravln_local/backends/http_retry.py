@@ -170,6 +170,72 @@ def _text(data: bytes, response: Any) -> str:
         return data.decode("utf-8", errors="replace")
 
 
+@dataclass
+class _Answer:
+    """A try that ends the request: ``ok`` with the decoded ``payload``, or ``error`` (``transient`` or not)."""
+
+    ok: bool
+    payload: Any = None
+    error: str | None = None
+    transient: bool = True
+
+
+@dataclass
+class _Retry:
+    """A try worth repeating: why, and how long the server asked us to wait (None: it did not say)."""
+
+    reason: str
+    retry_after: float | None = None
+
+
+def _verdict(status: int, data: bytes, over: bool, response: Any, max_bytes: int) -> _Answer | _Retry:
+    """What a try that got an HTTP answer comes to (see the module docstring's policy)."""
+    ok = 200 <= status < 300
+    if ok and over:
+        return _Answer(False, error=f"response too large (HTTP {status}, body over the {_mib(max_bytes)} cap; "
+                                    f"not read further)", transient=False)
+    text = _text(data, response)
+    if ok:
+        try:
+            return _Answer(True, payload=json.loads(text))
+        except (ValueError, RecursionError):  # not JSON, or nested deeper than Python's stack
+            return _Answer(False, error=f"malformed response (HTTP {status}, body is not JSON: {_short(text, 120)!r})")
+    reason = f"HTTP {status}" + (f" ({_short(text)})" if text.strip() else "")
+    if not is_retryable_status(status):
+        return _Answer(False, error=reason, transient=False)
+    return _Retry(reason, parse_retry_after(response.headers))
+
+
+def _one_try(client: Any, url: str, body: dict[str, Any], deadline_s: float | None,
+             max_bytes: int) -> tuple[int | None, _Answer | _Retry, float]:
+    """Send ``body`` once: ``(status, verdict, seconds the try took)``; raises only what is a bug."""
+    import httpx  # lazy: see the module docstring
+
+    t_try = time.perf_counter()
+    status: int | None = None
+    budget: Budget | None = None
+    try:
+        with nullcontext() if deadline_s is None else deadline(deadline_s) as budget:
+            with client.stream("POST", url, json=body) as response:
+                status = response.status_code
+                limit = max_bytes if 200 <= status < 300 else MAX_ERROR_BYTES
+                data, over = read_capped(response, limit, budget)
+    except httpx.TimeoutException as exc:
+        if budget is not None and budget.spent(1e-3):
+            reason = f"timeout ({type(exc).__name__}: the request's {deadline_s:g} s deadline passed)"
+        else:
+            reason = f"timeout ({type(exc).__name__}: {_short(str(exc)) or 'timed out'})"
+        return None, _Retry(reason), time.perf_counter() - t_try
+    except httpx.TransportError as exc:  # refused, reset, dropped mid-body, ...
+        return None, _Retry(f"{type(exc).__name__}: {_short(str(exc)) or 'connection error'}"), \
+            time.perf_counter() - t_try
+    except httpx.DecodingError as exc:  # a Content-Encoding the body does not match: a broken answer
+        error = f"malformed response (HTTP {status}, body cannot be decoded: {_short(str(exc), 120)})"
+        return status, _Answer(False, error=error), time.perf_counter() - t_try
+    seconds = time.perf_counter() - t_try
+    return status, _verdict(status, data, over, response, max_bytes), seconds
+
+
 def post_json(
     client: Any,
     url: str,
@@ -183,59 +249,17 @@ def post_json(
     """POST ``body`` as JSON with ``client`` (an ``httpx.Client``) until it succeeds, fails for good, or
     the budget is spent; each try ends within ``deadline_s`` (None: httpx's per-operation timeouts only).
     Never raises for a failed request (the caller decides what an error means); raises what is not one."""
-    import httpx  # lazy: see the module docstring
-
     t_start = time.perf_counter()
     reasons: list[str] = []
     status: int | None = None
-    t_try = t_start
+    last_try_s = 0.0
     for attempt in range(policy.max_tries):
-        t_try = time.perf_counter()
-        retry_after: float | None = None
-        budget: Budget | None = None
-        try:
-            with nullcontext() if deadline_s is None else deadline(deadline_s) as budget:
-                with client.stream("POST", url, json=body) as response:
-                    status = response.status_code
-                    ok = 200 <= status < 300
-                    data, over = read_capped(response, max_bytes if ok else MAX_ERROR_BYTES, budget)
-                    headers = response.headers
-        except httpx.TimeoutException as exc:
-            status = None
-            if budget is not None and budget.spent(1e-3):
-                reason = f"timeout ({type(exc).__name__}: the request's {deadline_s:g} s deadline passed)"
-            else:
-                reason = f"timeout ({type(exc).__name__}: {_short(str(exc)) or 'timed out'})"
-        except httpx.TransportError as exc:  # refused, reset, dropped mid-body, ...
-            status, reason = None, f"{type(exc).__name__}: {_short(str(exc)) or 'connection error'}"
-        except httpx.DecodingError as exc:  # a Content-Encoding the body does not match: a broken answer
-            return PostOutcome(False, attempt + 1, status, None,
-                               f"malformed response (HTTP {status}, body cannot be decoded: {_short(str(exc), 120)})",
-                               time.perf_counter() - t_try, time.perf_counter() - t_start, reasons)
-        else:
-            last_try_s = time.perf_counter() - t_try
-            if ok and over:
-                return PostOutcome(False, attempt + 1, status, None,
-                                   f"response too large (HTTP {status}, body over the {_mib(max_bytes)} cap; "
-                                   f"not read further)", last_try_s, time.perf_counter() - t_start, reasons,
-                                   transient=False)
-            text = _text(data, response)
-            if ok:
-                try:
-                    payload = json.loads(text)
-                except (ValueError, RecursionError):  # not JSON, or nested deeper than Python's stack
-                    return PostOutcome(False, attempt + 1, status, None,
-                                       f"malformed response (HTTP {status}, body is not JSON: {_short(text, 120)!r})",
-                                       last_try_s, time.perf_counter() - t_start, reasons)
-                return PostOutcome(True, attempt + 1, status, payload, None, last_try_s,
-                                   time.perf_counter() - t_start, reasons)
-            reason = f"HTTP {status}" + (f" ({_short(text)})" if text.strip() else "")
-            if not is_retryable_status(status):
-                return PostOutcome(False, attempt + 1, status, None, reason, last_try_s,
-                                   time.perf_counter() - t_start, reasons, transient=False)
-            retry_after = parse_retry_after(headers)
-        reasons.append(reason)
+        status, verdict, last_try_s = _one_try(client, url, body, deadline_s, max_bytes)
+        if isinstance(verdict, _Answer):
+            return PostOutcome(verdict.ok, attempt + 1, status, verdict.payload, verdict.error, last_try_s,
+                               time.perf_counter() - t_start, reasons, transient=verdict.transient)
+        reasons.append(verdict.reason)
         if attempt + 1 < policy.max_tries:
-            sleep(policy.delay(attempt, retry_after, rng))
-    return PostOutcome(False, policy.max_tries, status, None, reasons[-1], time.perf_counter() - t_try,
+            sleep(policy.delay(attempt, verdict.retry_after, rng))
+    return PostOutcome(False, policy.max_tries, status, None, reasons[-1], last_try_s,
                        time.perf_counter() - t_start, reasons)

@@ -204,37 +204,52 @@ def validate_episode_dir(
         add("folder name", f"unknown scene {place!r} (expected one of {', '.join(SCENES)})",
             True, "scene", "ValueError")
 
-    # 2. label.json -- check_label_format, then what decide/evaluate do with it
+    _check_label_file(v, episode_dir, strict, inside, add)  # 2. label.json
+    _check_info_file(v, episode_dir, strict, inside, add)  # 3. info.json
+    sst = v.stop_start_time
+
+    # 4. frames the decision loop will read
+    if horizon is not None and sst is not None and v.first_fatal is None:
+        _check_frames(episode_dir, horizon(sst), add, inside)
+    return v
+
+
+def _check_label_file(v: Validation, episode_dir: Path, strict: bool, inside: Confinement,
+                      add: Callable[..., None]) -> None:
+    """label.json: the authors' check_label_format, then what decide / evaluate do with it. Fills
+    ``v.labels_raw`` and ``v.stop_start_time`` once the structure is valid."""
     labels, err = _read_json(episode_dir / "label.json", inside)
-    sst = None
     if err:
         add("label.json", err[0], True, "label_json", err[1])
-    else:
-        structural = check_label_structure(labels)
-        if structural:
-            add("label.json", structural[0], True, "label_structure", structural[1])
-        else:
-            v.labels_raw = labels
-            semantics = _label_semantics(labels)
-            if not strict and not check_label_format_upstream(labels):
-                first = next(msg for _, msg, rejects in semantics if rejects)
-                # home.py prints "label error" and skips the episode: no exception is raised
-                add("label.json", f"{UPSTREAM_LABEL_ERROR}: {first}", True, "upstream_label_check")
-            for kind, msg, _ in semantics:
-                add("label.json", msg, strict, kind)
-            segments = [Segment(e["time_range"][0], e["time_range"][1], e["action"]) for e in labels]
-            sst = v.stop_start_time = first_stop_start(segments)
-            n_stops = sum(1 for seg in segments if seg.action == STOP)
-            if sst is None:
-                add("label.json", "no [STOP] segment", True, "no_stop", "TypeError")  # Q23
-            elif n_stops > 1:
-                add("label.json", f"{n_stops} [STOP] segments; the first (start {sst}) "
-                    "defines the stop time", False, "several_stops")
-            if labels and labels[0]["time_range"][0] != 0:
-                add("label.json", f"first segment starts at {labels[0]['time_range'][0]}, not 0; "
-                    "earlier predictions match no label", False, "late_start")
+        return
+    structural = check_label_structure(labels)
+    if structural:
+        add("label.json", structural[0], True, "label_structure", structural[1])
+        return
+    v.labels_raw = labels
+    semantics = _label_semantics(labels)
+    if not strict and not check_label_format_upstream(labels):
+        first = next(msg for _, msg, rejects in semantics if rejects)
+        # home.py prints "label error" and skips the episode: no exception is raised
+        add("label.json", f"{UPSTREAM_LABEL_ERROR}: {first}", True, "upstream_label_check")
+    for kind, msg, _ in semantics:
+        add("label.json", msg, strict, kind)
+    segments = [Segment(e["time_range"][0], e["time_range"][1], e["action"]) for e in labels]
+    sst = v.stop_start_time = first_stop_start(segments)
+    n_stops = sum(1 for seg in segments if seg.action == STOP)
+    if sst is None:
+        add("label.json", "no [STOP] segment", True, "no_stop", "TypeError")  # Q23
+    elif n_stops > 1:
+        add("label.json", f"{n_stops} [STOP] segments; the first (start {sst}) "
+            "defines the stop time", False, "several_stops")
+    if labels and labels[0]["time_range"][0] != 0:
+        add("label.json", f"first segment starts at {labels[0]['time_range'][0]}, not 0; "
+            "earlier predictions match no label", False, "late_start")
 
-    # 3. info.json -- instruction for the translator, length for the evaluator
+
+def _check_info_file(v: Validation, episode_dir: Path, strict: bool, inside: Confinement,
+                     add: Callable[..., None]) -> None:
+    """info.json: the instruction for the translator, the length for the evaluator. Fills ``v.info``."""
     info, err = _read_json(episode_dir / "info.json", inside)
     if err:
         add("info.json", err[0], True, "info_json", err[1])
@@ -242,12 +257,7 @@ def validate_episode_dir(
         add("info.json", f"not an object (got {type(info).__name__})", True, "info_json", "AttributeError")
     else:
         v.info = info
-        _check_info(info, episode_id, strict, add)
-
-    # 4. frames the decision loop will read
-    if horizon is not None and sst is not None and v.first_fatal is None:
-        _check_frames(episode_dir, horizon(sst), add, inside)
-    return v
+        _check_info(info, episode_id=v.episode_id, strict=strict, add=add)
 
 
 def _check_info(info: dict, episode_id: str, strict: bool, add: Callable[..., None]) -> None:

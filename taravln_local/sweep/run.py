@@ -172,8 +172,18 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
                  ", ".join(f"--{k} {v}" for k, v in sorted(overrides.items())))
     log.info("sweep %s: %d variant%s into %s", experiment.path, len(variants), "" if len(variants) == 1 else "s",
              experiment.output_path)
-
     outcomes: dict[str, VariantOutcome] = {}
+    todo = _keep_finished(variants, outcomes)
+    _run_variants(todo, outcomes)
+    ordered = [outcomes[v.slug] for v in variants]
+    report_error = _write_sweep_report(experiment.output_path, ordered) if cfg.report == "on" else None
+    _summary(experiment, ordered)
+    _raise_for_failures(ordered, report_error)
+    return ordered
+
+
+def _keep_finished(variants: list[Variant], outcomes: dict[str, VariantOutcome]) -> list[Variant]:
+    """The variants still to run; the finished ones (and those that cannot be planned) go into ``outcomes``."""
     todo: list[Variant] = []
     for v in variants:
         try:
@@ -190,7 +200,11 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
                  v.name, v.config.output_path, kept["config"]["hash"])
         print(f"== {v.name} ({v.config.output_path}, finished earlier)")
         print(format_table(kept))
+    return todo
 
+
+def _run_variants(todo: list[Variant], outcomes: dict[str, VariantOutcome]) -> None:
+    """Run each variant in turn with one model pool, so a model two variants share is loaded once."""
     pool = ModelPool([v.config for v in todo])
     try:
         for i, v in enumerate(todo):
@@ -212,18 +226,22 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
     finally:
         pool.close()
 
-    ordered = [outcomes[v.slug] for v in variants]
-    report_error = None
-    if cfg.report == "on":
-        inputs = [Path(o.variant.config.output_path) for o in ordered if o.has_results]
-        if inputs:
-            try:
-                for index in write_reports(inputs, experiment.output_path / REPORT_FOLDER):
-                    print(f"report: {index}")
-            except UsageError as exc:
-                report_error = str(exc)
-                _error(f"report: {exc}")
-    _summary(experiment, ordered)
+
+def _write_sweep_report(output_path: Path, ordered: list[VariantOutcome]) -> str | None:
+    """The report over the variants with results; the error line when it could not be written."""
+    inputs = [Path(o.variant.config.output_path) for o in ordered if o.has_results]
+    if not inputs:
+        return None
+    try:
+        for index in write_reports(inputs, output_path / REPORT_FOLDER):
+            print(f"report: {index}")
+    except UsageError as exc:
+        _error(f"report: {exc}")
+        return str(exc)
+    return None
+
+
+def _raise_for_failures(ordered: list[VariantOutcome], report_error: str | None) -> None:
     failed = [o for o in ordered if o.status == "failed"]
     if failed or report_error:
         what = [f"{len(failed)} of {len(ordered)} variants could not run ({', '.join(o.variant.slug for o in failed)})"
@@ -234,7 +252,6 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
     if incomplete:
         raise IncompleteRun(f"{len(incomplete)} variants have episodes that hit an internal error "
                             f"({', '.join(o.variant.slug for o in incomplete)}); the same command retries them")
-    return ordered
 
 
 def _summary(experiment: Any, outcomes: list[VariantOutcome]) -> None:

@@ -16,85 +16,90 @@ Only plain ``DynamicLayer`` layers are swapped; sliding-window or other special 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # annotations only: torch and transformers load when a model does
+    import torch
+    from transformers import DynamicCache, PreTrainedModel
 
 
-def _layer_class() -> Any:
-    from transformers.cache_utils import DynamicLayer
+class _GrowsInPlace:
+    """What ``ReservedLayer`` adds to transformers' ``DynamicLayer``: ``keys``/``values`` are views of
+    buffers with spare capacity. A mixin, so this module defines it without importing transformers;
+    :func:`reserved_layer_class` puts it in front of ``DynamicLayer``."""
 
-    class ReservedLayer(DynamicLayer):
-        """A ``DynamicLayer`` whose ``keys``/``values`` are views of buffers with spare capacity."""
+    def __init__(self, reserve: int) -> None:
+        super().__init__()  # DynamicLayer's, next in the MRO
+        self.reserve = max(0, int(reserve))
+        self._kbuf: torch.Tensor | None = None
+        self._vbuf: torch.Tensor | None = None
+        self._length = 0
 
-        def __init__(self, reserve: int) -> None:
-            super().__init__()
-            self.reserve = max(0, int(reserve))
-            self._kbuf: Any = None
-            self._vbuf: Any = None
-            self._length = 0
+    def _seated(self) -> bool:
+        """Whether ``keys`` is still our view (batch_select_indices, crop and friends replace it)."""
+        return (self._kbuf is not None and self.keys is not None and self.keys.shape[-2] == self._length
+                and self.keys.shape[0] == self._kbuf.shape[0] and self.keys.data_ptr() == self._kbuf.data_ptr())
 
-        def _seated(self) -> bool:
-            """Whether ``keys`` is still our view (batch_select_indices, crop and friends replace it)."""
-            return (self._kbuf is not None and self.keys is not None and self.keys.shape[-2] == self._length
-                    and self.keys.shape[0] == self._kbuf.shape[0] and self.keys.data_ptr() == self._kbuf.data_ptr())
+    def _reseat(self, extra: int) -> None:
+        import torch
 
-        def _reseat(self, extra: int) -> None:
-            import torch
+        keys, values = self.keys, self.values
+        have = keys.shape[-2] if keys is not None and keys.numel() else 0
+        shape_k = (*keys.shape[:-2], have + extra + self.reserve, keys.shape[-1])
+        shape_v = (*values.shape[:-2], have + extra + self.reserve, values.shape[-1])
+        self._kbuf = torch.empty(shape_k, dtype=keys.dtype, device=keys.device)
+        self._vbuf = torch.empty(shape_v, dtype=values.dtype, device=values.device)
+        if have:
+            self._kbuf[..., :have, :].copy_(keys)
+            self._vbuf[..., :have, :].copy_(values)
+        self._length = have
+        self.keys, self.values = self._kbuf[..., :have, :], self._vbuf[..., :have, :]
 
-            keys, values = self.keys, self.values
-            have = keys.shape[-2] if keys is not None and keys.numel() else 0
-            shape_k = (*keys.shape[:-2], have + extra + self.reserve, keys.shape[-1])
-            shape_v = (*values.shape[:-2], have + extra + self.reserve, values.shape[-1])
-            self._kbuf = torch.empty(shape_k, dtype=keys.dtype, device=keys.device)
-            self._vbuf = torch.empty(shape_v, dtype=values.dtype, device=values.device)
-            if have:
-                self._kbuf[..., :have, :].copy_(keys)
-                self._vbuf[..., :have, :].copy_(values)
-            self._length = have
-            self.keys, self.values = self._kbuf[..., :have, :], self._vbuf[..., :have, :]
+    def lazy_initialization(self, key_states: torch.Tensor, value_states: torch.Tensor) -> None:
+        import torch
 
-        def lazy_initialization(self, key_states: Any, value_states: Any) -> None:
-            import torch
+        self.dtype, self.device = key_states.dtype, key_states.device  # as DynamicLayer sets them
+        self.keys = torch.empty((*key_states.shape[:-2], 0, key_states.shape[-1]),
+                                dtype=key_states.dtype, device=self.device)
+        self.values = torch.empty((*value_states.shape[:-2], 0, value_states.shape[-1]),
+                                  dtype=value_states.dtype, device=self.device)
+        self.is_initialized = True
 
-            self.dtype, self.device = key_states.dtype, key_states.device  # as DynamicLayer sets them
-            self.keys = torch.empty((*key_states.shape[:-2], 0, key_states.shape[-1]),
-                                    dtype=key_states.dtype, device=self.device)
-            self.values = torch.empty((*value_states.shape[:-2], 0, value_states.shape[-1]),
-                                      dtype=value_states.dtype, device=self.device)
-            self.is_initialized = True
+    def update(self, key_states: torch.Tensor, value_states: torch.Tensor, *args: Any,
+               **kwargs: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        if not self.is_initialized:
+            self.lazy_initialization(key_states, value_states)
+        n = key_states.shape[-2]
+        if not self._seated() or self._length + n > self._kbuf.shape[-2]:
+            self._reseat(n)
+        end = self._length + n
+        self._kbuf[..., self._length:end, :].copy_(key_states)
+        self._vbuf[..., self._length:end, :].copy_(value_states)
+        self._length = end
+        self.keys, self.values = self._kbuf[..., :end, :], self._vbuf[..., :end, :]
+        return self.keys, self.values
 
-        def update(self, key_states: Any, value_states: Any, *args: Any, **kwargs: Any) -> tuple[Any, Any]:
-            if not self.is_initialized:
-                self.lazy_initialization(key_states, value_states)
-            n = key_states.shape[-2]
-            if not self._seated() or self._length + n > self._kbuf.shape[-2]:
-                self._reseat(n)
-            end = self._length + n
-            self._kbuf[..., self._length:end, :].copy_(key_states)
-            self._vbuf[..., self._length:end, :].copy_(value_states)
-            self._length = end
-            self.keys, self.values = self._kbuf[..., :end, :], self._vbuf[..., :end, :]
-            return self.keys, self.values
-
-        def reset(self) -> None:
-            self._kbuf = self._vbuf = None
-            self._length = 0
-            super().reset()
-
-    return ReservedLayer
+    def reset(self) -> None:
+        self._kbuf = self._vbuf = None
+        self._length = 0
+        super().reset()
 
 
-_CLASS: Any = None
+_CLASS: type | None = None
 
 
-def reserved_layer_class() -> Any:
-    """The ``ReservedLayer`` class (built on first use: transformers is imported lazily)."""
+def reserved_layer_class() -> type:
+    """The ``ReservedLayer`` class, ``_GrowsInPlace`` over ``DynamicLayer`` (built on first use: transformers
+    is imported lazily)."""
     global _CLASS
     if _CLASS is None:
-        _CLASS = _layer_class()
+        from transformers.cache_utils import DynamicLayer
+
+        _CLASS = type("ReservedLayer", (_GrowsInPlace, DynamicLayer), {"__doc__": _GrowsInPlace.__doc__})
     return _CLASS
 
 
-def seated_layer(kbuf: Any, vbuf: Any, length: int, reserve: int) -> Any:
+def seated_layer(kbuf: torch.Tensor, vbuf: torch.Tensor, length: int, reserve: int) -> _GrowsInPlace:
     """A reserved layer over ready buffers whose first ``length`` positions hold the cached tokens."""
     layer = reserved_layer_class()(reserve)
     layer.dtype, layer.device = kbuf.dtype, kbuf.device
@@ -104,7 +109,7 @@ def seated_layer(kbuf: Any, vbuf: Any, length: int, reserve: int) -> Any:
     return layer
 
 
-def reserve_in_place(cache: Any, reserve: int) -> Any:
+def reserve_in_place(cache: DynamicCache, reserve: int) -> DynamicCache:
     """Swap ``cache``'s plain dynamic layers for reserved ones holding the same keys and values."""
     from transformers.cache_utils import DynamicLayer
 
@@ -123,7 +128,7 @@ def reserve_in_place(cache: Any, reserve: int) -> Any:
     return cache
 
 
-def reserved_cache(model: Any, reserve: int) -> Any | None:
+def reserved_cache(model: PreTrainedModel, reserve: int) -> DynamicCache | None:
     """An empty ``DynamicCache`` for ``model`` whose layers grow in place (``reserve`` tokens spare), or
     None where ``generate`` should build its own (models without a default dynamic cache, encoder-decoders,
     a checkpoint asking for a static or quantized cache)."""
