@@ -21,11 +21,16 @@ The JSON field names are a contract (README, "Outputs"): fields are only ever ad
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from taravln_local.data.episode import scene_of
 from taravln_local.errors import EpisodeAborted
 from taravln_local.stages import ABORT_STAGES, SCORE
+
+if TYPE_CHECKING:  # annotations only: a record is read by reports and scoring without backend code, and
+    # importing protocol/ runs its scoring, which imports this module
+    from taravln_local.backends.base import Generation
+    from taravln_local.protocol.episode_score import EpisodeScore
 
 OK = "ok"
 ABORTED = "aborted"
@@ -38,7 +43,7 @@ GENERATION_FACTS = ("finish_reason", "visual_tokens", "tries", "retry_reasons", 
                     "cached")
 
 
-def generation_facts(gen: Any) -> dict[str, Any]:
+def generation_facts(gen: Generation) -> dict[str, Any]:
     """Token counts and the :data:`GENERATION_FACTS` of one ``Generation``."""
     facts = {"prompt_tokens": gen.prompt_tokens, "completion_tokens": gen.completion_tokens}
     facts.update({k: gen.extra[k] for k in GENERATION_FACTS if k in gen.extra})
@@ -160,7 +165,7 @@ class EpisodeRecord:
         for step in self.steps:
             step.judge = None
 
-    def set_score(self, score: Any) -> None:
+    def set_score(self, score: EpisodeScore) -> None:
         """Copy an ``EpisodeScore`` in: status ok, the metrics, one judge per step."""
         if len(score.judges) != len(self.steps):
             raise ValueError(f"{self.episode_id}: {len(score.judges)} judges for {len(self.steps)} steps")

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
+from taravln_local.answer_grammar import AnswerFormat
 from taravln_local.messages import Conversation
 
 
@@ -32,7 +33,7 @@ class GenerationConfig:
     temperature: float = 0.0
     top_p: float = 1.0
     seed: int | None = None
-    answer_format: Any = None
+    answer_format: AnswerFormat | None = None
 
     def to_dict(self) -> dict[str, Any]:
         out = {f.name: getattr(self, f.name) for f in fields(self)}

@@ -14,27 +14,33 @@ Importing this module imports nothing heavy; xgrammar loads on the first guided 
 from __future__ import annotations
 
 import threading
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING
 
+from taravln_local.answer_grammar import AnswerFormat
 from taravln_local.backends.base import BackendError, GenerationConfig
+
+if TYPE_CHECKING:  # annotations only: xgrammar and transformers load when a guided answer is asked for
+    import xgrammar
+    from transformers import LogitsProcessor, PreTrainedTokenizerBase
 
 
 class GrammarGuide:
-    def __init__(self, tokenizer: Any, vocab_size: int, stop_ids: set[int]):
+    def __init__(self, tokenizer: PreTrainedTokenizerBase, vocab_size: int, stop_ids: set[int]):
         self.tokenizer, self.vocab_size, self.stop_ids = tokenizer, vocab_size, sorted(stop_ids)
-        self._compiler: Any = None
-        self._compiled: dict[str, Any] = {}
+        self._compiler: xgrammar.GrammarCompiler | None = None
+        self._compiled: dict[str, xgrammar.CompiledGrammar] = {}
         self._lock = threading.Lock()
         self.compile_s = 0.0
 
-    def _xgrammar(self) -> Any:
+    def _xgrammar(self) -> ModuleType:
         try:
             import xgrammar
         except ImportError as exc:
             raise BackendError("hf: --guided on needs xgrammar (pip install -e \".[guided]\")") from exc
         return xgrammar
 
-    def compiled(self, answer_format: Any) -> Any:
+    def compiled(self, answer_format: AnswerFormat) -> xgrammar.CompiledGrammar:
         """The compiled grammar of one answer format (cached by its EBNF text)."""
         import time
 
@@ -51,7 +57,7 @@ class GrammarGuide:
                 self.compile_s += time.perf_counter() - t0
             return self._compiled[ebnf]
 
-    def processors(self, generation: GenerationConfig) -> list[Any]:
+    def processors(self, generation: GenerationConfig) -> list[LogitsProcessor]:
         """``logits_processor=`` for one ``generate`` call: [] when the answer is free."""
         if generation.answer_format is None:
             return []

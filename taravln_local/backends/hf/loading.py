@@ -139,7 +139,7 @@ class ModelSource:
     path: str
     gguf_file: str | None = None
     random_weights: bool = False
-    card: Any = None  # cards.ModelCard (or a dict) when a card describes the model
+    card: cards.ModelCard | dict[str, Any] | None = None  # when a card describes the model
 
     @property
     def key(self) -> tuple[str, str | None]:
@@ -186,7 +186,8 @@ def _tiny(name: str) -> ModelSource:
     return ModelSource(name, str(tiny_model_path(kind)), random_weights=True)
 
 
-def _local_or_hub(name: str, source: str, gguf_file: str | None, card: Any) -> ModelSource:
+def _local_or_hub(name: str, source: str, gguf_file: str | None,
+                  card: cards.ModelCard | None) -> ModelSource:
     path = Path(source).expanduser()
     if path.is_file():
         if path.suffix != ".gguf":

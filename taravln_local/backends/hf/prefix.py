@@ -37,16 +37,22 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from taravln_local.backends.hf.kv_reserve import reserve_in_place, seated_layer
+
+if TYPE_CHECKING:  # annotations only: torch and transformers load when a model does
+    import torch
+    from transformers import DynamicCache, PreTrainedModel
+    from transformers.cache_utils import Cache
+    from transformers.utils import ModelOutput
 
 MIN_PREFIX_TOKENS = 16  # below this a copy of the cache costs more than the prefill it saves
 CPU_ROW_BUDGET_MB = 2048  # row prefixes kept in host memory
 GPU_ROW_BUDGET_SHARE = 0.2  # on a GPU: this share of its memory (80 GB: ~350 navigator episodes of a 7B model)
 
 
-def default_row_budget(model: Any) -> int:
+def default_row_budget(model: PreTrainedModel) -> int:
     """Bytes of row prefixes kept when ``prefix_cache_mb`` is not given. A 7B navigator in bf16 holds
     ~57 KB per token, ~46-90 MB per episode: the budget must hold every live episode of a step, or the
     least-recently-used order evicts each prefix just before it is needed again."""
@@ -58,14 +64,14 @@ def default_row_budget(model: Any) -> int:
     return CPU_ROW_BUDGET_MB * 2 ** 20
 
 
-def cache_kwarg(model: Any) -> str:
+def cache_kwarg(model: PreTrainedModel) -> str:
     """What ``generate`` calls a ready KV cache: ``cache`` in newer transformers 5.x, ``past_key_values`` before."""
     import inspect
 
     return "cache" if "cache" in inspect.signature(type(model).forward).parameters else "past_key_values"
 
 
-def output_cache(out: Any) -> Any:
+def output_cache(out: ModelOutput) -> Cache:
     """A forward pass's KV cache: ``out.cache`` in newer transformers 5.x, ``out.past_key_values`` before."""
     cache = getattr(out, "cache", None)
     return cache if cache is not None else out.past_key_values
@@ -81,9 +87,9 @@ def common_prefix(a: list[int], b: list[int]) -> int:
 
 @dataclass
 class ReusePlan:
-    input_ids: Any  # [batch, P + longest suffix]: each row's prefix, padding, its suffix
-    attention_mask: Any
-    cache: Any  # the KV cache of the cached prefixes, laid out for the batch, with room to grow
+    input_ids: torch.Tensor  # [batch, P + longest suffix]: each row's prefix, padding, its suffix
+    attention_mask: torch.Tensor
+    cache: Cache  # the KV cache of the cached prefixes, laid out for the batch, with room to grow
     prefix_tokens: int  # tokens of the shared prefix (the system turn)
     cached_per_row: list[int] = field(default_factory=list)  # per row: prompt tokens not prefilled in this call
     built_tokens: int = 0  # tokens prefilled to build new row prefixes (their cost, paid once)
@@ -91,13 +97,13 @@ class ReusePlan:
     extra_inputs: dict[str, Any] = field(default_factory=dict)  # vision models: pixels, grids, 3D positions
 
 
-def _plain_layers(cache: Any) -> bool:
+def _plain_layers(cache: Cache) -> bool:
     from transformers.cache_utils import DynamicLayer
 
     return bool(cache.layers) and all(type(layer) is DynamicLayer for layer in cache.layers)
 
 
-def _last_logits_only(model: Any) -> dict[str, Any]:
+def _last_logits_only(model: PreTrainedModel) -> dict[str, Any]:
     """``logits_to_keep=1`` where the model takes it: a prefix pass needs its cache, not a vocabulary-wide
     logit per token (64 rows x 650 tokens x 152k entries would be 12 GB in bf16)."""
     import inspect
@@ -105,15 +111,15 @@ def _last_logits_only(model: Any) -> dict[str, Any]:
     return {"logits_to_keep": 1} if "logits_to_keep" in inspect.signature(type(model).forward).parameters else {}
 
 
-def _kv_bytes(layers: list[tuple[Any, Any]]) -> int:
+def _kv_bytes(layers: list[tuple[torch.Tensor, torch.Tensor]]) -> int:
     return sum(k.numel() * k.element_size() + v.numel() * v.element_size() for k, v in layers)
 
 
 class PrefixCache:
-    def __init__(self, model: Any, enabled: bool = True, row_budget_mb: int | None = None):
+    def __init__(self, model: PreTrainedModel, enabled: bool = True, row_budget_mb: int | None = None):
         self.model, self.enabled = model, enabled
-        self._entries: dict[tuple[int, ...], Any] = {}  # shared prefixes: the cache object of each
-        self._rows: OrderedDict[tuple[int, ...], list[tuple[Any, Any]]] = OrderedDict()  # row prefixes (LRU)
+        self._entries: dict[tuple[int, ...], Cache] = {}  # shared prefixes: the cache object of each
+        self._rows: OrderedDict[tuple[int, ...], list[tuple[torch.Tensor, torch.Tensor]]] = OrderedDict()  # row prefixes (LRU)
         self._row_budget = row_budget_mb * 2 ** 20 if row_budget_mb else None  # None: the default, found on use
         self.row_bytes = 0
         self.stats = {"row_hits": 0, "row_misses": 0, "row_evictions": 0}
@@ -129,7 +135,7 @@ class PrefixCache:
     def row_budget(self, value: int) -> None:
         self._row_budget = value
 
-    def _prefix_kv(self, prefix: tuple[int, ...]) -> Any:
+    def _prefix_kv(self, prefix: tuple[int, ...]) -> Cache:
         import torch
 
         if prefix not in self._entries:
@@ -147,7 +153,7 @@ class PrefixCache:
 
     def plan(self, rows: list[list[int]], prefix_ids: list[int], pad_id: int, reserve: int = 0,
              row_ends: list[int | None] | None = None,
-             positions: Callable[[Any], Any] | None = None) -> ReusePlan | None:
+             positions: Callable[[torch.Tensor], torch.Tensor | None] | None = None) -> ReusePlan | None:
         """The batch laid out for reuse, or None (off, or fewer than MIN_PREFIX_TOKENS shared tokens).
 
         ``prefix_ids`` is the tokenized shared part (the system turn); the reused length is the part of it
@@ -210,8 +216,8 @@ class PrefixCache:
                 self.stats["row_misses"] += 1
         return keys, fresh
 
-    def _build_missing(self, keys: list[tuple[int, ...] | None], fresh: set[tuple[int, ...]], base: Any,
-                       shared: int, pad_id: int, positions: Callable[[Any], Any] | None) -> int:
+    def _build_missing(self, keys: list[tuple[int, ...] | None], fresh: set[tuple[int, ...]], base: Cache,
+                       shared: int, pad_id: int, positions: Callable[[torch.Tensor], torch.Tensor | None] | None) -> int:
         """Prefill the missing row prefixes on top of the shared one, all in one forward pass. Rows are
         right-padded: a real token only attends to the real tokens before it, so no mask is needed and
         each row's cache is exact up to its own length. Returns the tokens prefilled."""
@@ -240,7 +246,7 @@ class PrefixCache:
         self._evict(keep=set(keys))
         return sum(len(k) - shared for k in missing)
 
-    def _evict(self, keep: set[Any]) -> None:
+    def _evict(self, keep: set[tuple[int, ...]]) -> None:
         """Least recently used row prefixes go first, never one this batch uses."""
         for key in list(self._rows):
             if self.row_bytes <= self.row_budget:
@@ -250,7 +256,7 @@ class PrefixCache:
             self.row_bytes -= _kv_bytes(self._rows.pop(key))
             self.stats["row_evictions"] += 1
 
-    def _plan_shared_only(self, rows: list[list[int]], head: list[int], base: Any, pad_id: int,
+    def _plan_shared_only(self, rows: list[list[int]], head: list[int], base: Cache, pad_id: int,
                           reserve: int) -> ReusePlan:
         """The shared prefix repeated for the batch (caches with special layers are copied as they are)."""
         shared = len(head)
@@ -262,7 +268,7 @@ class PrefixCache:
 
 
 # -- layouts ----------------------------------------------------------------------------------------------
-def _layout(rows: list[list[int]], lengths: list[int], pad_id: int) -> tuple[Any, Any]:
+def _layout(rows: list[list[int]], lengths: list[int], pad_id: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Ids and mask of rows whose first ``lengths[i]`` tokens are cached: each row's cached part, padding up
     to the longest cached part plus the longest rest, then the row's rest."""
     import torch
@@ -273,8 +279,8 @@ def _layout(rows: list[list[int]], lengths: list[int], pad_id: int) -> tuple[Any
     return torch.tensor(ids), torch.tensor(mask)
 
 
-def _assemble(rows: list[list[int]], lengths: list[int], kv: list[list[tuple[Any, Any]]], pad_id: int,
-              reserve: int) -> tuple[Any, Any, Any]:
+def _assemble(rows: list[list[int]], lengths: list[int], kv: list[list[tuple[torch.Tensor, torch.Tensor]]], pad_id: int,
+              reserve: int) -> tuple[torch.Tensor, torch.Tensor, DynamicCache]:
     """One batch cache: row ``i``'s ``lengths[i]`` cached tokens (``kv[i]``, per layer), zeros up to the
     longest, and room for the longest rest plus the answer; ids and mask laid out to match."""
     from transformers import DynamicCache

@@ -19,7 +19,7 @@ import copy
 import logging
 import time
 import warnings
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from taravln_local.backends.base import Generation, GenerationConfig
 from taravln_local.backends.hf.guidance import GrammarGuide
@@ -31,10 +31,14 @@ from taravln_local.backends.hf.weights import load_weights
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
 
+if TYPE_CHECKING:  # annotations only: torch and transformers load when a model does
+    import torch
+    from transformers import BatchEncoding, LogitsProcessor
+
 log = logging.getLogger(__name__)
 
 
-def _first_token_clock() -> Any:
+def _first_token_clock() -> LogitsProcessor:
     """A logits processor that only reads the clock: its first call comes right after the prefill
     forward pass, so it splits one ``generate`` into prefill (time to first token) and decode."""
     import torch
@@ -44,7 +48,7 @@ def _first_token_clock() -> Any:
         def __init__(self) -> None:
             self.first: float | None = None
 
-        def __call__(self, input_ids: Any, scores: Any) -> Any:
+        def __call__(self, input_ids: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
             if self.first is None:
                 if scores.is_cuda:
                     torch.cuda.synchronize()
@@ -90,7 +94,7 @@ class HFModel:
         return self._guide
 
     # -- to be provided by subclasses ---------------------------------------------------------------
-    def encode(self, conversations: list[Conversation]) -> tuple[Any, list[dict[str, Any]]]:
+    def encode(self, conversations: list[Conversation]) -> tuple[BatchEncoding, list[dict[str, Any]]]:
         """Batch inputs for ``generate`` plus one ``extra`` dict per conversation."""
         raise NotImplementedError
 
@@ -139,7 +143,7 @@ class HFModel:
             self._prefix_ids[system] = a[:common_prefix(a, b)]
         return self._prefix_ids[system]
 
-    def reuse_inputs(self, inputs: Any, plan: ReusePlan) -> dict[str, Any]:
+    def reuse_inputs(self, inputs: BatchEncoding, plan: ReusePlan) -> dict[str, Any]:
         """Inputs besides ids and mask that the reused layout needs (vision models: pixels, positions)."""
         return {}
 
@@ -148,11 +152,11 @@ class HFModel:
         the frame); None: only the shared system turn is worth keeping (every translation is new)."""
         return None
 
-    def text_positions(self, ids: Any) -> Any | None:
+    def text_positions(self, ids: torch.Tensor) -> torch.Tensor | None:
         """Position ids for text-only rows ``ids`` (a row prefix being built); None: the model's own."""
         return None
 
-    def reuse_plan(self, conversations: list[Conversation], inputs: Any,
+    def reuse_plan(self, conversations: list[Conversation], inputs: BatchEncoding,
                    reserve: int = 0) -> ReusePlan | None:
         """The encoded batch laid out to reuse its shared prefix's KV cache; None: prefill everything."""
         systems = {c.system for c in conversations}
@@ -200,7 +204,7 @@ class HFModel:
                 g.extra["guided"] = True
         return results  # type: ignore[return-value]
 
-    def _generate(self, inputs: Any, plan: ReusePlan | None, gen: GenerationConfig):
+    def _generate(self, inputs: BatchEncoding, plan: ReusePlan | None, gen: GenerationConfig):
         """One ``generate``: (new token ids per row, prompt tokens per row, the prefill/decode timing)."""
         import torch
 
@@ -233,13 +237,13 @@ class HFModel:
         return new, batch["attention_mask"].sum(dim=1).tolist(), {"prefill_s": first - t_generate + built_s,
                                                                    "decode_s": t_end - first, "built_tokens": built}
 
-    def select_rows(self, inputs: Any, rows: list[int]) -> Any:
+    def select_rows(self, inputs: BatchEncoding, rows: list[int]) -> BatchEncoding:
         """The encoded batch restricted to some of its rows (vision models also slice their pixels)."""
         n = inputs["input_ids"].shape[0]
         return inputs.__class__({k: v[rows] if getattr(v, "shape", None) and v.shape[0] == n else v
                                  for k, v in inputs.items()})
 
-    def _check_reuse(self, conversations: list[Conversation], inputs: Any, plan: ReusePlan,
+    def _check_reuse(self, conversations: list[Conversation], inputs: BatchEncoding, plan: ReusePlan,
                      gen: GenerationConfig) -> ReusePlan | None:
         """Once per model: the shortest and the longest prompt of the first reused batch are answered with
         and without reuse (greedy, a few tokens, so padding sits between prefix and suffix). The same
@@ -337,7 +341,7 @@ class TextModel(HFModel):
         return self.tokenizer.apply_chat_template(self.messages(conv), tokenize=False, add_generation_prompt=True,
                                                   **self.template_kwargs())
 
-    def encode(self, conversations: list[Conversation]) -> tuple[Any, list[dict[str, Any]]]:
+    def encode(self, conversations: list[Conversation]) -> tuple[BatchEncoding, list[dict[str, Any]]]:
         texts = [self.render(c) for c in conversations]
         # The chat template already holds every special token the model expects (BOS included).
         inputs = self.tokenizer(texts, return_tensors="pt", padding=True, add_special_tokens=False)

@@ -21,16 +21,23 @@ import io
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from taravln_local.backends.base import BackendError
 from taravln_local.backends.hf.loading import LoadOptions, ModelSource, load_processor, model_kwargs
-from taravln_local.backends.hf.prefix import PrefixCache
+from taravln_local.backends.hf.prefix import PrefixCache, ReusePlan
 from taravln_local.backends.hf.text import HFModel
 from taravln_local.backends.hf.weights import load_weights
 from taravln_local.data.frame_image import MAX_FRAME_BYTES
 from taravln_local.data.safe_files import read_regular
 from taravln_local.messages import Conversation
+
+if TYPE_CHECKING:  # annotations only: torch and transformers load when a model does
+    from concurrent.futures import ThreadPoolExecutor
+
+    import torch
+    from PIL import Image
+    from transformers import BatchEncoding, PreTrainedModel
 
 
 def _size_value(size: Any, key: str) -> int | None:
@@ -64,7 +71,7 @@ def visual_tokens_for(height: int, width: int, factor: int, budget: tuple[int, i
     return (h // factor) * (w // factor)
 
 
-def _rope_positions(model: Any, ids: Any, **candidates: Any) -> Any | None:
+def _rope_positions(model: PreTrainedModel, ids: torch.Tensor, **candidates: Any) -> torch.Tensor | None:
     """The model's own ``get_rope_index`` positions for ``ids`` (Qwen-VL's 3D ones), given whichever of
     ``candidates`` its signature takes; None for models that number positions themselves."""
     import inspect
@@ -76,21 +83,21 @@ def _rope_positions(model: Any, ids: Any, **candidates: Any) -> Any | None:
     return rope_index(ids, **{k: v for k, v in candidates.items() if k in accepted and v is not None})[0]
 
 
-def frame_start(model: Any, row: list[int], image_token_id: int | None = None) -> int | None:
+def frame_start(model: PreTrainedModel, row: list[int], image_token_id: int | None = None) -> int | None:
     """Where a prompt's first frame starts (its vision-start token, else its first image token); None: no frame."""
     start = getattr(model.config, "vision_start_token_id", None)
     marker = start if start is not None else image_token_id
     return row.index(marker) if marker is not None and marker in row else None
 
 
-def mrope_text_positions(model: Any, ids: Any) -> Any | None:
+def mrope_text_positions(model: PreTrainedModel, ids: torch.Tensor) -> torch.Tensor | None:
     """Positions for text-only rows ``ids`` (a row prefix being built)."""
     import torch
 
     return _rope_positions(model, ids, attention_mask=torch.ones_like(ids), mm_token_type_ids=torch.zeros_like(ids))
 
 
-def mrope_reuse_inputs(model: Any, inputs: Any, plan: Any) -> dict[str, Any]:
+def mrope_reuse_inputs(model: PreTrainedModel, inputs: BatchEncoding, plan: ReusePlan) -> dict[str, Any]:
     """The frames, and for Qwen-VL the multimodal rotary positions of the whole reused layout (prefix,
     padding, suffix with the image): generate then continues them itself."""
     out = {k: inputs[k] for k in ("pixel_values", "image_grid_thw") if k in inputs}
@@ -126,7 +133,7 @@ class VisionModel(HFModel):
         self.budget = pixel_budget(ip, opts)
         self.image_token_id = getattr(self.processor, "image_token_id", None)
         self.fetch_image = None
-        self._pool: Any = None  # threads that read a batch's frames (built on first use)
+        self._pool: ThreadPoolExecutor | None = None  # threads that read a batch's frames (built on first use)
         if self.budget is not None:
             try:
                 from qwen_vl_utils import fetch_image
@@ -150,13 +157,13 @@ class VisionModel(HFModel):
                 return self.fetch_image(ele, image_patch_size=self.patch_size)
             return img.convert("RGB")
 
-    def _frames_of(self, conv: Conversation) -> list[Any] | Exception:
+    def _frames_of(self, conv: Conversation) -> list[Image.Image] | Exception:
         try:
             return [self.load_image(part.path) for part in conv.images]
         except (OSError, ValueError) as exc:
             return exc
 
-    def _load_frames(self, conversations: list[Conversation]) -> list[list[Any] | Exception]:
+    def _load_frames(self, conversations: list[Conversation]) -> list[list[Image.Image] | Exception]:
         """Each conversation's frames, or the error that made one unreadable. A batch's frames are decoded
         and resized on several threads (PIL releases the GIL): 3-4 ms per 640x360 frame on one core."""
         if len(conversations) < 2:
@@ -191,7 +198,7 @@ class VisionModel(HFModel):
         return self.processor.apply_chat_template(conv.to_hf_messages(), tokenize=False, add_generation_prompt=True,
                                                   **self.template_kwargs())
 
-    def select_rows(self, inputs: Any, rows: list[int]) -> Any:
+    def select_rows(self, inputs: BatchEncoding, rows: list[int]) -> BatchEncoding:
         """Rows of the batch with their own frames: pixel rows are grouped per image by its grid."""
         out = super().select_rows(inputs, rows)
         if "pixel_values" in inputs and "image_grid_thw" in inputs:
@@ -210,7 +217,7 @@ class VisionModel(HFModel):
         which the next steps repeat until a subtask changes state."""
         return frame_start(self.model, row, self.image_token_id)
 
-    def text_positions(self, ids: Any) -> Any | None:
+    def text_positions(self, ids: torch.Tensor) -> torch.Tensor | None:
         return mrope_text_positions(self.model, ids)
 
     def reuse_inputs(self, inputs: Any, plan: Any) -> dict[str, Any]:
@@ -246,7 +253,7 @@ class VisionModel(HFModel):
                 e["visual_tokens"] = next(ok)
         return inputs, extras
 
-    def _visual_tokens(self, inputs: Any, counts: list[int]) -> list[list[int]]:
+    def _visual_tokens(self, inputs: BatchEncoding, counts: list[int]) -> list[list[int]]:
         """Visual tokens per image, grouped by conversation."""
         if "image_grid_thw" in inputs:
             flat = (inputs["image_grid_thw"].prod(dim=-1) // (self.merge_size ** 2)).tolist()
