@@ -52,10 +52,10 @@ from taravln_local.outputs.run_folder import RunFolder
 from taravln_local.outputs.samples import RecordQueries
 from taravln_local.outputs.table import format_table
 from taravln_local.profiling import Profiler
+from taravln_local.progress import ProgressBar
 from taravln_local.roles.prompt_set import PromptSet
 from taravln_local.runner.backend_pair import BackendPair, build_backends
 from taravln_local.runner.loop import Runner
-from taravln_local.runner.progress import ProgressBar
 from taravln_local.runner.wiring import wire_loop
 
 log = logging.getLogger(__name__)

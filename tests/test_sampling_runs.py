@@ -6,7 +6,7 @@ Random policy, which keeps each run to seconds on two cores; the navigator's sam
 row) is checked the same way at the backend, in tests/test_sampling.py.
 
 Why it holds: each request samples with its own generator, seeded from (seed, episode, stage, step)
-(``sample_seeds.py``, ``backends/hf_sampling.py``), never from ``generate``'s global RNG, which the rows of a
+(``sample_seeds.py``, ``backends/hf/sampling.py``), never from ``generate``'s global RNG, which the rows of a
 batch share.
 """
 

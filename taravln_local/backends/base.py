@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any, Mapping, Protocol, runtime_checkable
 
 from taravln_local.errors import BackendError
+from taravln_local.answer_grammar import AnswerFormat
 from taravln_local.messages import Conversation
 from taravln_local.model_args import parse_model_args
 from taravln_local.sample_seeds import request_seed
@@ -48,7 +49,7 @@ class GenerationConfig:
     top_k: int | None = None
     repetition_penalty: float | None = None
     seed: int | None = None
-    answer_format: Any = None
+    answer_format: AnswerFormat | None = None
 
     @property
     def sampled(self) -> bool:

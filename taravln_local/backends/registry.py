@@ -20,7 +20,7 @@ from taravln_local.backends.base import Backend, BackendError
 from taravln_local.model_args import POLICIES
 
 MODEL_MAPPING: dict[str, str] = {
-    "hf": "taravln_local.backends.hf:create",
+    "hf": "taravln_local.backends.hf.backend:create",
     "openai": "taravln_local.backends.openai_chat:create",
     "replay": "taravln_local.backends.replay:create",
     "random": "taravln_local.backends.baselines:create_random",

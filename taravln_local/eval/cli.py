@@ -22,7 +22,7 @@ from taravln_local.config_fields import input_keys
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.pipeline import run_evaluation
 from taravln_local.recordings.command import PrepareConfig, run_prepare
-from taravln_local.report.command import ReportConfig, report_command
+from taravln_local.report.report_command import ReportConfig, report_command
 from taravln_local.score import ScoreConfig, score_runs
 from taravln_local.sweep.run import NOT_FOR_VARIANTS, SWEEP_OPTIONS, SweepConfig, run_sweep
 

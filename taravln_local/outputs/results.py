@@ -17,7 +17,6 @@ The JSON field names are a contract (README, "Outputs"): fields are only ever ad
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -30,6 +29,7 @@ import taravln_local
 from taravln_local.actions import ACTIONS
 from taravln_local.config import RunConfig
 from taravln_local.errors import UsageError
+from taravln_local.outputs.atomic_file import write_atomically
 from taravln_local.outputs.json_block import JsonBlock, ShapeError, json_key
 from taravln_local.outputs.layout import RESULTS_NAME, FolderLayout
 from taravln_local.protocol.aggregate import aggregate
@@ -466,9 +466,7 @@ def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], promp
 
 def write_json(path: Path, data: Any) -> None:
     """``data`` as indented JSON at ``path``, written beside it and renamed into place (atomic)."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(dumps(data, indent=2, default=str), encoding="utf-8")
-    os.replace(tmp, path)
+    write_atomically(path, dumps(data, indent=2, default=str))
 
 
 def write_results(out: Path, results: RunResults) -> None:

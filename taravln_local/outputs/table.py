@@ -18,6 +18,8 @@ from taravln_local.stages import STAGES
 
 MAX_ABORTS_LISTED = 10
 
+from taravln_local.protocol.aggregate import FIXED_GROUPS
+
 
 def _fmt(value: object, digits: int = 3) -> str:
     if value is None:

@@ -27,7 +27,7 @@ from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.safe_files import Confinement
 from taravln_local.data.validate import MAX_STOP_START_S, check_frame_readable, validate_episode_dir
 from taravln_local.errors import EpisodeAborted
-from taravln_local.protocol.revisions import longest_horizon
+from taravln_local.timecode import longest_horizon
 
 UPSTREAM_CHECK = "upstream_label_check"
 #: Video sampled past the last frame any variant's decision loop reads (the STOP itself stays in view).

@@ -33,16 +33,19 @@ from typing import Any
 from taravln_local.config_fields import check_fields, option, split_list, written_config
 from taravln_local.config_sections import OutputOptions
 from taravln_local.data.episode import Segment, first_stop_start
+from taravln_local.data.load import discover_episodes
 from taravln_local.data.safe_files import Confinement
 from taravln_local.errors import UsageError
-from taravln_local.protocol.revisions import longest_horizon
+from taravln_local.outputs.folder_lock import FolderLock
+from taravln_local.progress import PrepareProgress
 from taravln_local.recordings.checks import episode_problems, sampling_bound
 from taravln_local.recordings.fingerprint import SIDECAR, VERSION, fingerprint, read_sidecar, same, write_sidecar
-from taravln_local.recordings.fit import FITS, HEIGHT, WIDTH
+from taravln_local.recordings.fit import FITS, HEIGHT, WIDTH, fit_image
+from taravln_local.recordings.frames import VideoError, import_av, sample_video
 from taravln_local.recordings.labels import LabelEntry, past_video_end, read_labels
-from taravln_local.recordings.progress import PrepareProgress
-from taravln_local.recordings.report import Report
+from taravln_local.recordings.prepare_summary import PrepareSummary
 from taravln_local.recordings.staging import JPEG_QUALITY, StagedEpisode, Staging
+from taravln_local.timecode import longest_horizon
 
 log = logging.getLogger(__name__)
 
@@ -134,7 +137,7 @@ class _Run:
         self.cfg, self.dataset, self.videos, self.progress = cfg, dataset, videos, progress
         self.inside = Confinement.of(dataset)
         self.settings = cfg.settings()
-        self.report = Report("prepare")
+        self.report = PrepareSummary("prepare")
 
     def problem(self, line: str) -> None:
         self.progress.clear()
@@ -182,7 +185,6 @@ class _Run:
             staged.discard()
 
     def _make(self, entry: LabelEntry, video: Path, fp: dict[str, Any], staged: StagedEpisode) -> bool:
-        from taravln_local.recordings.frames import VideoError, sample_video
 
         label = entry.data["label"]
         staged.write_json(entry.info(), label)
@@ -239,10 +241,8 @@ class _Run:
                 "the longest horizon, --protocol_variant agrivln's); record at least 1.2 s past the STOP start")
 
 
-def prepare_dataset(cfg: PrepareConfig) -> Report:
+def prepare_dataset(cfg: PrepareConfig) -> PrepareSummary:
     """Prepare every labels entry of ``cfg``; problems are logged one line each and counted."""
-    from taravln_local.outputs.folder_lock import FolderLock
-    from taravln_local.recordings.frames import import_av
 
     import_av()  # one line naming the extra, before anything is read or written
     entries, label_problems = read_labels(Path(cfg.labels or ""))
@@ -270,15 +270,14 @@ def prepare_dataset(cfg: PrepareConfig) -> Report:
 
 
 # ----------------------------------------------------------------------------------------------- check
-def check_dataset(cfg: PrepareConfig) -> Report:
+def check_dataset(cfg: PrepareConfig) -> PrepareSummary:
     """Validate every episode folder under ``cfg.output_path`` as ``run`` would (both modes, every frame
     the decision loop reads decoded); writes nothing."""
-    from taravln_local.data.load import discover_episodes
 
     root = Path(cfg.output_path)
     ids = discover_episodes(root)  # UsageError: missing root, or no episode folder in it
     inside = Confinement.of(root, cfg.follow_links)
-    report = Report("check", episodes=len(ids))
+    report = PrepareSummary("check", episodes=len(ids))
     progress = PrepareProgress(len(ids), cfg.progress)
     for eid in ids:
         progress.start(eid)

@@ -26,7 +26,7 @@ import logging
 from collections import deque
 from typing import Callable, Iterable
 
-from taravln_local.backends.base import Generation
+from taravln_local.backends.base import Backend, Generation
 from taravln_local.data.episode import Episode, scene_of
 from taravln_local.errors import EpisodeAborted
 from taravln_local.messages import Conversation
@@ -35,8 +35,8 @@ from taravln_local.protocol.revisions import revision
 from taravln_local.protocol.scoring import outcome_decided, score_record
 from taravln_local.record import EpisodeRecord, StepRecord, generation_facts
 from taravln_local.runner.active import ActiveEpisode
-from taravln_local.runner.loop_stages import Stages
-from taravln_local.runner.prepare import Failure, Preparation, build_subtask_lists, translate
+from taravln_local.runner.episode_stages import Stages
+from taravln_local.runner.language_stages import Failure, Preparation, build_subtask_lists, translate
 from taravln_local.stages import DECIDE, LOAD, SCORE, STL, TRANSLATE
 from taravln_local.text_safety import cap, sanitize
 

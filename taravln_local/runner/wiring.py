@@ -29,7 +29,7 @@ from taravln_local.roles.subtask_state import SubtaskTracker
 from taravln_local.roles.subtasks import SubtaskListBuilder
 from taravln_local.roles.translator import Translator
 from taravln_local.runner.backend_pair import BackendPair
-from taravln_local.runner.loop_stages import Stages
+from taravln_local.runner.episode_stages import Stages
 from taravln_local.stages import DECIDE, STL, TRANSLATE
 
 

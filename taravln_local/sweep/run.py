@@ -43,7 +43,9 @@ from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.outputs.results import ResultsFileError, RunResults
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
-from taravln_local.pipeline import run_evaluation
+from taravln_local.pipeline import plan_run, run_evaluation
+from taravln_local.report.build import write_report
+from taravln_local.report.inputs import comparable_key, read_inputs
 from taravln_local.stages import STL, TRANSLATE
 from taravln_local.sweep.experiment import DERIVED, REPORT_FOLDER, Variant, load_experiment
 from taravln_local.sweep.models import ModelPool
@@ -104,8 +106,6 @@ def finished_results(cfg: RunConfig) -> RunResults | None:
     """The folder's ``results.json`` when it already is this config's finished run (see the module
     docstring), else None. Raises what planning the run raises (an unreadable dataset, unknown episodes),
     which ``run`` would raise too."""
-    from taravln_local.pipeline import plan_run
-
     if not cfg.resume:
         return None
     out = Path(cfg.output_path)
@@ -133,10 +133,7 @@ def finished_results(cfg: RunConfig) -> RunResults | None:
 def write_reports(inputs: list[Path], output_path: Path) -> list[Path]:
     """``report`` over the variants' folders: one report when they share a protocol, variant and dataset (the
     report refuses to mix them in one table), else one per group in ``output_path/<protocol>-<variant>[-k]``.
-    Returns the ``index.html`` paths. (Imported here: matplotlib loads only when a report is written.)"""
-    from taravln_local.report.build import write_report
-    from taravln_local.report.inputs import comparable_key, read_inputs
-
+    Returns the ``index.html`` paths."""
     groups: dict[tuple, list] = {}
     for run in read_inputs(inputs) if inputs else []:
         groups.setdefault(comparable_key(run), []).append(run)

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.config_fields import check_fields, option, split_list, written_config
+from taravln_local.report.build import build_report
 
 
 @dataclass
@@ -36,8 +37,6 @@ class ReportConfig:
 
 
 def report_command(cfg: ReportConfig) -> Path:
-    from taravln_local.report import build_report
-
     index = build_report([Path(p) for p in cfg.inputs], Path(cfg.output_path), cfg.episode_list, cfg.baseline)
     print(f"report: {index.resolve()}")
     return index

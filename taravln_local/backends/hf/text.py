@@ -1,9 +1,9 @@
 """A causal LM in-process (translator and STL roles), plus the batched-generation core both HF models share.
 
 One ``chat`` call is one ``model.generate`` call (or one per chunk when a ``batch_size`` cap is set, or
-smaller ones after running out of memory: ``hf_oom.py``): prompts are left-padded with an attention mask,
+smaller ones after running out of memory: ``oom.py``): prompts are left-padded with an attention mask,
 greedy when ``temperature == 0``, else sampled with one generator per row seeded from the request
-(``hf_sampling.py``: the answer never depends on the batch), and only the new tokens are decoded. ``<think>…</think>`` reasoning
+(``sampling.py``: the answer never depends on the batch), and only the new tokens are decoded. ``<think>…</think>`` reasoning
 (DeepSeek-R1 distills, Qwen3) is stripped from the returned text; the raw decode stays in
 ``Generation.extra["raw"]``.
 
@@ -11,7 +11,7 @@ greedy when ``temperature == 0``, else sampled with one generator per row seeded
     [gen] = model.chat([conversation], GenerationConfig(max_new_tokens=64))
     gen.text, gen.prompt_tokens, gen.completion_tokens, gen.extra["raw"]
 
-``VisionModel`` (``hf_vision.py``) subclasses :class:`HFModel` and only changes how a batch is encoded.
+``VisionModel`` (``vision.py``) subclasses :class:`HFModel` and only changes how a batch is encoded.
 """
 
 from __future__ import annotations
@@ -20,23 +20,27 @@ import copy
 import logging
 import time
 import warnings
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from taravln_local.backends.base import Generation, GenerationConfig
-from taravln_local.backends.hf_guidance import GrammarGuide
-from taravln_local.backends.hf_loading import LoadOptions, ModelSource, load_tokenizer, model_kwargs
-from taravln_local.backends.hf_oom import OOMBackoff
-from taravln_local.backends.hf_kv_reserve import reserved_cache
-from taravln_local.backends.hf_prefix import PrefixCache, ReusePlan, cache_kwarg, common_prefix
-from taravln_local.backends.hf_sampling import row_sampler
-from taravln_local.backends.hf_weights import load_weights
+from taravln_local.backends.hf.guidance import GrammarGuide
+from taravln_local.backends.hf.loading import LoadOptions, ModelSource, load_tokenizer, model_kwargs
+from taravln_local.backends.hf.oom import OOMBackoff
+from taravln_local.backends.hf.kv_reserve import reserved_cache
+from taravln_local.backends.hf.prefix import PrefixCache, ReusePlan, cache_kwarg, common_prefix
+from taravln_local.backends.hf.sampling import row_sampler
+from taravln_local.backends.hf.weights import load_weights
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
+
+if TYPE_CHECKING:  # annotations only: torch and transformers load when a model does
+    import torch
+    from transformers import BatchEncoding, LogitsProcessor
 
 log = logging.getLogger(__name__)
 
 
-def _first_token_clock() -> Any:
+def _first_token_clock() -> LogitsProcessor:
     """A logits processor that only reads the clock: its first call comes right after the prefill
     forward pass, so it splits one ``generate`` into prefill (time to first token) and decode."""
     import torch
@@ -46,7 +50,7 @@ def _first_token_clock() -> Any:
         def __init__(self) -> None:
             self.first: float | None = None
 
-        def __call__(self, input_ids: Any, scores: Any) -> Any:
+        def __call__(self, input_ids: torch.Tensor, scores: torch.Tensor) -> torch.Tensor:
             if self.first is None:
                 if scores.is_cuda:
                     torch.cuda.synchronize()
@@ -92,7 +96,7 @@ class HFModel:
         return self._guide
 
     # -- to be provided by subclasses ---------------------------------------------------------------
-    def encode(self, conversations: list[Conversation]) -> tuple[Any, list[dict[str, Any]]]:
+    def encode(self, conversations: list[Conversation]) -> tuple[BatchEncoding, list[dict[str, Any]]]:
         """Batch inputs for ``generate`` plus one ``extra`` dict per conversation."""
         raise NotImplementedError
 
@@ -110,7 +114,7 @@ class HFModel:
 
     def generation_config(self, gen: GenerationConfig):
         """The checkpoint's generation config with our decoding settings on top. Always the greedy loop:
-        sampling is the row sampler's (``hf_sampling.py``), so transformers' own warpers stay off. Clearing
+        sampling is the row sampler's (``sampling.py``), so transformers' own warpers stay off. Clearing
         the sampling knobs also keeps transformers from warning that they are ignored."""
         cfg = copy.deepcopy(self.model.generation_config)
         cfg.max_new_tokens = gen.max_new_tokens
@@ -127,7 +131,7 @@ class HFModel:
         """Floating inputs (pixel values) are cast to this; None leaves them alone (token ids only)."""
         return None
 
-    # -- prefix reuse (hf_prefix.py) --------------------------------------------------------------------
+    # -- prefix reuse (prefix.py) --------------------------------------------------------------------
     def render(self, conv: Conversation) -> str:
         """The conversation as the model's chat template writes it, generation prompt included."""
         raise NotImplementedError
@@ -141,7 +145,7 @@ class HFModel:
             self._prefix_ids[system] = a[:common_prefix(a, b)]
         return self._prefix_ids[system]
 
-    def reuse_inputs(self, inputs: Any, plan: ReusePlan) -> dict[str, Any]:
+    def reuse_inputs(self, inputs: BatchEncoding, plan: ReusePlan) -> dict[str, Any]:
         """Inputs besides ids and mask that the reused layout needs (vision models: pixels, positions)."""
         return {}
 
@@ -150,11 +154,11 @@ class HFModel:
         the frame); None: only the shared system turn is worth keeping (every translation is new)."""
         return None
 
-    def text_positions(self, ids: Any) -> Any | None:
+    def text_positions(self, ids: torch.Tensor) -> torch.Tensor | None:
         """Position ids for text-only rows ``ids`` (a row prefix being built); None: the model's own."""
         return None
 
-    def reuse_plan(self, conversations: list[Conversation], inputs: Any,
+    def reuse_plan(self, conversations: list[Conversation], inputs: BatchEncoding,
                    reserve: int = 0) -> ReusePlan | None:
         """The encoded batch laid out to reuse its shared prefix's KV cache; None: prefill everything."""
         systems = {c.system for c in conversations}
@@ -205,7 +209,8 @@ class HFModel:
                 g.extra["guided"] = True
         return results  # type: ignore[return-value]
 
-    def _generate(self, inputs: Any, plan: ReusePlan | None, gen: GenerationConfig, seeds: list[int] | None = None):
+    def _generate(self, inputs: BatchEncoding, plan: ReusePlan | None, gen: GenerationConfig,
+                  seeds: list[int] | None = None):
         """One ``generate``: (new token ids per row, prompt tokens per row, the prefill/decode timing);
         ``seeds``: one per row when sampling."""
         import torch
@@ -213,7 +218,7 @@ class HFModel:
         dtype, device = self.input_dtype(), self.input_device()
         if plan is None:
             batch = inputs.to(device=device, **({"dtype": dtype} if dtype is not None else {}))
-            own = reserved_cache(self.model, gen.max_new_tokens)  # grows in place (hf_kv_reserve.py)
+            own = reserved_cache(self.model, gen.max_new_tokens)  # grows in place (kv_reserve.py)
             reuse: dict[str, Any] = {} if own is None else {cache_kwarg(self.model): own}
         else:
             batch = {"input_ids": plan.input_ids, "attention_mask": plan.attention_mask, **plan.extra_inputs}
@@ -237,18 +242,18 @@ class HFModel:
         t_end = time.perf_counter()
         first = clock.first or t_end
         new = sequences[:, batch["input_ids"].shape[1]:].tolist()
-        # Building new row prefixes (hf_prefix.py) is prefill work too, done just before generate.
+        # Building new row prefixes (prefix.py) is prefill work too, done just before generate.
         built_s, built = (plan.build_s, plan.built_tokens) if plan is not None else (0.0, 0)
         return new, batch["attention_mask"].sum(dim=1).tolist(), {"prefill_s": first - t_generate + built_s,
                                                                    "decode_s": t_end - first, "built_tokens": built}
 
-    def select_rows(self, inputs: Any, rows: list[int]) -> Any:
+    def select_rows(self, inputs: BatchEncoding, rows: list[int]) -> BatchEncoding:
         """The encoded batch restricted to some of its rows (vision models also slice their pixels)."""
         n = inputs["input_ids"].shape[0]
         return inputs.__class__({k: v[rows] if getattr(v, "shape", None) and v.shape[0] == n else v
                                  for k, v in inputs.items()})
 
-    def _check_reuse(self, conversations: list[Conversation], inputs: Any, plan: ReusePlan,
+    def _check_reuse(self, conversations: list[Conversation], inputs: BatchEncoding, plan: ReusePlan,
                      gen: GenerationConfig) -> ReusePlan | None:
         """Once per model: the shortest and the longest prompt of the first reused batch are answered with
         and without reuse (greedy, a few tokens, so padding sits between prefix and suffix). The same
@@ -346,7 +351,7 @@ class TextModel(HFModel):
         return self.tokenizer.apply_chat_template(self.messages(conv), tokenize=False, add_generation_prompt=True,
                                                   **self.template_kwargs())
 
-    def encode(self, conversations: list[Conversation]) -> tuple[Any, list[dict[str, Any]]]:
+    def encode(self, conversations: list[Conversation]) -> tuple[BatchEncoding, list[dict[str, Any]]]:
         texts = [self.render(c) for c in conversations]
         # The chat template already holds every special token the model expects (BOS included).
         inputs = self.tokenizer(texts, return_tensors="pt", padding=True, add_special_tokens=False)

@@ -1,10 +1,10 @@
-"""``Stages``: everything the episode loop needs to turn an episode into a record, in one value.
+"""What the episode loop is given to turn an episode into a record: backends, roles and the run's settings.
 
-Its own module so that the loop (:mod:`.loop`) and the preparation stages (:mod:`.prepare`) both import it
-without importing each other; :mod:`.wiring` builds one from a run's config:
+Built once per run (``pipeline.py``) and read by the loop (:mod:`.loop`) and by the stages before the
+first frame (:mod:`.language_stages`); kept apart from both so that neither imports the other for it.
 
-    stages = wire_loop(cfg, plan.root, plan.prompts, backends).stages
-    stages.generation["decide"].max_new_tokens
+    stages = Stages(navigator_backend=backend, llm_backend=backend, translator=None, stl_builder=builder,
+                    navigator=navigator, tracker_factory=make_tracker, check_frame=check, generation=budgets)
 """
 
 from __future__ import annotations

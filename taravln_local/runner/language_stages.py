@@ -22,7 +22,7 @@ from taravln_local.data.episode import Episode
 from taravln_local.errors import EpisodeAborted
 from taravln_local.messages import Conversation
 from taravln_local.record import EpisodeRecord, generation_facts
-from taravln_local.runner.loop_stages import Stages
+from taravln_local.runner.episode_stages import Stages
 from taravln_local.stages import STL, TRANSLATE
 
 log = logging.getLogger(__name__)
