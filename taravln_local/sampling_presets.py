@@ -23,15 +23,25 @@ top_p 1.0, repetition_penalty 1.0), so no backend default fills a gap.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import TYPE_CHECKING, Mapping
+from typing import Mapping, Protocol
 
 from taravln_local.cards import ModelCard, load_cards
 from taravln_local.errors import UsageError
 from taravln_local.gen_kwargs import GenKwargs
 from taravln_local.model_args import parse_model_args
 
-if TYPE_CHECKING:
-    from taravln_local.config import RunConfig
+
+
+class RunSettings(Protocol):
+    """What presets read of a run's config (``RunConfig`` has it; typed here so this module, which the config
+    calls, never imports the config back)."""
+
+    model_args: str
+    llm_model: str | None
+    llm_model_args: str
+    protocol_variant: str
+    gen_kwargs: GenKwargs
+    llm_gen_kwargs: GenKwargs
 
 SamplingValues = Mapping[str, float | int]
 
@@ -79,14 +89,14 @@ def find_card(name: str | None) -> ModelCard | None:
     return card or next((c for c in cards.values() if c.id.lower() == name.lower()), None)
 
 
-def role_models(cfg: RunConfig) -> tuple[str | None, str | None]:
+def role_models(cfg: RunSettings) -> tuple[str | None, str | None]:
     """(the navigator's model name, the translator/subtask-list model name) as ``--model_args`` give them."""
     nav = parse_model_args(cfg.model_args)
     llm = parse_model_args(cfg.llm_model_args) if cfg.llm_model else nav
     return nav.get("vlm") or nav.get("model"), llm.get("llm") or llm.get("model")
 
 
-def resolve_presets(cfg: RunConfig) -> tuple[GenKwargs, GenKwargs]:
+def resolve_presets(cfg: RunSettings) -> tuple[GenKwargs, GenKwargs]:
     """(gen_kwargs, llm_gen_kwargs) of ``cfg`` with presets resolved: what the config block writes."""
     nav_model, llm_model = role_models(cfg)
     pick = (lambda gen, model: find_card(model) if gen.preset == "card" else None)

@@ -23,12 +23,15 @@ import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from taravln_local.bertscore import BertScorer, load_bertscorer, score_translations
 from taravln_local.config import config_block
 from taravln_local.config_fields import check_fields, option, split_list, written_config
 from taravln_local.config_sections import DatasetOptions, OutputOptions, ScoringOptions, SelectionOptions
+from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.episode import SCENES, scene_of
+from taravln_local.data.load import discover_episodes, load_episode
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import EpisodeAborted, UsageError
 from taravln_local.identity import score_hash
@@ -38,13 +41,10 @@ from taravln_local.outputs.json_block import ShapeError
 from taravln_local.outputs.results import ResultsConfig, ResultsFileError, RunResults, build_results, write_results
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.outputs.table import format_table
+from taravln_local.outputs.upstream import read_upstream_episode
 from taravln_local.protocol.scoring import score_record
 from taravln_local.record import EpisodeRecord
-from taravln_local.bertscore import score_translations
 from taravln_local.stages import LOAD
-
-if TYPE_CHECKING:
-    from taravln_local.bertscore import BertScorer
 
 log = logging.getLogger(__name__)
 
@@ -146,8 +146,6 @@ def read_our_folder(runs: Path) -> Source:
 
 
 def read_authors_folder(runs: Path) -> Source:
-    from taravln_local.outputs.upstream import read_upstream_episode
-
     records, errors = {}, {}
     for d in sorted(p for p in runs.iterdir() if p.is_dir() and "_" in p.name):
         records[d.name] = record = EpisodeRecord(d.name, scene_of(d.name))
@@ -173,8 +171,6 @@ def _check_output(out: Path, runs: Path) -> None:
 
 # ---------------------------------------------------------------------------------------------- score
 def score_runs(cfg: ScoreConfig) -> RunResults:
-    from taravln_local.data.dataset_root import resolve_dataset_root
-
     started = time.time()
     root = resolve_dataset_root(cfg.dataset)
     runs, out = Path(cfg.runs), Path(cfg.output_path)
@@ -187,8 +183,6 @@ def score_runs(cfg: ScoreConfig) -> RunResults:
 
 def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: float) -> RunResults:
     """Read ``--runs``, score the selected episodes, write the records and results into ``out``."""
-    from taravln_local.data.load import discover_episodes
-
     dataset_ids = discover_episodes(root)
     source = read_our_folder(runs) if (runs / SAMPLES_NAME).exists() else read_authors_folder(runs)
     ids = _selected_ids(cfg, root, runs, source, dataset_ids)
@@ -233,8 +227,6 @@ def _output_hash(cfg: ScoreConfig, source: Source, runs: Path) -> str:
 def _rescored(cfg: ScoreConfig, root: Path, source: Source, eid: str,
               bertscorer: BertScorer | None) -> EpisodeRecord:
     """One episode's record scored again (or kept aborted, with the reason it has or gets here)."""
-    from taravln_local.data.load import load_episode
-
     record = source.records[eid]
     ep = None
     if record.rescorable or source.authors:
@@ -264,8 +256,6 @@ def _rescored(cfg: ScoreConfig, root: Path, source: Source, eid: str,
 def _bertscorer(cfg: ScoreConfig) -> BertScorer | None:
     if not cfg.bertscore:
         return None
-    from taravln_local.bertscore import load_bertscorer
-
     scorer, reason = load_bertscorer(cfg.bertscore_model, cfg.bertscore_layers)
     if scorer is None:
         log.warning("BERTScore disabled: %s", reason)

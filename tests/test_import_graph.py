@@ -41,10 +41,6 @@ HEAVY = {"torch", "transformers", "httpx", "matplotlib", "av", "bert_score", "xg
 
 #: function-level imports of our own modules that have no heavy reason, by importing module: why each stays
 LAZY_IMPORTS_ALLOWED = {
-    "taravln_local.eval.cli": "the subcommands' modules; moves to the top on branch config (issue 18)",
-    "taravln_local.pipeline": "moves to the top with the run-steps redesign on branch runsteps (issue 18)",
-    "taravln_local.score": "moves to the top with RunResults on branch results (issue 18)",
-    "taravln_local.sweep.models": "BERTScore loading; moves with the run-steps redesign on branch runsteps",
 }
 
 #: (importer prefix, imported prefix, why that direction is wrong): no module under the first may import one
