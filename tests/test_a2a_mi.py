@@ -14,11 +14,11 @@ import shutil
 import pytest
 
 from chat_server import ChatServer
+from helpers import read_results, run_cli, samples_by_id
 from taravln_local.bertscore import minilm_path
 from taravln_local.config import RunConfig
 from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.load import load_episode
-from taravln_local.eval.cli import main
 from taravln_local.identity import config_hash
 from test_resume_after_kill import scripted_models
 
@@ -48,10 +48,8 @@ def mi_demo(tmp_path_factory):
     return ds
 
 
-def _run(ds, out, server, *args) -> dict[str, dict]:
-    assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "openai",
-                 "--model_args", f"base_url={server.base_url},model=m,concurrency=4", *args]) == 0
-    return {r["episode_id"]: r for r in map(json.loads, (out / "samples_a2a.jsonl").read_text().splitlines())}
+def _openai(server) -> list[str]:
+    return ["--model", "openai", "--model_args", f"base_url={server.base_url},model=m,concurrency=4"]
 
 
 def _users(server, start: int, marker: str) -> set[str]:
@@ -63,7 +61,9 @@ def test_the_translator_reads_the_chosen_field_and_the_record_scores_both_texts(
     field = "MIn"
     minilm = ["--bertscore_model", str(minilm_path()), "--bertscore_layers", "6"]
     with ChatServer(responder=scripted_models) as server:
-        recs = _run(mi_demo, tmp_path / "run", server, "--instruction_field", field, *minilm)
+        run_cli("run", "--dataset", mi_demo, "--output_path", tmp_path / "run", *_openai(server),
+                "--instruction_field", field, *minilm)
+        recs = samples_by_id(tmp_path / "run")
         sent = _users(server, 0, "<before_instruction>")
     # the translator's conversation carries the mistake-injected text, never the clean one
     assert sent == {f"<before_instruction> {mistakes(e)[field]} </before_instruction>" for e in WITH_MI}
@@ -82,15 +82,15 @@ def test_the_translator_reads_the_chosen_field_and_the_record_scores_both_texts(
     assert lost["abort_reason"] == f"{WITHOUT_MI}: info.json: no {field!r} field (--instruction_field {field} " \
                                    "reads the A2A-MI instruction)"
     # results.json: the clean score per group, beside bertscore_f1
-    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    results = read_results(tmp_path / "run")
     mean = (recs["farm_1"]["bertscore_f1_clean"] + recs["farm_2"]["bertscore_f1_clean"]) / 2
     assert results["results"]["all"]["bertscore_f1_clean"] == pytest.approx(mean)
     assert results["config"]["instruction_field"] == field
 
     # score --bertscore on gives both scores back from the run's texts
-    assert main(["score", "--dataset", str(mi_demo), "--runs", str(tmp_path / "run"), "--output_path",
-                 str(tmp_path / "scored"), "--bertscore", "on", *minilm]) == 0
-    scored = {r["episode_id"]: r for r in map(json.loads, (tmp_path / "scored" / "samples_a2a.jsonl").read_text().splitlines())}
+    run_cli("score", "--dataset", mi_demo, "--runs", tmp_path / "run", "--output_path", tmp_path / "scored",
+            "--bertscore", "on", *minilm)
+    scored = samples_by_id(tmp_path / "scored")
     for eid in WITH_MI:
         assert scored[eid]["bertscore_f1_clean"] == pytest.approx(recs[eid]["bertscore_f1_clean"], abs=1e-6)
         assert scored[eid]["bertscore_f1"] == pytest.approx(recs[eid]["bertscore_f1"], abs=1e-6)
@@ -98,8 +98,9 @@ def test_the_translator_reads_the_chosen_field_and_the_record_scores_both_texts(
 
 def test_translator_off_gives_the_field_to_the_subtask_list(mi_demo, tmp_path):
     with ChatServer(responder=scripted_models) as server:
-        recs = _run(mi_demo, tmp_path / "off", server, "--instruction_field", "MIa", "--translator", "off",
-                    "--bertscore", "off", "--episodes", "farm_1")
+        run_cli("run", "--dataset", mi_demo, "--output_path", tmp_path / "off", *_openai(server),
+                "--instruction_field", "MIa", "--translator", "off", "--bertscore", "off", "--episodes", "farm_1")
+        recs = samples_by_id(tmp_path / "off")
         sent = _users(server, 0, "<instruction>")
     assert sent == {f"<instruction> {mistakes('farm_1')['MIa']} </instruction>"}
     assert recs["farm_1"]["clean_instruction"] and recs["farm_1"]["bertscore_f1_clean"] is None

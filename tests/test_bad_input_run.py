@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from a2a_builders import write_episode
+from helpers import read_results, samples_by_id
 from taravln_local.eval.cli import main
 
 GOOD = [(0, 1.1, "[WAIT]"), (1.1, 6.0, "[FORWARD]"), (6.0, 999, "[STOP]")]
@@ -30,7 +31,7 @@ def test_corrupt_episodes_are_reported_and_the_run_completes(tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "fixed", "--early_stop", "off"]) == 0
     err = capsys.readouterr().err
-    recs = {json.loads(l)["episode_id"]: json.loads(l) for l in (out / "samples_a2a.jsonl").read_text().splitlines()}
+    recs = samples_by_id(out)
     assert recs["farm_1"]["status"] == "ok"
     expect = {
         "farm_2": "label.json", "farm_3": "label.json", "farm_4": "label.json", "farm_5": "label.json",
@@ -45,6 +46,6 @@ def test_corrupt_episodes_are_reported_and_the_run_completes(tmp_path, capsys):
     assert recs["farm_2"]["upstream_exception"] == "TypeError"  # int(None) in the authors' decide (Q23)
     # Fixed [FORWARD] never stops: no_stop, so the missing length never reaches the evaluator (Q13)
     assert recs["farm_9"]["status"] == "ok" and recs["farm_9"]["path_length"] is None
-    res = json.loads((out / "results.json").read_text())
+    res = read_results(out)
     assert res["n-samples"]["aborted"] == 8 and res["n-samples"]["effective"] == 2
     assert {a["episode_id"] for a in res["aborted"]} == set(expect)

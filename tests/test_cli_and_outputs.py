@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from a2a_builders import write_episode
-from taravln_local.eval.cli import main
+from helpers import read_results, read_samples, run_cli, samples_by_id
 
 LABELS = [(0, 1.1, "[WAIT]"), (1.1, 6.0, "[FORWARD]"), (6.0, 999, "[STOP]")]
 
@@ -25,24 +25,20 @@ def dataset(tmp_path):
     return ds
 
 
-def run_cli(*args: str) -> int:
-    return main(list(args))
-
-
 def test_random_and_fixed_baselines_write_the_contract_files(dataset, tmp_path, capsys):
     out = tmp_path / "rand"
-    assert run_cli("run", "--dataset", str(dataset), "--output_path", str(out), "--model", "random") == 0
+    run_cli("run", "--dataset", dataset, "--output_path", out, "--model", "random")
     table = capsys.readouterr().out
     assert "all" in table and "SR" in table and "farm" in table
-    lines = (out / "samples_a2a.jsonl").read_text().splitlines()
+    lines = read_samples(out)
     assert len(lines) == 3
-    rec = json.loads(lines[0])
+    rec = lines[0]
     for key in ("episode_id", "scene", "status", "abort_reason", "type", "stop_t", "SR", "NE", "ISR",
                 "n_decision_calls", "before_instruction", "after_instruction", "bertscore_f1", "subtask_count", "steps"):
         assert key in rec
     assert set(rec["steps"][0]) >= {"time", "action", "judge", "state", "latency_s"}
     assert rec["after_instruction"] is None and rec["bertscore_f1"] is None  # a policy: no translator
-    res = json.loads((out / "results.json").read_text())
+    res = read_results(out)
     assert set(res["results"]) >= {"all", "farm", "mountain", "low", "high"}
     assert res["n-samples"] == {"original": 3, "selected": 3, "effective": 3, "aborted": 0, "internal_errors": 0,
                                  "limit": None}
@@ -51,14 +47,14 @@ def test_random_and_fixed_baselines_write_the_contract_files(dataset, tmp_path, 
     assert res["results"]["low"]["n"] == 2 and res["results"]["high"]["n"] == 1
     for key in ("prompt_hashes", "versions", "profile", "date", "total_evaluation_time_seconds"):
         assert key in res
-    assert res["profile"]["decide"]["calls"] == sum(json.loads(l)["n_decision_calls"] for l in lines)
+    assert res["profile"]["decide"]["calls"] == sum(l["n_decision_calls"] for l in lines)
     assert json.loads((out / "profile.json").read_text())["decide"]["calls"] == res["profile"]["decide"]["calls"]
 
     # Fixed: always [FORWARD]; farm_1 follows the labels and never stops -> no_stop, NE int 0 (Q3)
     out2 = tmp_path / "fixed"
-    assert run_cli("run", "--dataset", str(dataset), "--output_path", str(out2), "--model", "fixed",
-                   "--early_stop", "off") == 0
-    recs = {json.loads(l)["episode_id"]: json.loads(l) for l in (out2 / "samples_a2a.jsonl").read_text().splitlines()}
+    run_cli("run", "--dataset", dataset, "--output_path", out2, "--model", "fixed",
+            "--early_stop", "off")
+    recs = samples_by_id(out2)
     assert all(s["action"] == "[FORWARD]" for s in recs["farm_1"]["steps"])
     assert (recs["farm_1"]["type"], recs["farm_1"]["SR"], recs["farm_1"]["NE"], recs["farm_1"]["stop_t"]) == \
            ("no_stop", 0, 0, 6.0)
@@ -71,8 +67,7 @@ def test_random_is_seeded_per_episode_not_per_batch(dataset, tmp_path):
         out = tmp_path / f"b{bs}"
         run_cli("run", "--dataset", str(dataset), "--output_path", str(out), "--model", "random",
                 "--seed", "5", "--batch_size", bs, "--early_stop", "off")
-        outs.append({json.loads(l)["episode_id"]: [s["action"] for s in json.loads(l)["steps"]]
-                     for l in (out / "samples_a2a.jsonl").read_text().splitlines()})
+        outs.append({r["episode_id"]: [s["action"] for s in r["steps"]] for r in read_samples(out)})
     assert outs[0] == outs[1]
     assert len({a for acts in outs[0].values() for a in acts}) == 4
 
@@ -91,7 +86,7 @@ def test_usage_errors_are_one_line_and_exit_2(dataset, tmp_path, capsys):
     ]
     for args in cases:
         capsys.readouterr()
-        assert run_cli(*args) == 2, args
+        run_cli(*args, expect=2)
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error: "), err
 
@@ -99,53 +94,53 @@ def test_usage_errors_are_one_line_and_exit_2(dataset, tmp_path, capsys):
 def test_malformed_responses_file_is_one_clear_line(dataset, tmp_path, capsys):
     bad = tmp_path / "r.json"
     bad.write_text("{not json")
-    assert run_cli("run", "--dataset", str(dataset), "--output_path", str(tmp_path / "o"), "--model", "replay",
-                   "--model_args", f"responses={bad}") == 2
+    run_cli("run", "--dataset", dataset, "--output_path", tmp_path / "o", "--model", "replay",
+            "--model_args", f"responses={bad}", expect=2)
     err = capsys.readouterr().err
     assert "r.json" in err and "not readable JSON" in err
 
 
 def test_resume_refuses_a_different_config(dataset, tmp_path, capsys):
     out = str(tmp_path / "o")
-    assert run_cli("run", "--dataset", str(dataset), "--output_path", out, "--model", "random") == 0
-    assert run_cli("run", "--dataset", str(dataset), "--output_path", out, "--model", "random",
-                   "--protocol", "corrected") == 2
+    run_cli("run", "--dataset", dataset, "--output_path", out, "--model", "random")
+    run_cli("run", "--dataset", dataset, "--output_path", out, "--model", "random",
+            "--protocol", "corrected", expect=2)
     assert "different config" in capsys.readouterr().err
     # same config, bigger batch: allowed, nothing re-run
     before = (tmp_path / "o" / "samples_a2a.jsonl").read_text()
-    assert run_cli("run", "--dataset", str(dataset), "--output_path", out, "--model", "random", "--batch_size", "2") == 0
+    run_cli("run", "--dataset", dataset, "--output_path", out, "--model", "random", "--batch_size", "2")
     assert (tmp_path / "o" / "samples_a2a.jsonl").read_text() == before
     # --resume off starts over
-    assert run_cli("run", "--dataset", str(dataset), "--output_path", out, "--model", "random",
-                   "--protocol", "corrected", "--resume", "off") == 0
+    run_cli("run", "--dataset", dataset, "--output_path", out, "--model", "random",
+            "--protocol", "corrected", "--resume", "off")
 
 
 def test_limit_is_loud_and_recorded(dataset, tmp_path, capsys):
-    assert run_cli("run", "--dataset", str(dataset), "--output_path", str(tmp_path / "o"), "--model", "random",
-                   "--limit", "1") == 0
+    run_cli("run", "--dataset", dataset, "--output_path", tmp_path / "o", "--model", "random",
+            "--limit", "1")
     captured = capsys.readouterr()
     assert "WARNING: --limit 1" in captured.err and "LIMITED to 1" in captured.out
-    res = json.loads((tmp_path / "o" / "results.json").read_text())
+    res = read_results(tmp_path / "o")
     assert res["n-samples"]["limit"] == 1 and res["n-samples"]["effective"] == 1
 
 
 def test_export_upstream_then_score_round_trips(dataset, tmp_path):
     out = tmp_path / "o"
-    assert run_cli("run", "--dataset", str(dataset), "--output_path", str(out), "--model", "random",
-                   "--export_upstream", "--early_stop", "off") == 0
+    run_cli("run", "--dataset", dataset, "--output_path", out, "--model", "random",
+            "--export_upstream", "--early_stop", "off")
     exp = out / "runs" / "taravln_local"
     assert sorted(p.name for p in exp.iterdir()) == ["farm_1", "farm_2", "mountain_1"]
     ev = json.loads((exp / "farm_1" / "evaluate.json").read_text())
     assert set(ev) == {"exp", "episode_id", "SR", "NE", "ISR", "stop_t", "type", "path_length", "label_stop_time"}
     predict = json.loads((exp / "farm_1" / "predict.json").read_text())
     assert set(predict[0]) == {"time", "action", "thought", "state", "judge"}
-    assert run_cli("score", "--dataset", str(dataset), "--runs", str(exp), "--output_path", str(tmp_path / "s")) == 0
-    a = json.loads((out / "results.json").read_text())["results"]
-    b = json.loads((tmp_path / "s" / "results.json").read_text())["results"]
+    run_cli("score", "--dataset", dataset, "--runs", exp, "--output_path", tmp_path / "s")
+    a = read_results(out)["results"]
+    b = read_results(tmp_path / "s")["results"]
     assert a == b
     # and scoring our own JSONL folder gives the same numbers too
-    assert run_cli("score", "--dataset", str(dataset), "--runs", str(out), "--output_path", str(tmp_path / "s2")) == 0
-    assert json.loads((tmp_path / "s2" / "results.json").read_text())["results"] == a
+    run_cli("score", "--dataset", dataset, "--runs", out, "--output_path", tmp_path / "s2")
+    assert read_results(tmp_path / "s2")["results"] == a
 
 
 def test_score_reports_corrupt_run_files_and_scores_the_rest(dataset, tmp_path, capsys):
@@ -155,10 +150,10 @@ def test_score_reports_corrupt_run_files_and_scores_the_rest(dataset, tmp_path, 
     (exp / "farm_2" / "predict.json").write_text("[{")
     (exp / "mountain_1" / "log.json").unlink()
     capsys.readouterr()
-    assert run_cli("score", "--dataset", str(dataset), "--runs", str(exp), "--output_path", str(tmp_path / "s")) == 0
+    run_cli("score", "--dataset", dataset, "--runs", exp, "--output_path", tmp_path / "s")
     err = capsys.readouterr().err
     assert "farm_2: predict.json: unreadable JSON" in err and "mountain_1: log.json: missing" in err
-    res = json.loads((tmp_path / "s" / "results.json").read_text())
+    res = read_results(tmp_path / "s")
     assert res["n-samples"]["effective"] == 1 and res["n-samples"]["aborted"] == 2
 
 

@@ -7,10 +7,9 @@ credential is refused before anything is written, so it reaches neither run_conf
 
 from __future__ import annotations
 
-import json
-
 import pytest
 
+from helpers import read_results
 from taravln_local.eval.cli import main
 
 BASE = 'dataset = "demo"\nmodel = "random"\nbertscore = "off"\n'
@@ -48,12 +47,12 @@ def test_lists_and_tables_are_accepted_where_the_flag_takes_them(tmp_path):
     config = _write(tmp_path, BASE + f'output_path = "{out}"\nscenes = ["farm", "forest"]\n'
                               'model_args = {seed = 4}\nprinciples = ["IR", "ER"]\n')
     assert main(["run", "--config", str(config)]) == 0
-    cfg = json.loads((out / "results.json").read_text())["config"]
+    cfg = read_results(out)["config"]
     assert (cfg["scenes"], cfg["model_args"], cfg["principles"]) == ("farm,forest", "seed=4", "IR,ER")
     same = tmp_path / "o2"
     assert main(["run", "--dataset", "demo", "--model", "random", "--bertscore", "off", "--output_path", str(same),
                  "--scenes", "farm,forest", "--model_args", "seed=4", "--principles", "IR,ER"]) == 0
-    assert json.loads((same / "results.json").read_text())["config"]["hash"] == cfg["hash"]
+    assert read_results(same)["config"]["hash"] == cfg["hash"]
 
 
 @pytest.mark.parametrize("text, name, message", [

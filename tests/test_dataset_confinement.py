@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from a2a_builders import write_episode
+from helpers import read_results, samples_by_id
 from PIL import Image
 
 from taravln_local.data.frame_image import MAX_JPEG_SEGMENTS, MAX_PNG_CHUNKS
@@ -41,8 +42,7 @@ def run(ds: Path, out: Path, capsys, *extra: str) -> tuple[dict[str, dict], str]
     err = capsys.readouterr().err
     assert code == 0, err
     assert "Traceback" not in err and "Warning" not in err, err
-    lines = (out / "samples_a2a.jsonl").read_text(encoding="utf-8").splitlines()
-    return {r["episode_id"]: r for r in map(json.loads, lines)}, err
+    return samples_by_id(out), err
 
 
 def assert_one_line_abort(recs: dict, err: str, eid: str, starts: str) -> dict:
@@ -144,7 +144,7 @@ def test_follow_links_reads_them(linked, tmp_path, capsys):
     recs, err = run(ds, tmp_path / "out", capsys, "--follow_links")
     assert {eid: r["status"] for eid, r in recs.items()} == {f"farm_{i}": "ok" for i in range(1, 7)}, err
     assert recs["farm_3"]["before_instruction"] == "machine x password SECRET"
-    cfg = json.loads((tmp_path / "out" / "results.json").read_text())["config"]
+    cfg = read_results(tmp_path / "out")["config"]
     assert cfg["follow_links"] is True
 
 
@@ -157,7 +157,7 @@ def test_score_refuses_or_follows_the_same_links(linked, tmp_path, capsys):
         assert main(["score", "--dataset", str(ds), "--runs", str(tmp_path / "out"), "--output_path", str(out),
                      *([flag] if flag else [])]) == 0
         capsys.readouterr()
-        recs = {r["episode_id"]: r for r in map(json.loads, (out / "samples_a2a.jsonl").read_text().splitlines())}
+        recs = samples_by_id(out)
         assert recs["farm_1"]["status"] == "ok"
         assert {recs[f"farm_{i}"]["status"] for i in (2, 3, 4)} == {status}, flag
 

@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 
 from a2a_builders import write_episode
+from helpers import samples_by_id
 from taravln_local.errors import EpisodeAborted
 from taravln_local.eval.cli import main
 from taravln_local.reasoning import strip_think
@@ -129,7 +130,7 @@ def test_a_run_records_the_abort_and_goes_on(tmp_path, depth):
     out = tmp_path / "o"
     assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "replay",
                  "--model_args", f"responses={responses}", "--bertscore", "off"]) == 0
-    records = {r["episode_id"]: r for r in map(json.loads, (out / "samples_a2a.jsonl").read_text().splitlines())}
+    records = samples_by_id(out)
     assert records["farm_1"]["status"] == "aborted" and "nest" in records["farm_1"]["abort_reason"]
     if depth == 3000:
         assert records["farm_1"]["upstream_exception"] == "RecursionError"  # where the authors' json.loads dies too

@@ -7,6 +7,7 @@ import json
 
 from a2a_builders import write_episode
 from chat_server import ChatServer, Reply
+from helpers import read_results, read_samples
 from taravln_local.eval.cli import main
 from test_resume_after_kill import scripted_models
 
@@ -54,8 +55,8 @@ def test_principles_subset_reaches_the_translator(tmp_path):
     stl_users = [r.body["messages"][-1]["content"] for r in after_off
                  if isinstance(r.body["messages"][-1]["content"], str)]
     assert stl_users and all("uh walk forward to the red barrel" in u for u in stl_users)
-    ra = json.loads((tmp_path / "rm" / "results.json").read_text())
-    rb = json.loads((tmp_path / "off" / "results.json").read_text())
+    ra = read_results(tmp_path / "rm")
+    rb = read_results(tmp_path / "off")
     assert ra["config"]["hash"] != rb["config"]["hash"]
     assert "translator_system[RM]" in ra["prompt_hashes"]
 
@@ -68,12 +69,12 @@ def test_a_server_that_keeps_failing_aborts_episodes_and_the_run_completes(tmp_p
                    f"base_url={server.base_url},model=m,max_retries=1,backoff=0.01,concurrency=3"])
         n_requests = len(server.chat_requests)
     assert rc == 0
-    recs = [json.loads(l) for l in (tmp_path / "o" / "samples_a2a.jsonl").read_text().splitlines()]
+    recs = read_samples(tmp_path / "o")
     assert [r["status"] for r in recs] == ["aborted"] * 3
     assert all("translator" in r["abort_reason"] and "HTTP 503" in r["abort_reason"] for r in recs)
     assert n_requests == 3 * 2  # one try + one retry per episode, then given up
     assert all(r["abort_transient"] is True for r in recs)
-    res = json.loads((tmp_path / "o" / "results.json").read_text())
+    res = read_results(tmp_path / "o")
     assert res["n-samples"]["aborted"] == 3 and res["results"]["all"]["SR"] is None
 
     # the server comes back: the same command retries exactly the episodes the backend gave up on
@@ -83,7 +84,7 @@ def test_a_server_that_keeps_failing_aborts_episodes_and_the_run_completes(tmp_p
                    "--bertscore", "off", "--model_args",
                    f"base_url={server.base_url},model=m,max_retries=1,backoff=0.01,concurrency=3"])
     assert rc == 0 and "retrying 3 episodes a backend gave up on" in capsys.readouterr().err
-    res = json.loads((tmp_path / "o" / "results.json").read_text())
+    res = read_results(tmp_path / "o")
     assert res["n-samples"]["aborted"] == 0 and res["n-samples"]["effective"] == 3
 
 
@@ -100,7 +101,7 @@ def test_a_request_the_server_rejects_is_final_and_not_retried_on_resume(tmp_pat
     with ChatServer(responder=lambda body: Reply.status_code(400, '{"error": {"message": "unknown field"}}')) as server:
         assert main(command(server)) == 0
         n_requests = len(server.chat_requests)
-    recs = [json.loads(l) for l in (tmp_path / "o" / "samples_a2a.jsonl").read_text().splitlines()]
+    recs = read_samples(tmp_path / "o")
     assert n_requests == 2  # one try per episode: a 400 is not retried
     assert [r["status"] for r in recs] == ["aborted"] * 2
     assert all("HTTP 400" in r["abort_reason"] and "unknown field" in r["abort_reason"] for r in recs)

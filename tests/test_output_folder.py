@@ -20,19 +20,16 @@ from pathlib import Path
 import pytest
 
 from a2a_builders import write_farm_episodes
-from taravln_local.eval.cli import main
+from helpers import cli_command, read_results, read_samples, run_cli
 
 @pytest.fixture
 def ds(tmp_path):
     return write_farm_episodes(tmp_path / "ds", 3)
 
 
-def _run(ds: Path, out: Path, *extra: str) -> int:
-    return main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "random", *extra])
-
-
-def _lines(out: Path) -> list[dict]:
-    return [json.loads(line) for line in (out / "samples_a2a.jsonl").read_text().splitlines()]
+def _random(ds: Path, out: Path, *extra: str) -> list:
+    """The arguments of a ``--model random`` run."""
+    return ["run", "--dataset", ds, "--output_path", out, "--model", "random", *extra]
 
 
 # ---------------------------------------------------------------- item 5: one writer at a time
@@ -50,28 +47,28 @@ def test_a_second_run_on_a_busy_folder_exits_2_naming_the_holder_and_a_killed_ho
     out = tmp_path / "o"
     holder = _hold_lock(out)
     try:
-        assert _run(ds, out) == 2
+        run_cli(*_random(ds, out), expect=2)
         err = capsys.readouterr().err
         assert f"pid {holder.pid}" in err and "in use by another run" in err
         assert not (out / "samples_a2a.jsonl").exists() and not (out / "run_config.json").exists()
-        assert main(["score", "--dataset", str(ds), "--runs", str(ds), "--output_path", str(out)]) == 2
+        run_cli("score", "--dataset", ds, "--runs", ds, "--output_path", out, expect=2)
     finally:
         os.kill(holder.pid, signal.SIGKILL)
         holder.wait()
     assert (out / ".taravln.lock").exists()  # the killed holder's file is still there ...
-    assert _run(ds, out) == 0  # ... and does not block
-    assert len(_lines(out)) == 3
+    run_cli(*_random(ds, out))  # ... and does not block
+    assert len(read_samples(out)) == 3
 
 
 def test_two_runs_started_together_write_each_episode_once(tmp_path):
     """Without the lock both runs appended every episode of the demo set (22 lines for 12 episodes)."""
     out = tmp_path / "o"
-    cmd = [sys.executable, "-m", "taravln_local.eval", "run", "--dataset", "demo", "--output_path", str(out),
-           "--model", "random", "--batch_size", "1", "--bertscore", "off"]
+    cmd = cli_command("run", "--dataset", "demo", "--output_path", out, "--model", "random", "--batch_size", "1",
+                      "--bertscore", "off")
     procs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for _ in range(2)]
     codes = [p.wait(timeout=120) for p in procs]
     assert sorted(codes) in ([0, 0], [0, 2])  # the second waits its turn (finds nothing to do) or is refused
-    ids = [r["episode_id"] for r in _lines(out)]
+    ids = [r["episode_id"] for r in read_samples(out)]
     assert len(ids) == len(set(ids)) == 12
 
 
@@ -79,56 +76,56 @@ def test_two_runs_started_together_write_each_episode_once(tmp_path):
 @pytest.mark.parametrize("damage", ["delete", "corrupt"])
 def test_a_lost_run_config_does_not_let_another_config_into_the_folder(ds, tmp_path, capsys, damage):
     out = tmp_path / "o"
-    assert _run(ds, out) == 0
+    run_cli(*_random(ds, out))
     config = out / "run_config.json"
     config.unlink() if damage == "delete" else config.write_text("{not json")
-    assert _run(ds, out, "--seed", "5") == 2
+    run_cli(*_random(ds, out, "--seed", "5"), expect=2)
     err = capsys.readouterr().err
     assert "different config" in err and "3 records" in err
-    assert len({r["config_hash"] for r in _lines(out)}) == 1 and len(_lines(out)) == 3
-    assert _run(ds, out) == 0  # the same config resumes, nothing redone, and the file is written again
-    assert len(_lines(out)) == 3 and json.loads(config.read_text())["config_hash"] == _lines(out)[0]["config_hash"]
+    assert len({r["config_hash"] for r in read_samples(out)}) == 1 and len(read_samples(out)) == 3
+    run_cli(*_random(ds, out))  # the same config resumes, nothing redone, and the file is written again
+    assert len(read_samples(out)) == 3 and json.loads(config.read_text())["config_hash"] == read_samples(out)[0]["config_hash"]
 
 
 def test_records_of_another_config_are_refused_even_when_run_config_matches(ds, tmp_path, capsys):
     """run_config.json is this config's, yet a line of another config is in the samples file: the refusal says
     so (not that run_config.json is unreadable) and names the records' hash."""
     out = tmp_path / "o"
-    assert _run(ds, out) == 0
+    run_cli(*_random(ds, out))
     capsys.readouterr()
-    stray = {**_lines(out)[0], "config_hash": "0123456789abcdef"}
+    stray = {**read_samples(out)[0], "config_hash": "0123456789abcdef"}
     with open(out / "samples_a2a.jsonl", "a", encoding="utf-8") as f:
         f.write(json.dumps(stray) + "\n")
-    assert _run(ds, out) == 2
+    run_cli(*_random(ds, out), expect=2)
     err = capsys.readouterr().err
     assert "different config (hash 0123456789abcdef != " in err
     assert "its run_config.json matches this config" in err and "1 records" in err
     assert "unreadable" not in err and "missing" not in err and "no readable config" not in err
-    assert len(_lines(out)) == 4
+    assert len(read_samples(out)) == 4
 
 
 # ------------------------------------------------------- item 7: a failed start claims nothing
 def test_a_command_that_fails_to_start_leaves_the_folder_free(ds, tmp_path, capsys):
     out = tmp_path / "o"
-    assert _run(ds, out, "--model_args", "bogus=1") == 2
+    run_cli(*_random(ds, out, "--model_args", "bogus=1"), expect=2)
     assert "unknown model_args" in capsys.readouterr().err
     assert not (out / "run_config.json").exists()
-    assert _run(ds, out, "--seed", "3") == 0  # the corrected command is not "a different config"
+    run_cli(*_random(ds, out, "--seed", "3"))  # the corrected command is not "a different config"
 
 
 def test_a_folder_whose_run_wrote_no_episode_can_be_taken_over(ds, tmp_path):
     out = tmp_path / "o"
     out.mkdir()
     (out / "run_config.json").write_text(json.dumps({"config_hash": "0123456789abcdef", "config": {"seed": 9}}))
-    assert _run(ds, out) == 0
-    assert json.loads((out / "run_config.json").read_text())["config_hash"] == _lines(out)[0]["config_hash"]
+    run_cli(*_random(ds, out))
+    assert json.loads((out / "run_config.json").read_text())["config_hash"] == read_samples(out)[0]["config_hash"]
 
 
 def test_an_output_path_that_is_a_file_is_one_line(ds, tmp_path, capsys):
     target = tmp_path / "afile"
     target.write_text("x")
-    assert _run(ds, target) == 2
-    assert main(["score", "--dataset", str(ds), "--runs", str(ds), "--output_path", str(target)]) == 2
+    run_cli(*_random(ds, target), expect=2)
+    run_cli("score", "--dataset", ds, "--runs", ds, "--output_path", target, expect=2)
     err = capsys.readouterr().err
     assert err.count("is a file, not a folder") == 2 and "Traceback" not in err
     assert target.read_text() == "x"
@@ -138,29 +135,29 @@ def test_an_output_path_that_is_a_file_is_one_line(ds, tmp_path, capsys):
 @pytest.mark.parametrize("bad", [b"123", b'{"scene": "farm"}', b'{"episode_id": 5}', b"\xff\xfe{]", b"[[[[[[" * 5000])
 def test_a_bad_samples_line_is_one_warning_and_its_episode_is_run_again(ds, tmp_path, capsys, bad):
     out = tmp_path / "o"
-    assert _run(ds, out) == 0
+    run_cli(*_random(ds, out))
     samples = out / "samples_a2a.jsonl"
     lines = samples.read_bytes().splitlines(keepends=True)
     samples.write_bytes(lines[0] + bad + b"\n" + lines[2])  # farm_2's line replaced by garbage
     capsys.readouterr()
-    assert _run(ds, out) == 0
+    run_cli(*_random(ds, out))
     err = capsys.readouterr().err
     assert err.count(f"{samples}:2: unreadable line skipped") == 1 and "Traceback" not in err
     assert [json.loads(x)["episode_id"] for x in samples.read_bytes().splitlines()[3:]] == ["farm_2"]
-    results = json.loads((out / "results.json").read_text())
+    results = read_results(out)
     assert results["n-samples"]["effective"] == 3
-    assert main(["score", "--dataset", str(ds), "--runs", str(out), "--output_path", str(tmp_path / "s")]) == 0
+    run_cli("score", "--dataset", ds, "--runs", out, "--output_path", tmp_path / "s")
     assert "Traceback" not in capsys.readouterr().err
 
 
 def test_a_torn_last_line_is_dropped_and_redone(ds, tmp_path):
     out = tmp_path / "o"
-    assert _run(ds, out) == 0
+    run_cli(*_random(ds, out))
     samples = out / "samples_a2a.jsonl"
     data = samples.read_bytes()
     samples.write_bytes(data[: len(data) - 40])  # a crash mid-write of the last record
-    assert _run(ds, out) == 0
-    assert sorted(r["episode_id"] for r in _lines(out)) == ["farm_1", "farm_2", "farm_3"]
+    run_cli(*_random(ds, out))
+    assert sorted(r["episode_id"] for r in read_samples(out)) == ["farm_1", "farm_2", "farm_3"]
 
 
 def test_lock_file_names_its_holder(tmp_path):

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 from a2a_builders import write_episode
+from helpers import read_samples, samples_by_id
 from PIL import Image
 
 from taravln_local.config import RunConfig
@@ -237,7 +238,7 @@ def test_run_replay_on_prepared_recordings_scores_exactly(tmp_path):
     cfg = RunConfig(dataset=str(tmp_path / "ds"), output_path=str(tmp_path / "out"), model="replay",
                     model_args=f"responses={path}", bertscore="off")
     run_evaluation(cfg)
-    recs = {json.loads(l)["episode_id"]: json.loads(l) for l in (tmp_path / "out" / "samples_a2a.jsonl").open()}
+    recs = samples_by_id(tmp_path / "out")
     farm, forest = recs["farm_901"], recs["forest_902"]
     assert farm["status"] == forest["status"] == "ok"
     # valid stop at 4.2: 0.4 s of FORWARD left of 4.2 s; with a length: 0.4 / 4.2 * 5.2 m
@@ -252,7 +253,7 @@ def test_the_documented_example_runs_from_video_to_a_perfect_replay(tmp_path, ca
     assert "prepare: 1 episode: 1 prepared" in capsys.readouterr().out
     assert main(["run", "--dataset", str(tmp_path / "dataset"), "--output_path", str(tmp_path / "out"),
                  "--model", "replay", "--model_args", f"responses={paths['responses']}", "--bertscore", "off"]) == 0
-    rec = json.loads((tmp_path / "out" / "samples_a2a.jsonl").read_text())
+    [rec] = read_samples(tmp_path / "out")
     assert (rec["episode_id"], rec["status"], rec["type"], rec["SR"], rec["NE"]) == \
            ("greenhouse_1", "ok", "valid_stop", 1, 0.0)
 

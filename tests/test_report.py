@@ -21,6 +21,7 @@ from pathlib import Path
 import pytest
 from PIL import Image, ImageStat
 
+from helpers import read_results, read_samples
 from taravln_local.data import demo
 from taravln_local.eval.cli import main
 from taravln_local.report.episode_pick import pick_episodes
@@ -73,7 +74,7 @@ def built(tmp_path_factory):
         assert cli("run", "--output_path", folders[name], *common, *args) == 0
     out = base / "rep"
     assert cli("report", "--inputs", *folders.values(), "--output_path", out) == 0
-    results = {n: json.loads((f / "results.json").read_text()) for n, f in folders.items()}
+    results = {n: read_results(f) for n, f in folders.items()}
     return {"base": base, "folders": folders, "out": out, "results": results}
 
 
@@ -247,7 +248,7 @@ def _copy(built, name: str, tmp_path: Path) -> Path:
 
 def test_results_json_that_disagrees_with_its_records_is_refused(built, tmp_path, capsys):
     edited = _copy(built, "fixed", tmp_path)
-    res = json.loads((edited / "results.json").read_text())
+    res = read_results(edited)
     res["results"]["all"]["SR"] = 0.5
     (edited / "results.json").write_text(json.dumps(res))
     capsys.readouterr()
@@ -298,7 +299,7 @@ def test_inputs_under_different_protocols_are_refused(built, tmp_path, capsys, f
 def test_score_folder_missing_dataset_and_no_ablation(built, tmp_path, capsys):
     """A `score` output (no profile) with BERTScores, beside Random, both pointing at a dataset that is gone."""
     copy = _copy(built, "tara", tmp_path)
-    lines = [json.loads(x) for x in (copy / "samples_a2a.jsonl").read_text().splitlines()]
+    lines = read_samples(copy)
     for i, rec in enumerate(lines):
         rec["bertscore_f1"] = 0.9 + i / 1000
     (copy / "samples_a2a.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
@@ -316,7 +317,7 @@ def test_score_folder_missing_dataset_and_no_ablation(built, tmp_path, capsys):
                "--episodes", "farm_1") == 0
     rows = _csv(out / "table_comparison.csv")
     assert [r["method"] for r in rows] == ["Random", "T-araVLN (oracle)"]  # named by the run that was scored
-    want = json.loads((scored / "results.json").read_text())["results"]
+    want = read_results(scored)["results"]
     assert rows[1]["all_bertscore_f1"] == repr(want["all"]["bertscore_f1"]) and rows[0]["all_bertscore_f1"] == ""
     assert "A2A BERTScr." in (out / "table_comparison.md").read_text()
     assert not (out / "table_ablation.md").exists() and not (out / "ablation.png").exists()
@@ -363,7 +364,7 @@ def test_method_names_come_from_the_config_and_are_told_apart():
 
 def test_inputs_on_different_datasets_are_refused(built, tmp_path, capsys):
     other = _copy(built, "fixed", tmp_path)
-    res = json.loads((other / "results.json").read_text())
+    res = read_results(other)
     res["config"]["dataset_path"] = "/data/A2A"
     (other / "results.json").write_text(json.dumps(res))
     capsys.readouterr()

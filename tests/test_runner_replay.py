@@ -13,8 +13,7 @@ import re
 import pytest
 
 from a2a_builders import write_episode
-from taravln_local.config import RunConfig
-from taravln_local.pipeline import run_evaluation
+from helpers import read_results, run_cli, samples_by_id
 from taravln_local.timecode import to_seconds
 
 ACTIONS = ["[FORWARD]", "[LEFT ROTATE]", "[RIGHT ROTATE]", "[STOP]"]
@@ -113,16 +112,16 @@ def replay_setup(tmp_path):
     return ds, path, responses
 
 
-def _run(ds, path, out, **kw):
-    cfg = RunConfig(dataset=str(ds), output_path=str(out), model="replay", model_args=f"responses={path}",
-                    bertscore="off", **kw)
-    run_evaluation(cfg)
-    return {json.loads(l)["episode_id"]: json.loads(l) for l in (out / "samples_a2a.jsonl").read_text().splitlines()}
+def _replay(ds, path, out) -> list:
+    """The arguments of a ``--model replay`` run of ``path``'s answers, BERTScore off."""
+    return ["run", "--dataset", ds, "--output_path", out, "--model", "replay", "--model_args", f"responses={path}",
+            "--bertscore", "off"]
 
 
 def test_replay_matches_the_authors_loop_step_by_step(replay_setup, tmp_path):
     ds, path, responses = replay_setup
-    recs = _run(ds, path, tmp_path / "off", early_stop="off", batch_size=3)
+    run_cli(*_replay(ds, path, tmp_path / "off"), "--early_stop", "off", "--batch_size", "3")
+    recs = samples_by_id(tmp_path / "off")
     stl = json.loads(re.search(r"<subtask_list>(.*)</subtask_list>", STL_TEXT, re.DOTALL).group(1))
     for eid, (labels, _) in EPISODES.items():
         sst = next(s for s, _, a in labels if a == "[STOP]")
@@ -158,8 +157,10 @@ def test_early_stop_gives_identical_metrics_with_fewer_calls(tmp_path):
         responses[eid] = {"translator": "<after_instruction>Go.</after_instruction>", "stl": STL_TEXT, "decide": decide}
     path = tmp_path / "responses.json"
     path.write_text(json.dumps(responses))
-    off = _run(ds, path, tmp_path / "off", early_stop="off", batch_size=5)
-    on = _run(ds, path, tmp_path / "on", early_stop="on", batch_size=5)
+    run_cli(*_replay(ds, path, tmp_path / "off"), "--early_stop", "off", "--batch_size", "5")
+    off = samples_by_id(tmp_path / "off")
+    run_cli(*_replay(ds, path, tmp_path / "on"), "--early_stop", "on", "--batch_size", "5")
+    on = samples_by_id(tmp_path / "on")
     fields = ("status", "type", "stop_t", "SR", "NE", "ISR")
     for eid in off:
         assert {f: on[eid][f] for f in fields} == {f: off[eid][f] for f in fields}, eid
@@ -172,16 +173,20 @@ def test_early_stop_gives_identical_metrics_with_fewer_calls(tmp_path):
     assert sum(r["n_decision_calls"] for r in on.values()) < sum(r["n_decision_calls"] for r in off.values())
     assert any(r["end_reason"] == "decided" for r in on.values())
     for mode in ("corrected",):
-        off_c = _run(ds, path, tmp_path / f"off_{mode}", early_stop="off", protocol=mode)
-        on_c = _run(ds, path, tmp_path / f"on_{mode}", early_stop="on", protocol=mode)
+        run_cli(*_replay(ds, path, tmp_path / f"off_{mode}"), "--early_stop", "off", "--protocol", mode)
+        off_c = samples_by_id(tmp_path / f"off_{mode}")
+        run_cli(*_replay(ds, path, tmp_path / f"on_{mode}"), "--early_stop", "on", "--protocol", mode)
+        on_c = samples_by_id(tmp_path / f"on_{mode}")
         for eid in off_c:
             assert {f: on_c[eid][f] for f in fields} == {f: off_c[eid][f] for f in fields}, (mode, eid)
 
 
 def test_batch_size_does_not_change_results(replay_setup, tmp_path):
     ds, path, _ = replay_setup
-    one = _run(ds, path, tmp_path / "b1", batch_size=1)
-    many = _run(ds, path, tmp_path / "b4", batch_size=4)
+    run_cli(*_replay(ds, path, tmp_path / "b1"), "--batch_size", "1")
+    one = samples_by_id(tmp_path / "b1")
+    run_cli(*_replay(ds, path, tmp_path / "b4"), "--batch_size", "4")
+    many = samples_by_id(tmp_path / "b4")
     for eid in one:
         assert [s["action"] for s in one[eid]["steps"]] == [s["action"] for s in many[eid]["steps"]]
         assert one[eid]["NE"] == many[eid]["NE"] and one[eid]["ISR"] == many[eid]["ISR"]
@@ -191,11 +196,12 @@ def test_missing_replay_step_aborts_only_that_episode(replay_setup, tmp_path):
     ds, path, responses = replay_setup
     del responses["farm_2"]["decide"]["1'4"]
     path.write_text(json.dumps(responses))
-    recs = _run(ds, path, tmp_path / "out", early_stop="off")
+    run_cli(*_replay(ds, path, tmp_path / "out"), "--early_stop", "off")
+    recs = samples_by_id(tmp_path / "out")
     assert recs["farm_2"]["status"] == "aborted"
     assert "farm_2" in recs["farm_2"]["abort_reason"] and "1'4" in recs["farm_2"]["abort_reason"]
     assert all(recs[e]["status"] == "ok" for e in recs if e != "farm_2")
-    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    results = read_results(tmp_path / "out")
     assert results["n-samples"]["aborted"] == 1 and results["n-samples"]["effective"] == 3
 
 
@@ -203,13 +209,15 @@ def test_unparsable_subtask_list_aborts_or_falls_back_to_one_subtask(replay_setu
     ds, path, responses = replay_setup
     responses["farm_2"]["stl"] = "1. walk\n2. stop"  # no <subtask_list> JSON: the authors write no STL.json (Q24)
     path.write_text(json.dumps(responses))
-    recs = _run(ds, path, tmp_path / "abort")
+    run_cli(*_replay(ds, path, tmp_path / "abort"))
+    recs = samples_by_id(tmp_path / "abort")
     assert recs["farm_2"]["status"] == "aborted" and recs["farm_2"]["upstream_exception"] == "FileNotFoundError"
     assert recs["farm_2"]["abort_reason"].startswith("farm_2: ")
-    recs = _run(ds, path, tmp_path / "single", stl_fallback="single")
+    run_cli(*_replay(ds, path, tmp_path / "single"), "--stl_fallback", "single")
+    recs = samples_by_id(tmp_path / "single")
     r = recs["farm_2"]
     assert r["status"] == "ok" and r["stl_fallback_used"] is True and r["stl_raw"] == "1. walk\n2. stop"
     assert r["subtask_list"] == [{"step": 1, "subtask": "Walk to the barrel.", "start_condition": "always",
                                   "end_condition": "the instruction is completed"}]
-    res = json.loads((tmp_path / "single" / "results.json").read_text())
+    res = read_results(tmp_path / "single")
     assert res["calls"]["n_stl_fallbacks"] == 1 and res["config"]["stl_fallback"] == "single"

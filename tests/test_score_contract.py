@@ -14,6 +14,7 @@ import shutil
 import pytest
 
 from a2a_builders import write_episode
+from helpers import read_results, samples_by_id
 from taravln_local.eval.cli import main
 
 LONG = [(0, 0.4, "[WAIT]"), (0.4, 6.0, "[FORWARD]"), (6.0, 999, "[STOP]")]
@@ -69,20 +70,12 @@ def setup(tmp_path):
 def run(ds, responses, out, *args):
     assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "replay",
                  "--model_args", f"responses={responses}", "--bertscore", "off", "--export_upstream", *args]) == 0
-    return records(out)
+    return samples_by_id(out)
 
 
 def score(ds, runs, out, *args):
     assert main(["score", "--dataset", str(ds), "--runs", str(runs), "--output_path", str(out), *args]) == 0
-    return records(out)
-
-
-def records(out):
-    return {r["episode_id"]: r for r in map(json.loads, (out / "samples_a2a.jsonl").read_text().splitlines())}
-
-
-def results(out):
-    return json.loads((out / "results.json").read_text())
+    return samples_by_id(out)
 
 
 # fields the authors' files (plus our sidecar) do not carry: timings, raw answers, backend facts, ...
@@ -111,8 +104,8 @@ def test_score_gives_back_runs_records_on_both_layouts(setup, tmp_path, early_st
     # our JSONL, scored with the run's settings: every record, every field
     mine = score(frameless, out, tmp_path / "s_jsonl")
     assert mine == ran
-    assert results(tmp_path / "s_jsonl")["results"] == results(out)["results"]
-    assert results(tmp_path / "s_jsonl")["calls"] == results(out)["calls"]
+    assert read_results(tmp_path / "s_jsonl")["results"] == read_results(out)["results"]
+    assert read_results(tmp_path / "s_jsonl")["calls"] == read_results(out)["calls"]
 
     # the authors' layout, no frames: every field those files hold
     theirs = score(frameless, out / "runs" / "taravln_local", tmp_path / "s_upstream")
@@ -123,9 +116,9 @@ def test_score_gives_back_runs_records_on_both_layouts(setup, tmp_path, early_st
             assert t[key] == r[key], (eid, key)
         assert [tuple(s[k] for k in STEP_FIELDS_IN_AUTHORS_LAYOUT) for s in t["steps"]] == \
                [tuple(s[k] for k in STEP_FIELDS_IN_AUTHORS_LAYOUT) for s in r["steps"]], eid
-    assert results(tmp_path / "s_upstream")["results"] == results(out)["results"]
-    assert results(tmp_path / "s_upstream")["calls"]["n_decision_calls_upstream_range"] == \
-           results(out)["calls"]["n_decision_calls_upstream_range"]
+    assert read_results(tmp_path / "s_upstream")["results"] == read_results(out)["results"]
+    assert read_results(tmp_path / "s_upstream")["calls"]["n_decision_calls_upstream_range"] == \
+           read_results(out)["calls"]["n_decision_calls_upstream_range"]
 
 
 def test_the_authors_own_folder_scores_without_frames(setup, tmp_path):
@@ -152,7 +145,7 @@ def test_the_authors_own_folder_scores_without_frames(setup, tmp_path):
     assert recs["farm_1"]["end_reason"] == "upstream"
     # Q13: without a length the authors' evaluator crashes on this valid stop
     assert (recs["forest_1"]["status"], recs["forest_1"]["abort_stage"]) == ("aborted", "score")
-    res = results(tmp_path / "s")
+    res = read_results(tmp_path / "s")
     assert res["config"]["source"] == {"layout": "upstream", "runs_path": str(theirs.resolve()),
                                        "exp": "qualitative_experiment"}
     assert len(res["config"]["hash"]) == 16 and res["config"]["hash"] != "score"
@@ -184,14 +177,14 @@ def test_score_carries_the_runs_identity(setup, tmp_path):
     ds, _, responses = setup
     out = tmp_path / "run"
     run(ds, responses, out)
-    ran = results(out)
+    ran = read_results(out)
     score(ds, out, tmp_path / "same")
-    same = results(tmp_path / "same")
+    same = read_results(tmp_path / "same")
     assert same["config"]["hash"] == ran["config"]["hash"] and same["prompt_hashes"] == ran["prompt_hashes"]
     assert same["prompt_hashes"] and same["config"]["source"]["config_hash"] == ran["config"]["hash"]
     assert same["config"]["source"]["run_config"]["model"] == "replay"
     recs = score(ds, out, tmp_path / "corrected", "--protocol", "corrected")
-    corrected = results(tmp_path / "corrected")
+    corrected = read_results(tmp_path / "corrected")
     assert corrected["config"]["hash"] != ran["config"]["hash"] and len(corrected["config"]["hash"]) == 16
     assert corrected["config"]["source"]["config_hash"] == ran["config"]["hash"]
     assert {r["config_hash"] for r in recs.values()} == {corrected["config"]["hash"]}
@@ -203,7 +196,7 @@ def test_savings_line_counts_the_authors_calls(setup, tmp_path, capsys):
     capsys.readouterr()
     run(ds, responses, tmp_path / "off", "--early_stop", "off")
     table = capsys.readouterr().out
-    calls = results(tmp_path / "off")["calls"]
+    calls = read_results(tmp_path / "off")["calls"]
     # farm_1 (STOPs at 6'0, 6'2, 6'4) and village_1 (5'0, 5'2, 5'4) end at the authors' third-STOP
     # break: 33 and 28 calls, where their horizons hold 35 and 50
     assert calls["n_decision_calls_ok"] == calls["n_decision_calls_upstream"] == 33 + 28
@@ -211,7 +204,7 @@ def test_savings_line_counts_the_authors_calls(setup, tmp_path, capsys):
     assert "decision calls: 61 made, as many as the authors' loop makes (nothing saved)" in table
     run(ds, responses, tmp_path / "on", "--early_stop", "on")
     table = capsys.readouterr().out
-    calls = results(tmp_path / "on")["calls"]
+    calls = read_results(tmp_path / "on")["calls"]
     made, (lo, hi) = calls["n_decision_calls_ok"], calls["n_decision_calls_upstream_range"]
     assert calls["n_decision_calls_upstream"] is None and made < 61
     assert lo <= 61 <= hi  # the exact count (known from the run above) lies in the range
@@ -258,4 +251,4 @@ def test_each_variant_scores_back_its_own_run(setup, tmp_path, variant):
     for eid, r in ran.items():
         for key in set(r) - NOT_IN_AUTHORS_LAYOUT - {"steps"}:
             assert theirs[eid][key] == r[key], (eid, key)
-    assert results(tmp_path / "s_upstream")["results"] == results(out)["results"]
+    assert read_results(tmp_path / "s_upstream")["results"] == read_results(out)["results"]

@@ -7,13 +7,13 @@ the registry's ``create`` functions): each spy records the call and runs the rea
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from dataclasses import fields
 from pathlib import Path
 
 import pytest
 
+from helpers import read_results, read_samples
 from taravln_local.backends import baselines, replay
 from taravln_local.config import RunConfig
 from taravln_local.data.dataset_root import resolve_dataset_root
@@ -47,10 +47,6 @@ def stage_counts(chat_calls: list) -> Counter:
 def write(path: Path, text: str) -> Path:
     path.write_text(text, encoding="utf-8")
     return path
-
-
-def records(folder: Path) -> list[dict]:
-    return [json.loads(l) for l in (folder / "samples_a2a.jsonl").read_text().splitlines()]
 
 
 @pytest.fixture()
@@ -111,7 +107,7 @@ def test_a_sweep_shares_backends_and_answers_and_a_second_sweep_asks_nothing(tmp
     assert {n: len(c) for n, c in creates.items()} == {"replay": 1, "random": 1, "fixed": 1}
     # 3 translations (Oracle; the AgriVLN-start row reuses them), 3 + 3 subtask lists (Oracle; no translator)
     assert stage_counts(replay_chat) == {"translate": 3, "stl": 6, "decide": stage_counts(replay_chat)["decide"]}
-    results = {s: json.loads((out / s / "results.json").read_text()) for s in slugs}
+    results = {s: read_results(out / s) for s in slugs}
     assert results["oracle"]["config"]["label"] == "Oracle"
     assert results["oracle-agrivln-start"]["config"]["label"] == "Oracle (AgriVLN start)"
     # reused answers are marked and never counted as model calls
@@ -121,10 +117,10 @@ def test_a_sweep_shares_backends_and_answers_and_a_second_sweep_asks_nothing(tmp
     assert reused["translate"]["latency_s"]["p50"] is None  # no 0-second "calls" in the latency figures
     first = results["oracle"]["profile"]
     assert (first["translate"]["calls"], first["translate"]["cached_calls"]) == (3, 0)
-    recs = records(out / "oracle-agrivln-start")
+    recs = read_samples(out / "oracle-agrivln-start")
     assert all(r["translator_generation"]["cached"] is True and r["stl_generation"]["cached"] is True
                for r in recs)
-    assert not any("cached" in r["translator_generation"] for r in records(out / "oracle"))
+    assert not any("cached" in r["translator_generation"] for r in read_samples(out / "oracle"))
     assert "answers reused from earlier variants of this sweep" in capsys.readouterr().out
     # a reused answer gives the same results as a plain run of that row
     row = {k: v for k, v in results["oracle-agrivln-start"]["config"].items() if k in RUN_FIELDS}
@@ -133,7 +129,7 @@ def test_a_sweep_shares_backends_and_answers_and_a_second_sweep_asks_nothing(tmp
     def what(rec):  # what the episode did, without timings and the cached mark
         return (rec["after_instruction"], rec["subtask_list"], [(s["time"], s["action"], s["state"], s["judge"])
                                                                   for s in rec["steps"]])
-    assert [what(r) for r in records(tmp_path / "alone")] == [what(r) for r in recs]
+    assert [what(r) for r in read_samples(tmp_path / "alone")] == [what(r) for r in recs]
 
     # the same sweep again: every variant is finished, nothing is built, no model is asked, results are kept
     before = {s: (out / s / "results.json").read_bytes() for s in slugs}
@@ -162,13 +158,13 @@ def test_more_episodes_resume_only_the_new_ones_and_the_command_line_applies_to_
     assert main(["sweep", "--config", str(exp), "--variants", "random,Oracle", "--episodes", "farm_1",
                  "--report", "off"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["oracle", "random"]
-    assert [r["episode_id"] for r in records(out / "random")] == ["farm_1"]
+    assert [r["episode_id"] for r in read_samples(out / "random")] == ["farm_1"]
     replay_chat = spy(monkeypatch, replay.ReplayBackend, "chat")
     assert main(["sweep", "--config", str(exp), "--variants", "oracle", "--episodes", "farm_1,farm_2",
                  "--report", "off"]) == 0
     # the finished episode is not asked again: one translation, one subtask list, farm_2's decisions
     assert {c.meta["episode_id"] for call in replay_chat for c in call[1]} == {"farm_2"}
-    assert json.loads((out / "oracle" / "results.json").read_text())["n-samples"]["selected"] == 2
+    assert read_results(out / "oracle")["n-samples"]["selected"] == 2
 
 
 def test_a_variant_that_cannot_run_is_one_line_and_the_others_run(tmp_path, responses, monkeypatch, capsys):
@@ -198,7 +194,7 @@ protocol = "corrected"
     assert err[1].startswith("error: variant 'Broken too': replay: responses file not found")
     assert err[2].startswith("error: 2 of 3 variants could not run (broken, broken-too)")
     assert len(creates) == 1  # a backend that failed to build is not tried again
-    assert [r["status"] for r in records(tmp_path / "out" / "random")] == ["ok"]
+    assert [r["status"] for r in read_samples(tmp_path / "out" / "random")] == ["ok"]
     assert not (tmp_path / "out" / "broken" / "run_config.json").exists()  # as run: the folder is not claimed
 
 
@@ -286,13 +282,13 @@ translator = "off"
     out = tmp_path / "out"
     # every row navigates itself: one decision where the tiny VLM's answer without <state> crashes the
     # T-araVLN loop; the AgriVLN-2026 revision keeps the states on a missing <state> and goes on
-    calls = {slug: json.loads((out / slug / "samples_a2a.jsonl").read_text().splitlines()[0])
+    calls = {slug: read_samples(out / slug)[0]
              for slug in ("t-aravln", "t-aravln-agrivln-start", "agrivln")}
     assert [calls[s]["n_decision_calls"] for s in ("t-aravln", "agrivln")] == [1, 1]
     assert calls["t-aravln-agrivln-start"]["n_decision_calls"] > 1
     assert all(st["state"] is None for st in calls["t-aravln-agrivln-start"]["steps"])
     assert sent["decide"] == sum(c["n_decision_calls"] for c in calls.values())
-    shared = json.loads((out / "t-aravln-agrivln-start" / "results.json").read_text())
+    shared = read_results(out / "t-aravln-agrivln-start")
     assert shared["profile"]["translate"]["cached_calls"] == 1 and shared["profile"]["translate"]["calls"] == 0
     assert shared["backends"]["navigator"]["stages"] == {"translate": "llm", "stl": "llm", "decide": "vlm"}
 

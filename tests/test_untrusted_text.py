@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 
 from a2a_builders import write_episode
+from helpers import read_samples
 from taravln_local.eval.cli import main
 from taravln_local.text_safety import sanitize
 
@@ -31,7 +32,7 @@ def test_lone_surrogates_in_answers_and_data_do_not_crash_or_get_lost(tmp_path):
     args = ["run", "--dataset", str(ds), "--output_path", str(out), "--model", "replay",
             "--model_args", f"responses={responses}", "--bertscore", "off", "--export_upstream"]
     assert main(args) == 0
-    [rec] = [json.loads(line) for line in (out / "samples_a2a.jsonl").read_text(encoding="utf-8").splitlines()]
+    [rec] = read_samples(out)
     assert rec["status"] == "ok"
     assert rec["after_instruction"] == "Go \ufffd." and rec["translator_generation"]["replaced_code_points"] == 1
     assert rec["subtask_list"][0]["subtask"] == "walk \ufffd" and rec["stl_generation"]["replaced_code_points"] == 1
@@ -42,7 +43,7 @@ def test_lone_surrogates_in_answers_and_data_do_not_crash_or_get_lost(tmp_path):
     exported = json.loads((out / "runs" / "taravln_local" / "farm_1" / "after_instruction.json").read_text())
     assert exported[0]["before_instruction"] == "walk \udc80 to the barrel"
     assert main(["score", "--dataset", str(ds), "--runs", str(out), "--output_path", str(tmp_path / "s")]) == 0
-    [again] = [json.loads(line) for line in (tmp_path / "s" / "samples_a2a.jsonl").read_text().splitlines()]
+    [again] = read_samples(tmp_path / "s")
     assert again == rec
 
 
@@ -117,5 +118,5 @@ def test_a_dataset_instruction_with_a_lone_surrogate_reaches_a_server(tmp_path):
     with ChatServer(responder=scripted_models) as server:
         assert main(["run", "--dataset", str(tmp_path / "ds"), "--output_path", str(out), "--model", "openai",
                      "--model_args", f"base_url={server.base_url},model=m", "--bertscore", "off"]) == 0
-    [rec] = [json.loads(line) for line in (out / "samples_a2a.jsonl").read_text(encoding="utf-8").splitlines()]
+    [rec] = read_samples(out)
     assert rec["status"] == "ok" and rec["before_instruction"] == "walk \udc80 to the barrel"

@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 from a2a_builders import write_episode
-from taravln_local.eval.cli import main
+from helpers import read_samples, run_cli
 
 F = "[FORWARD]"
 # sst 6.8: tara / June 0'0..6'8 (35 frames), AgriVLN HEAD ..7'8 (40), IMAC/MDE ..7'0 (36)
@@ -35,20 +35,22 @@ def setup(tmp_path):
     return ds, responses
 
 
-def _run(ds, responses, out, *args):
-    assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "replay",
-                 "--model_args", f"responses={responses}", "--bertscore", "off", *args]) == 0
-    return json.loads((out / "samples_a2a.jsonl").read_text().splitlines()[0])
+def _replay(ds, responses, out) -> list:
+    """The arguments of a ``--model replay`` run of ``responses``, BERTScore off."""
+    return ["run", "--dataset", ds, "--output_path", out, "--model", "replay", "--model_args",
+            f"responses={responses}", "--bertscore", "off"]
 
 
 @pytest.mark.parametrize("variant", list(CALLS))
 def test_early_stop_off_makes_exactly_the_revisions_calls(setup, tmp_path, variant):
     ds, responses = setup
-    rec = _run(ds, responses, tmp_path / "off", "--early_stop", "off", "--protocol_variant", variant)
+    run_cli(*_replay(ds, responses, tmp_path / "off"), "--early_stop", "off", "--protocol_variant", variant)
+    rec = read_samples(tmp_path / "off")[0]
     assert rec["status"] == "ok" and rec["end_reason"] == "horizon"
     assert len(rec["steps"]) == rec["n_decision_calls"] == rec["n_decision_calls_upstream"] == CALLS[variant]
     assert rec["steps"][-1]["time"] == LAST[variant]
     # early termination: fewer calls, the same revision's loop as the upper bound, the same metrics
-    on = _run(ds, responses, tmp_path / "on", "--protocol_variant", variant)
+    run_cli(*_replay(ds, responses, tmp_path / "on"), "--protocol_variant", variant)
+    on = read_samples(tmp_path / "on")[0]
     assert on["n_decision_calls_upstream_range"][1] == CALLS[variant]
     assert {k: on[k] for k in ("type", "stop_t", "SR", "NE", "ISR")} == {k: rec[k] for k in ("type", "stop_t", "SR", "NE", "ISR")}
