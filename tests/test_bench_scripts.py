@@ -3,40 +3,32 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from helpers import run_script
+
 pytest.importorskip("transformers")
-ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow  # each test runs a bench script as its own process (10-60 s)
+BENCH = Path(__file__).resolve().parents[1] / "bench"
 
 
 def test_decide_batching_makes_the_same_calls_at_every_batch_size(tmp_path):
     out = tmp_path / "d.json"
-    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "decide_batching.py"), "--batch_sizes", "1,2",
-                           "--episodes", "farm_1,forest_2", "--max_new_tokens", "4", "--out", str(out)],
-                          capture_output=True, text=True, timeout=600)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    proc = run_script(BENCH / "decide_batching.py", "--batch_sizes", "1,2", "--episodes", "farm_1,forest_2",
+                      "--max_new_tokens", "4", "--out", out)
     rows = json.loads(out.read_text())
     assert [r["batch_size"] for r in rows] == [1, 2]
     assert rows[0]["calls"] == rows[1]["calls"] > 0  # early termination off: identical work
     assert rows[0]["batches"] == rows[0]["calls"] and rows[1]["batches"] < rows[0]["batches"]
     assert all(r["prefill_s"] > 0 and r["decode_s"] > 0 for r in rows)
-    assert "dec/s" in proc.stdout
-
-
-def _run(script: str, *args: str) -> subprocess.CompletedProcess:
-    proc = subprocess.run([sys.executable, str(ROOT / "bench" / script), *args], capture_output=True, text=True,
-                          timeout=600)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return proc
+    assert "dec/s" in proc.out
 
 
 def test_early_termination_keeps_metrics_and_a_resumed_run_calls_nothing(tmp_path):
     out = tmp_path / "e.json"
-    _run("early_termination.py", "--generated", "18", "--out", str(out))
+    run_script(BENCH / "early_termination.py", "--generated", "18", "--out", str(out))
     rows = {r["set"]: r for r in json.loads(out.read_text())}
     for r in rows.values():
         assert r["metrics_identical"] is True and r["resumed_run_model_calls"] == 0
@@ -47,17 +39,17 @@ def test_early_termination_keeps_metrics_and_a_resumed_run_calls_nothing(tmp_pat
 
 
 def test_ceiling_and_translation_batch_run(tmp_path):
-    proc = _run("ceiling.py", "--n", "256", "--out", str(tmp_path / "c.json"))
-    assert json.loads((tmp_path / "c.json").read_text())["ceiling_flops"] > 0 and "GFLOP/s" in proc.stdout
-    _run("translation_batch.py", "--llm", "tiny:qwen2", "--batch_sizes", "1,4", "--instructions", "4",
-         "--new_tokens", "4", "--out", str(tmp_path / "t.json"))
+    proc = run_script(BENCH / "ceiling.py", "--n", "256", "--out", str(tmp_path / "c.json"))
+    assert json.loads((tmp_path / "c.json").read_text())["ceiling_flops"] > 0 and "GFLOP/s" in proc.out
+    run_script(BENCH / "translation_batch.py", "--llm", "tiny:qwen2", "--batch_sizes", "1,4", "--instructions", "4",
+               "--new_tokens", "4", "--out", str(tmp_path / "t.json"))
     rows = json.loads((tmp_path / "t.json").read_text())["rows"]
     assert [r["batch_size"] for r in rows] == [1, 4] and all(r["instructions"] == 4 for r in rows)
 
 
 def test_gpu_benchmark_runs_in_smoke_mode(tmp_path):
     """The real-architecture GPU benchmark, with shrunken configs on the CPU: same code path, seconds."""
-    proc = _run("gpu.py", "--smoke", "--out", str(tmp_path / "g.json"))
+    proc = run_script(BENCH / "gpu.py", "--smoke", "--out", str(tmp_path / "g.json"))
     report = json.loads((tmp_path / "g.json").read_text())
     assert {(r["batch"], r["prefix_reuse"]) for r in report["decide"]} == {(1, False), (1, True), (8, False), (8, True)}
     assert report["a2a_projection_minutes"] > 0
@@ -65,4 +57,4 @@ def test_gpu_benchmark_runs_in_smoke_mode(tmp_path):
     assert report["decide_prefix_cache"]["row_misses"] == 8 and report["decide_prefix_cache"]["row_hits"] > 0
     assert {(r["batch"], r["prefix_reuse"]) for r in report["translate"]} == {(1, False), (1, True), (8, False), (8, True)}
     assert report["decide"][0]["image_tokens"] == 299 and not report["skipped"]
-    assert "full A2A" in proc.stdout
+    assert "full A2A" in proc.out

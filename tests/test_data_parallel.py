@@ -24,6 +24,7 @@ import pytest
 
 from a2a_builders import write_episode, write_farm_episodes
 from chat_server import ChatServer
+from helpers import read_jsonl, read_results, read_samples
 from test_output_folder import _hold_lock
 from test_resume_after_kill import scripted_models
 from taravln_local.eval.cli import main
@@ -49,10 +50,6 @@ def _plain(*args: str) -> list[str]:
     return [sys.executable, "-m", "taravln_local.eval", *args]
 
 
-def _lines(path: Path) -> list[dict]:
-    return [json.loads(l) for l in path.read_text().splitlines() if l.strip()] if path.exists() else []
-
-
 def _untimed(x):
     if isinstance(x, dict):
         return {k: _untimed(v) for k, v in x.items() if k not in TIMING}
@@ -62,9 +59,10 @@ def _untimed(x):
 
 
 def _by_id(out: Path) -> dict[str, dict]:
-    return {r["episode_id"]: _untimed(r) for r in _lines(out / "samples_a2a.jsonl")}
+    return {r["episode_id"]: _untimed(r) for r in read_samples(out)}
 
 
+@pytest.mark.slow
 def test_two_ranks_give_one_process_records_and_results_and_the_profile_shows_both(tmp_path):
     one, two = tmp_path / "one", tmp_path / "two"
     plain = subprocess.run(_plain("run", "--dataset", "demo", "--output_path", str(one), *TINY), env=ENV,
@@ -74,18 +72,18 @@ def test_two_ranks_give_one_process_records_and_results_and_the_profile_shows_bo
                             capture_output=True, text=True, timeout=120)
     assert ranked.returncode == 0, ranked.stderr[-3000:]
 
-    ids = [r["episode_id"] for r in _lines(two / "samples_a2a.jsonl")]
+    ids = [r["episode_id"] for r in read_samples(two)]
     assert sorted(ids) == sorted(TINY[-1].split(",")) and len(ids) == len(set(ids))  # each exactly once
     assert part_paths(two) == []  # merged, then removed
     assert _by_id(two) == _by_id(one)  # answers, steps, scores: the same records
-    a, b = (json.loads((o / "results.json").read_text()) for o in (one, two))
+    a, b = (read_results(o) for o in (one, two))
     assert _untimed(b) == _untimed(a)  # results, calls, config and its hash (the world size is not in it)
     assert ranked.stdout.count("group ") == 1 and "data parallel: 2 ranks" in ranked.stderr  # rank 0 speaks
     assert ranked.stderr.count("[taravln] data parallel") == 1
 
     prof = b["profile"]
     assert prof["world_size"] == 2 and [r["rank"] for r in prof["ranks"]] == [0, 1]
-    records = _lines(two / "samples_a2a.jsonl")
+    records = read_samples(two)
     assert [r["translate"]["calls"] for r in prof["ranks"]] == [3, 3]  # episodes[r::2] of six
     assert all(r["decide"]["calls"] > 0 for r in prof["ranks"])
     assert prof["decide"]["calls"] == sum(r["decide"]["calls"] for r in prof["ranks"]) \
@@ -100,6 +98,7 @@ def _server_cmd(ds: Path, out: Path, base_url: str) -> list[str]:
             "--bertscore", "off", "--batch_size", "2", "--early_stop", "off"]
 
 
+@pytest.mark.slow
 def test_a_rank_killed_part_way_resumes_as_one_process_with_each_episode_once(tmp_path):
     ds = tmp_path / "ds"
     for k in range(6):
@@ -111,13 +110,13 @@ def test_a_rank_killed_part_way_resumes_as_one_process_with_each_episode_once(tm
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         part1 = part_path(out, 1)
         deadline = time.monotonic() + 90
-        while len(_lines(part1)) < 1 and time.monotonic() < deadline and proc.poll() is None:
+        while len(read_jsonl(part1, missing_ok=True)) < 1 and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.02)
         assert proc.poll() is None, "the run finished before a rank could be killed"
         rank1 = json.loads((out / ".taravln.rank1.lock").read_text())["pid"]  # the rank's own lock names it
         os.kill(rank1, signal.SIGKILL)
         assert proc.wait(timeout=60) != 0  # torchrun ends rank 0 and reports the failure
-        left = len(_lines(part1)) + len(_lines(part_path(out, 0)))
+        left = len(read_jsonl(part1, missing_ok=True)) + len(read_jsonl(part_path(out, 0), missing_ok=True))
         assert 1 <= left < 6 and not (out / "results.json").exists()
 
         rerun = subprocess.run(_plain(*_server_cmd(ds, out, server.base_url)), env=ENV, capture_output=True,
@@ -128,15 +127,16 @@ def test_a_rank_killed_part_way_resumes_as_one_process_with_each_episode_once(tm
                                capture_output=True, text=True, timeout=90)
         assert clean.returncode == 0, clean.stderr[-2000:]
 
-    resumed = _lines(out / "samples_a2a.jsonl")
+    resumed = read_samples(out)
     assert sorted(r["episode_id"] for r in resumed) == sorted(f"farm_{k + 1}" for k in range(6))  # once each
     assert part_paths(out) == []
     uninterrupted = _by_id(clean_out)
     assert {r["episode_id"]: _untimed(r) for r in resumed} == uninterrupted
-    a, b = (json.loads((o / "results.json").read_text()) for o in (out, clean_out))
+    a, b = (read_results(o) for o in (out, clean_out))
     assert _untimed(a) == _untimed(b)  # results, counts, config and its hash
 
 
+@pytest.mark.slow
 def test_a_launched_run_on_a_busy_folder_fails_naming_the_holder_and_writes_nothing(tmp_path):
     ds = write_farm_episodes(tmp_path / "ds", 4)
     out = tmp_path / "o"
@@ -176,7 +176,7 @@ def test_one_process_resumes_from_part_files_and_merges_each_episode_once(tmp_pa
     capsys.readouterr()
     assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "random"]) == 0
     assert "resuming: 4 of 6 episodes already done" in capsys.readouterr().err  # samples + both parts, cut line dropped
-    after = _lines(out / "samples_a2a.jsonl")
+    after = read_samples(out)
     assert [r["episode_id"] for r in after[:4]] == ids[:4]  # merged first, in order; the re-run ones after
     assert sorted(r["episode_id"] for r in after) == sorted(ids)
     assert _by_id(out) == before and part_paths(out) == []
@@ -200,4 +200,4 @@ def test_resume_off_discards_part_files_too(tmp_path):
     part_path(out, 1).write_text((out / "samples_a2a.jsonl").read_text().splitlines(keepends=True)[0])
     assert main(["run", "--dataset", str(ds), "--output_path", str(out), "--model", "random",
                  "--resume", "off"]) == 0
-    assert len(_lines(out / "samples_a2a.jsonl")) == 3 and part_paths(out) == []
+    assert len(read_samples(out)) == 3 and part_paths(out) == []

@@ -3,6 +3,7 @@
 import hashlib
 import json
 import re
+import shutil
 
 import numpy as np
 import pytest
@@ -115,8 +116,10 @@ def test_two_builds_are_identical(demo_root, tmp_path):
     assert a == b  # and the same pixels (same Pillow build)
 
 
-def test_cache_is_reused_and_rebuilt_only_when_stale(tmp_path, monkeypatch):
-    root = demo.ensure_demo_dataset(tmp_path)
+def test_cache_is_reused_and_rebuilt_only_when_stale(demo_root, tmp_path, monkeypatch):
+    # a complete cache, as a build leaves it: a copy of the module's build (building again costs seconds)
+    shutil.copytree(demo_root, tmp_path / demo_root.name)
+    root = tmp_path / demo_root.name
     assert root == tmp_path / f"demo-v{demo.DEMO_VERSION}"
     marker = root / demo.MARKER
     before = marker.stat().st_mtime_ns

@@ -21,6 +21,7 @@ import time
 
 import pytest
 
+from helpers import read_samples
 from taravln_local.backends.base import GenerationConfig
 from taravln_local.backends.openai_chat import create
 from taravln_local.messages import Conversation
@@ -153,7 +154,7 @@ def test_llamacpp_translates_for_an_in_process_navigator(llama_server, tmp_path)
         llm_model="openai", llm_model_args=f"base_url={llama_server},llm={ALIAS},concurrency=2,max_retries=2",
         episodes="farm_1,forest_2", batch_size=2, protocol="corrected", stl_fallback="single",
         max_new_tokens=12, llm_max_new_tokens=96, bertscore="off", offline=True))
-    recs = [json.loads(l) for l in (out / "samples_a2a.jsonl").read_text().splitlines()]
+    recs = read_samples(out)
     assert [r["status"] for r in recs] == ["ok", "ok"], [r["abort_reason"] for r in recs]
     assert res["backends"]["llm"]["backend"] == "openai" and res["backends"]["navigator"]["backend"] == "hf"
     assert res["profile"]["translate"]["calls"] == 2 and res["profile"]["translate"]["prompt_tokens"] > 0
@@ -176,7 +177,7 @@ def test_llamacpp_guided_answers_all_parse_under_the_faithful_protocol(llama_ser
         llm_model="openai", llm_model_args=f"base_url={llama_server},llm={ALIAS},concurrency=2,max_retries=2",
         episodes="farm_1,forest_2,village_1", batch_size=3, guided="on", max_new_tokens=192,
         llm_max_new_tokens=512, bertscore="off", offline=True))
-    recs = [json.loads(l) for l in (out / "samples_a2a.jsonl").read_text().splitlines()]
+    recs = read_samples(out)
     assert [r["status"] for r in recs] == ["ok"] * 3, [r["abort_reason"] for r in recs]
     assert all(r["translator_parsed"] and r["stl_parsed"] and not r["stl_fallback_used"] for r in recs)
     assert res["calls"]["parse_failures"] == {"translate": 0, "stl": 0, "decide": 0}

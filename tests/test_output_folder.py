@@ -60,6 +60,7 @@ def test_a_second_run_on_a_busy_folder_exits_2_naming_the_holder_and_a_killed_ho
     assert len(read_samples(out)) == 3
 
 
+@pytest.mark.slow
 def test_two_runs_started_together_write_each_episode_once(tmp_path):
     """Without the lock both runs appended every episode of the demo set (22 lines for 12 episodes)."""
     out = tmp_path / "o"

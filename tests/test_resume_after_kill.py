@@ -7,7 +7,6 @@ enough (30 ms a request) for the kill to land mid-run; the run itself is a subpr
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -15,8 +14,11 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from a2a_builders import write_episode
 from chat_server import ChatServer, Reply
+from helpers import read_jsonl, read_results, read_samples
 
 STL = ('<subtask_list>[{"step": 1, "subtask": "walk to the barrel", "start_condition": "always", '
        '"end_condition": "barrel is close"}, {"step": 2, "subtask": "stop", "start_condition": "barrel is close", '
@@ -42,10 +44,7 @@ def _cmd(ds: Path, out: Path, base_url: str) -> list[str]:
             "--bertscore", "off", "--batch_size", "2", "--early_stop", "off"]
 
 
-def _lines(path: Path) -> list[dict]:
-    return [json.loads(l) for l in path.read_text().splitlines() if l.strip()] if path.exists() else []
-
-
+@pytest.mark.slow
 def test_sigkill_then_resume_gives_each_episode_once_and_same_results(tmp_path):
     ds = tmp_path / "ds"
     for k in range(8):
@@ -58,12 +57,12 @@ def test_sigkill_then_resume_gives_each_episode_once_and_same_results(tmp_path):
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         samples = killed_out / "samples_a2a.jsonl"
         deadline = time.monotonic() + 90
-        while len(_lines(samples)) < 2 and time.monotonic() < deadline and proc.poll() is None:
+        while len(read_jsonl(samples, missing_ok=True)) < 2 and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.02)
         assert proc.poll() is None, "the run finished before it could be killed"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
-        done_before = len(_lines(samples))
+        done_before = len(read_jsonl(samples, missing_ok=True))
         assert 2 <= done_before < 8
 
         rerun = subprocess.run(_cmd(ds, killed_out, server.base_url), env=env, capture_output=True, text=True,
@@ -76,14 +75,14 @@ def test_sigkill_then_resume_gives_each_episode_once_and_same_results(tmp_path):
                                timeout=90)
         assert clean.returncode == 0, clean.stderr
 
-    resumed = _lines(samples)
+    resumed = read_jsonl(samples)
     assert sorted(r["episode_id"] for r in resumed) == [f"farm_{k + 1}" for k in range(8)]  # each exactly once
-    uninterrupted = {r["episode_id"]: r for r in _lines(clean_out / "samples_a2a.jsonl")}
+    uninterrupted = {r["episode_id"]: r for r in read_samples(clean_out)}
     for r in resumed:
         u = uninterrupted[r["episode_id"]]
         assert (r["status"], r["type"], r["stop_t"], r["SR"], r["NE"], r["ISR"]) == \
                (u["status"], u["type"], u["stop_t"], u["SR"], u["NE"], u["ISR"])
         assert [s["action"] for s in r["steps"]] == [s["action"] for s in u["steps"]]
-    a = json.loads((killed_out / "results.json").read_text())["results"]
-    b = json.loads((clean_out / "results.json").read_text())["results"]
+    a = read_results(killed_out)["results"]
+    b = read_results(clean_out)["results"]
     assert a == b
