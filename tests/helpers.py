@@ -4,10 +4,11 @@ Tests import it like the other modules in ``tests/`` (pytest puts the folder on 
 
     from helpers import read_results, read_samples, run_cli, samples_by_id
 
-    res = run_cli("run", "--dataset", ds, "--output_path", out, "--model", "random")
-    assert res.code == 0, res.err
+    run_cli("run", "--dataset", ds, "--output_path", out, "--model", "random")   # asserts exit 0
+    res = run_cli("run", "--dataset", ds, "--output_path", out, "--seed", 5, expect=2)
+    assert "different config" in res.err
     recs = samples_by_id(out)              # {"farm_1": {...}, ...}
-    assert read_results(out)["n_episodes"] == len(recs)
+    assert read_results(out)["n-samples"]["effective"] == len(recs)
 
 ``run_cli`` calls ``taravln_local.eval.cli.main`` in this process, which skips the 1-2 s interpreter and
 import start-up a subprocess pays; ``run_cli_process`` is for the tests that need a real process (a lock
