@@ -1,6 +1,16 @@
 #!/usr/bin/env bash
 # One command for the whole test suite on a fresh machine: sets up .venv, builds the llama.cpp
 # server (cached wheel after the first time), runs pytest. Extra arguments go to pytest.
+#
+#   bash scripts/test.sh                  # everything, the `slow` tests included (what CI runs)
+#   bash scripts/test.sh -m "not slow"    # the quick loop: 832 of 852 tests, no bench scripts, torchrun,
+#                                         # llama.cpp server, SmolLM2 loads or CLI processes killed mid-run
+#   bash scripts/test.sh -k resume        # narrowed by name (the tests/ folder is always passed)
+#
+# `slow` (pyproject.toml) marks tests that start a process or load real weights. The quick loop took
+# 3 min 50 s on the 2-core machine shared with other work (829 passed, 3 skipped); the 20 slow tests take
+# 10 minutes or more on their own there (the whole suite: 9-11 minutes alone before these marks).
+# Exit 5 from pytest (nothing collected: a mistyped -k or path) is an error here, not a pass.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup_env.sh
