@@ -25,17 +25,17 @@ cat <<'MSG'
 ================================================================================
  DEMO: the navigator is a tiny RANDOM-WEIGHT Qwen2.5-VL, so its scores mean nothing.
  The translator / subtask-list model is real (SmolLM2-135M-Instruct: weak, but real).
- Protocol: faithful (the authors' evaluator, bit for bit). --guided on constrains
+ Protocol: faithful (the authors' evaluator, bit for bit). --guided constrains
  every answer to its format (xgrammar in-process), so even these small models give
  a translation, a subtask list and a valid action + state every time: no episode
  is aborted, no fallback is used, and each translation gets a BERTScore.
  On a GPU workstation, the real thing is:
    python -m taravln_local.eval run --dataset /path/to/A2A --output_path out/tara \
-     --model hf --model_args vlm=qwen2.5-vl-7b-instruct,llm=qwen2.5-7b-instruct,dtype=bfloat16 --guided on
+     --model hf --model_args vlm=qwen2.5-vl-7b-instruct,llm=qwen2.5-7b-instruct,dtype=bfloat16 --guided
 ================================================================================
 MSG
 python -m taravln_local.eval run --dataset demo --output_path "$OUT" --model hf \
-  --model_args "llm=smollm2-135m-instruct-gguf,vlm=tiny:qwen2.5-vl,max_pixels=57600" --guided on \
-  --llm_max_new_tokens 512 --max_new_tokens 192 --batch_size 12 \
+  --model_args "llm=smollm2-135m-instruct-gguf,vlm=tiny:qwen2.5-vl,max_pixels=57600" --guided \
+  --llm_gen_kwargs max_new_tokens=512 --gen_kwargs max_new_tokens=192 --batch_size 12 \
   ${MINILM:+--bertscore_model "$MINILM" --bertscore_layers 6} --offline --resume off "$@"
 report_of "$OUT"
