@@ -113,6 +113,20 @@ def _regex(node: Node) -> str:
     return "(" + _regex(node.part) + ")?"
 
 
+def longest_chars(node: Node) -> int:
+    """The most characters an answer under ``node`` can hold (every bounded text at its cap, the longest
+    alternative, every optional part taken): what a stage's token budget must leave room for."""
+    if isinstance(node, Lit):
+        return len(node.text)
+    if isinstance(node, Text):
+        return node.max_chars
+    if isinstance(node, Seq):
+        return sum(longest_chars(p) for p in node.parts)
+    if isinstance(node, Alt):
+        return max(longest_chars(o) for o in node.options)
+    return longest_chars(node.part)
+
+
 # --- one format per stage ---------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class AnswerFormat:

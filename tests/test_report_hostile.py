@@ -271,3 +271,128 @@ def test_no_report_csv_holds_a_formula_and_no_md_holds_raw_html(hostile, tmp_pat
         text = path.read_text()
         assert "<script" not in text and "<b>" not in text and "<i>" not in text, path.name
     assert "&lt;script&gt;alert(1)&lt;/script&gt; \\| &amp;" in (out / "table_comparison.md").read_text()
+
+
+# ------------------------------------------------- issue 19 items 8, 9, 10, 13: what report checks, owns and refuses
+@pytest.fixture(scope="module")
+def random_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("report_checks") / "random"
+    assert cli("run", "--dataset", "demo", "--model", "random", "--bertscore", "off", "--progress", "off",
+               "--output_path", out) == 0
+    return out
+
+
+def _edited(random_run: Path, tmp_path: Path, edit=None, record_edit=None) -> Path:
+    run = tmp_path / "run"
+    shutil.copytree(random_run, run, ignore=shutil.ignore_patterns(".taravln*"))
+    if edit is not None:
+        data = json.loads((run / "results.json").read_text())
+        edit(data)
+        (run / "results.json").write_text(json.dumps(data))
+    if record_edit is not None:
+        lines = (run / "samples_a2a.jsonl").read_text().splitlines()
+        rec = json.loads(lines[0])
+        record_edit(rec)
+        (run / "samples_a2a.jsonl").write_text("\n".join([json.dumps(rec)] + lines[1:]) + "\n")
+    return run
+
+
+def _only_error(capsys) -> str:
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error: ")]
+    assert len(err) == 1, err
+    return err[0]
+
+
+def test_a_faithful_folder_relabelled_corrected_is_refused(random_run, tmp_path, capsys):
+    """Item 8. Was: config.protocol was never compared with the records', so the folder joined corrected tables."""
+    run = _edited(random_run, tmp_path, lambda d: d["config"].update(protocol="corrected"))
+    assert cli("report", "--inputs", run, "--output_path", tmp_path / "rep") == 2
+    assert "config.protocol: 'corrected' in results.json, 'faithful' in the record of" in _only_error(capsys)
+
+
+@pytest.mark.parametrize("key, value, words", [("unsplit", 7, "unsplit: 7"), ("limit", 3, "n-samples.limit: 3")])
+def test_unsplit_and_the_limit_are_checked_not_copied(random_run, tmp_path, capsys, key, value, words):
+    """Item 8. Was: both were printed as the file held them."""
+    def edit(d):
+        (d if key == "unsplit" else d["n-samples"])[key] = value
+    assert cli("report", "--inputs", _edited(random_run, tmp_path, edit), "--output_path", tmp_path / "rep") == 2
+    assert words in _only_error(capsys)
+
+
+@pytest.mark.parametrize("value", [-1.0, float("nan"), 1e308, float("inf")])
+def test_an_impossible_profile_time_is_shown_as_unknown_and_labelled_as_copied(random_run, tmp_path, capsys, value):
+    """Items 8 and 9. Was: p50 -1.0 printed; NaN or 1e308 made the latency chart raise (exit 1)."""
+    def edit(d):
+        d["profile"]["decide"]["latency_s"]["p50"] = value
+        d["profile"]["wall_s"] = value
+    out = tmp_path / "rep"
+    assert cli("report", "--inputs", _edited(random_run, tmp_path, edit), "--output_path", out) == 0
+    assert "profile values no run writes are shown as unknown: decide.latency_s.p50, wall_s" in capsys.readouterr().err
+    row = [line for line in (out / "latency.md").read_text().splitlines() if line.startswith("| Random")]
+    assert len(row) == 1 and "-1" not in row[0] and "nan" not in row[0].lower() and "inf" not in row[0].lower()
+    assert "Copied from each results.json's profile" in (out / "latency.md").read_text()
+    assert "latency figures are copied" in (out / "index.html").read_text()
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda d: d["profile"]["decide"].update(calls=-4), "profile.decide.calls is -4"),
+    (lambda d: d["profile"]["decide"].update(calls="many"), "profile.decide.calls must be an integer"),
+    (lambda d: d.update(aborted={"a": 1}), "aborted must be a list"),
+])
+def test_a_profile_or_block_of_the_wrong_shape_is_one_line(random_run, tmp_path, capsys, edit, words):
+    assert cli("report", "--inputs", _edited(random_run, tmp_path, edit), "--output_path", tmp_path / "rep") == 2
+    assert words in _only_error(capsys)
+
+
+@pytest.mark.parametrize("ne", [float("inf"), "far", [1, 2]])
+def test_a_record_with_an_impossible_ne_is_one_line(random_run, tmp_path, capsys, ne):
+    """Item 9. Was: NE "far" was a TypeError traceback."""
+    run = _edited(random_run, tmp_path, record_edit=lambda r: r.update(NE=ne))
+    assert cli("report", "--inputs", run, "--output_path", tmp_path / "rep") == 2
+    _only_error(capsys)
+
+
+def test_a_consistent_older_folder_with_a_nan_bertscore_is_not_refused_as_nan_vs_nan(random_run, tmp_path):
+    """Item 9. Was: `results.all.bertscore_f1: nan in results.json, nan from the records`."""
+    from taravln_local.outputs.samples import SamplesFile
+    from taravln_local.protocol.aggregate import aggregate
+    from taravln_local.report.inputs import first_difference
+    assert first_difference(float("nan"), float("nan")) is None and first_difference(1, float("nan")) is not None
+    run = _edited(random_run, tmp_path, record_edit=lambda r: r.update(bertscore_f1=float("nan")))
+    records = list(SamplesFile(run / "samples_a2a.jsonl").records())
+    data = json.loads((run / "results.json").read_text())
+    data["results"] = aggregate(records, "auto")["results"]  # what the records say: a NaN mean
+    for key in ("intervals", "interval_method"):  # written before intervals existed
+        data.pop(key)
+    (run / "results.json").write_text(json.dumps(data))
+    assert cli("report", "--inputs", run, "--output_path", tmp_path / "rep") == 0
+
+
+def test_a_reused_report_folder_gets_a_fresh_set_and_a_foreign_folder_is_refused(random_run, tmp_path, capsys):
+    """Item 10. Was: an old table_ablation.*, ablation.png and episode PNGs stayed beside a new index.html."""
+    out = tmp_path / "rep"
+    out.mkdir()
+    for name in ("table_ablation.md", "table_ablation.csv", "ablation.png", "index.html"):
+        (out / name).write_text("stale")
+    (out / "episodes").mkdir()
+    (out / "episodes" / "old_episode.png").write_text("stale")
+    assert cli("report", "--inputs", random_run, "--output_path", out) == 0
+    assert not (out / "table_ablation.md").exists() and not (out / "ablation.png").exists()
+    assert not (out / "episodes" / "old_episode.png").exists() and (out / "index.html").read_text() != "stale"
+    assert cli("report", "--inputs", random_run, "--output_path", out) == 0  # its own set, again
+    foreign = tmp_path / "foreign"
+    shutil.copytree(random_run, foreign, ignore=shutil.ignore_patterns(".taravln*"))
+    before = sorted(p.name for p in foreign.iterdir())
+    assert cli("report", "--inputs", random_run, "--output_path", foreign) == 2
+    assert "which a report does not write" in _only_error(capsys)
+    assert sorted(p.name for p in foreign.iterdir()) == before
+
+
+def test_a_report_output_path_on_a_file_below_one_or_300_characters_long_is_one_line(random_run, tmp_path, capsys):
+    """Item 13. Was: ENAMETOOLONG / ENOTDIR tracebacks."""
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    for out, words in ((a_file, "is a file"), (a_file / "below", "Not a directory"),
+                       (tmp_path / ("r" * 300), "File name too long")):
+        assert cli("report", "--inputs", random_run, "--output_path", out) == 2
+        assert words in _only_error(capsys)

@@ -113,6 +113,9 @@ SAMPLING_BLOCKS = ("options", "sampling_params")
 # where the server is and how patiently we talk to it: a new port or timeout is the same run
 LOCATION_ARGS = ("base_url", "concurrency", "timeout", "max_retries", "backoff", "max_response_mb", "api_key_env",
                  "server")
+# where the model is served: two rows that differ here are two servers (maybe two GGUFs under one model name),
+# so a sweep builds a backend for each, though the config hash leaves the address out
+SERVED_AT_ARGS = ("base_url",)
 
 # the request field of a sampling knob where a server's name differs from ours
 SAMPLER_FIELDS = {"llamacpp": {"repetition_penalty": "repeat_penalty"}}

@@ -9,7 +9,8 @@ torch, transformers, bitsandbytes or an HTTP client (the backend modules import 
 
 Every target is ``module:function`` with the signature
 ``create(args: dict[str, str], stages: frozenset[str]) -> Backend``; the module may declare
-``LOCATION_ARGS``, the ``--model_args`` keys that only say where or how fast.
+``LOCATION_ARGS``, the ``--model_args`` keys that only say where or how fast, and ``SERVED_AT_ARGS``, those of
+them that say where the model is served (a sweep never shares a backend across them).
 """
 
 from __future__ import annotations
@@ -52,3 +53,11 @@ def location_args(name: str | None) -> tuple[str, ...]:
     if not name:
         return ()
     return tuple(getattr(_module(name), "LOCATION_ARGS", ()))
+
+
+def served_at_args(name: str | None) -> tuple[str, ...]:
+    """The backend's ``SERVED_AT_ARGS``: the location args that say *where* a model is served (a server's
+    ``base_url``), so two backends that differ in them are two backends even though they hash alike."""
+    if not name:
+        return ()
+    return tuple(getattr(_module(name), "SERVED_AT_ARGS", ()))

@@ -18,13 +18,13 @@ was, and a folder whose earlier run wrote no episode at all may be claimed by an
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 from typing import Any
 
 from taravln_local.errors import UsageError
 from taravln_local.identity import config_diff
+from taravln_local.outputs.json_file import JsonFileError, read_json_file
 from taravln_local.outputs.layout import CONFIG_NAME, SAMPLES_NAME, FolderLayout
 from taravln_local.outputs.results import write_json
 from taravln_local.outputs.samples import RecordQueries
@@ -35,10 +35,12 @@ log = logging.getLogger(__name__)
 def read_run_config(out: Path) -> dict[str, Any] | None:
     """The ``run_config.json`` of a folder ``run`` wrote into, or None (missing or unreadable)."""
     try:
-        data = json.loads(FolderLayout(out).run_config.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        data = read_json_file(FolderLayout(out).run_config)  # a FIFO, /dev/zero or 100,000 `[` is unreadable
+    except (FileNotFoundError, JsonFileError):
         return None
-    return data if isinstance(data, dict) and isinstance(data.get("config_hash"), str) else None
+    if not isinstance(data, dict) or not isinstance(data.get("config_hash"), str):
+        return None
+    return data if isinstance(data.get("config", {}), dict) else {**data, "config": {}}  # a list is no config
 
 
 def check_output_folder(out: Path, config_hash: str, config: dict[str, Any], resume: bool,
@@ -65,8 +67,7 @@ def check_output_folder(out: Path, config_hash: str, config: dict[str, Any], res
         differs = "unknown (no readable config to compare)"
     elif previous["config_hash"] == other:
         witness = f"its {CONFIG_NAME} says {other}"
-        differs = ", ".join(config_diff(previous.get("config", {}), config)) \
-            or "unknown (no readable config to compare)"
+        differs = _differs(previous.get("config", {}), config)
     else:  # run_config.json is this config's, but records of another config are in the samples file
         witness = f"its {CONFIG_NAME} matches this config"
         differs = f"unknown (records carry only the hash; {CONFIG_NAME} names no other config)"
@@ -76,6 +77,14 @@ def check_output_folder(out: Path, config_hash: str, config: dict[str, Any], res
         f"differs in: {differs}). "
         "Use a new --output_path, or --resume off to discard that run."
     )
+
+
+def _differs(old: dict[str, Any], new: dict[str, Any]) -> str:
+    """The keys two configs differ in, for the refusal; a hand-edited old config of odd values says "unknown"."""
+    try:
+        return ", ".join(config_diff(old, new)) or "unknown (no readable config to compare)"
+    except (UsageError, ValueError, TypeError, AttributeError):
+        return f"unknown ({CONFIG_NAME} holds values no run writes)"
 
 
 def claim_output_folder(out: Path, config_hash: str, config: dict[str, Any], resume: bool) -> None:

@@ -28,6 +28,7 @@ from typing import IO, Any
 
 from taravln_local.errors import UsageError
 from taravln_local.outputs.layout import LOCK_NAME
+from taravln_local.outputs.own_files import open_own
 
 log = logging.getLogger(__name__)
 
@@ -39,11 +40,11 @@ except ImportError:  # pragma: no cover - not POSIX
 
 def prepare_output_folder(out: Path) -> None:
     """Create ``out`` (parents included); a path that exists and is not a folder is a usage error."""
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--output_path {out} is a file, not a folder; choose a folder path")
     try:
+        if out.exists() and not out.is_dir():
+            raise UsageError(f"--output_path {out} is a file, not a folder; choose a folder path")
         out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
+    except OSError as exc:  # a name over 255 bytes (ENAMETOOLONG), a file on the way (ENOTDIR), no permission
         raise UsageError(f"--output_path {out}: cannot create the folder ({exc.strerror or exc})") from None
 
 
@@ -60,7 +61,7 @@ class FolderLock:
             log.warning("no fcntl on this system: %s is not locked against a second run", self.out)
             return self
         path = self.out / self.name
-        f = open(path, "a+", encoding="utf-8")
+        f = os.fdopen(open_own(path, os.O_RDWR | os.O_CREAT), "r+", encoding="utf-8")  # a link is refused
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:

@@ -41,7 +41,8 @@ class RunLog(RecordQueries):
 
     Reads like :class:`SamplesFile` (``records``, ``latest_by_episode``, ``config_hashes``); with no part
     file it *is* the samples file. ``samples`` is the folder's open samples file (opening one cuts a
-    partial last line, so the caller opens it once, under the folder lock)."""
+    partial last line for writing, so the caller opens it once, under the folder lock); the parts are
+    only read here (a torn last line skipped), as the fold removes them."""
 
     def __init__(self, samples: SamplesFile, layout: FolderLayout):
         self.samples = samples
@@ -53,19 +54,34 @@ class RunLog(RecordQueries):
             yield from f.records()
 
 
+def _note_conflict(owners: dict[tuple[str, str | None], tuple[str, Path]], record: EpisodeRecord, line: str,
+                   path: Path) -> None:
+    """Warn (once per episode) when two part files hold different records of one episode under one config
+    hash: each episode runs on one rank, so that is a mix-up to look at, never resolved silently."""
+    key = (record.episode_id, record.config_hash)
+    first = owners.setdefault(key, (line, path))
+    if first[0] != line and first[1] != path:
+        owners[key] = (line, path)  # the later part's record is the one a reader takes (the last wins)
+        log.warning("%s: %s and %s hold different records of this episode under config %s; the one in %s is "
+                    "kept -- each episode runs on one rank, so check how these part files were made",
+                    record.episode_id, first[1].name, path.name, record.config_hash, path.name)
+
+
 def fold_part_files(out: Path) -> int:
     """Append the part files' records to ``samples_a2a.jsonl`` (see the module docstring); the number added."""
     layout = FolderLayout(Path(out))
     parts = layout.parts()
     if not parts:
         return 0
-    samples = SamplesFile(layout.samples)  # (cuts a partial last line, as any open does)
+    samples = SamplesFile.for_writing(layout.samples)  # the lock holder: a partial last line is cut
     kept = samples.path.read_bytes() if samples.path.exists() else b""  # kept byte for byte
     seen = {_line(r) for r in samples.records()}
     added = []
+    owners: dict[tuple[str, str | None], tuple[str, Path]] = {}  # (episode, hash) -> its line, its part
     for path in parts:
         for record in SamplesFile(path).records():
             line = _line(record)
+            _note_conflict(owners, record, line, path)
             if line not in seen:
                 seen.add(line)
                 added.append(line)

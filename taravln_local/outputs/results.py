@@ -16,7 +16,6 @@ The JSON field names are a contract (README, "Outputs"): fields are only ever ad
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 import time
@@ -31,6 +30,7 @@ from taravln_local.config import RunConfig
 from taravln_local.errors import UsageError
 from taravln_local.outputs.atomic_file import write_atomically
 from taravln_local.outputs.json_block import JsonBlock, ShapeError, json_key
+from taravln_local.outputs.json_file import JsonFileError, read_json_file
 from taravln_local.outputs.layout import RESULTS_NAME, FolderLayout
 from taravln_local.protocol.aggregate import aggregate
 from taravln_local.protocol.bootstrap import BOOTSTRAP, DEFAULT_RESAMPLES, DEFAULT_SEED, LEVEL
@@ -309,14 +309,16 @@ class RunResults(JsonBlock):
         missing, unreadable, not JSON or of the wrong shape."""
         path = FolderLayout(Path(folder)).results
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
+            data = read_json_file(path)  # regular files only, size-capped, depth-safe
         except FileNotFoundError:
             raise ResultsFileError(f"{folder}: no {RESULTS_NAME} (a run that has not finished, or not an "
                                    "output folder)", missing=True) from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except JsonFileError as exc:
             raise ResultsFileError(f"{folder}: {RESULTS_NAME} cannot be read ({exc})") from None
         try:
             return cls.from_json(data)
+        except RecursionError:  # blocks nested as deep as the JSON reader allows (``profile.ranks`` in ranks ...)
+            raise ResultsFileError(f"{folder}: {RESULTS_NAME} nests its blocks deeper than any run writes") from None
         except ShapeError as exc:
             detail = str(exc) if exc.path == RESULTS_NAME else f"{RESULTS_NAME}: {exc}"
             raise ResultsFileError(f"{folder}: {detail}") from None

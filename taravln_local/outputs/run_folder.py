@@ -17,8 +17,8 @@ them, in the order it does it, so ``pipeline.py`` never names a file or a helper
         folder.write_results(results)           # results.json + profile.json
         folder.export_upstream(records)         # --export_upstream: runs/taravln_local/
 
-The samples file is opened once, on first use, and kept: opening it cuts a partial last line (which must
-happen under the lock), and the open file warns about an unreadable line only once however often it is read.
+The samples file is opened once, on first use, and kept: opening it for writing cuts a partial last line
+(which only the lock holder may do; readers such as ``score`` and ``report`` skip it), and the open file warns about an unreadable line only once however often it is read.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from typing import Any
 from taravln_local.outputs.folder_identity import check_output_folder, claim_output_folder, read_run_config
 from taravln_local.outputs.folder_lock import FolderLock
 from taravln_local.outputs.layout import LOCK_NAME, FolderLayout, rank_lock_name
+from taravln_local.outputs.own_files import refuse_links
 from taravln_local.outputs.part_files import RunLog, fold_part_files
 from taravln_local.outputs.results import RunResults, write_results
 from taravln_local.outputs.samples import RecordQueries, SamplesFile
@@ -68,12 +69,15 @@ class RunFolder:
     def samples(self) -> SamplesFile:
         """``samples_a2a.jsonl``, opened on first use (see the module docstring)."""
         if self._samples is None:
-            self._samples = SamplesFile(self.layout.samples)
+            self._samples = SamplesFile.for_writing(self.layout.samples)
         return self._samples
 
     def run_log(self) -> RunLog:
-        """Every record the folder holds: the samples file, then the part files a killed launched run left."""
-        return RunLog(self.samples, self.layout)
+        """Every record the folder holds: the samples file, then the part files a killed launched run left.
+        A symbolic link among the files a run writes is refused first (one line), before anything is read."""
+        layout = self.layout
+        refuse_links([layout.samples, layout.results, layout.profile, layout.run_config, *layout.parts()])
+        return RunLog(self.samples, layout)
 
     def read_run_config(self) -> dict[str, Any] | None:
         """``run_config.json`` (the config that claimed the folder, and its hash), or None."""
@@ -92,7 +96,8 @@ class RunFolder:
     def writer(self, rank: int, world: int, run_hash: str) -> RecordWriter:
         """Where rank ``rank`` of ``world`` appends: a plain process straight to ``samples_a2a.jsonl``, the
         ranks of a launched run each to their own part file (one writer per file), folded in at the end."""
-        return RecordWriter(self.samples if world == 1 else SamplesFile(self.layout.part(rank)), run_hash)
+        return RecordWriter(self.samples if world == 1 else SamplesFile.for_writing(self.layout.part(rank)),
+                            run_hash)
 
     def fold(self) -> int:
         """Fold the part files into the samples file (none in a plain run); the number of records added."""

@@ -2,10 +2,11 @@
 
 The file is the run's write-ahead log: resuming reads it back and skips every episode already in it
 under the same config hash (not "the folder exists", which is how the authors' runner silently
-loses crashed episodes). A line cut short by a crash is dropped on open, so appending stays valid.
+loses crashed episodes). A line cut short by a crash is skipped by readers and cut by the run that holds
+the folder lock, when it opens the file for writing, so appending stays valid.
 
-    samples = SamplesFile(FolderLayout(out).samples)
-    done = samples.latest_by_episode(config_hash)       # {episode_id: EpisodeRecord}
+    done = SamplesFile(FolderLayout(out).samples).latest_by_episode(config_hash)  # reads; never writes
+    samples = SamplesFile.for_writing(FolderLayout(out).samples)  # under the lock: torn tail cut
     samples.append(record)
     SamplesFile.write_all(FolderLayout(other).samples, records)  # a whole file at once (score)
 
@@ -22,6 +23,7 @@ from typing import Iterable, Iterator
 
 from taravln_local.outputs.layout import SAMPLES_NAME  # noqa: F401  (re-exported: score, report, sweep read it)
 from taravln_local.outputs.atomic_file import write_atomically
+from taravln_local.outputs.own_files import open_own
 from taravln_local.record import EpisodeRecord
 from taravln_local.text_safety import dumps
 
@@ -31,6 +33,18 @@ log = logging.getLogger(__name__)
 def _line(record: EpisodeRecord) -> str:
     """One JSON line; never fails on text UTF-8 cannot hold (see ``text_safety.dumps``)."""
     return dumps(record.to_json()) + "\n"
+
+
+def _after_last_newline(fd: int, size: int, chunk: int = 1 << 16) -> int:
+    """The offset just past the last ``\\n`` of the open file (0 when it has none), read backwards in chunks."""
+    end = size
+    while end > 0:
+        start = max(0, end - chunk)
+        at = os.pread(fd, end - start, start).rfind(b"\n")
+        if at >= 0:
+            return start + at + 1
+        end = start
+    return 0
 
 
 def _short(exc: BaseException) -> str:
@@ -75,47 +89,80 @@ class RecordSnapshot(RecordQueries):
 
 
 class SamplesFile(RecordQueries):
+    """A samples (or part) file. ``SamplesFile(path)`` only reads: a torn last line (one without its
+    newline: a crash mid-write, or a run appending right now) is skipped, never cut, so ``score``,
+    ``report`` and a sweep's finished check leave the folder as they found it, read-only folders too.
+    :meth:`for_writing` is for the one process that holds the folder lock: it cuts the torn line so the
+    next append starts on a fresh line, and appends; both refuse a symbolic link (:mod:`.own_files`)."""
+
     def __init__(self, path: Path):
         self.path = Path(path)
         self._reported: set[int] = set()  # line numbers already warned about
-        self._repair_tail()
+        self._writable = False
+
+    @classmethod
+    def for_writing(cls, path: Path) -> SamplesFile:
+        """The file of a run that holds the lock: its torn last line cut now, appends allowed."""
+        file = cls(path)
+        file._writable = True
+        file._repair_tail()
+        return file
 
     def _repair_tail(self) -> None:
-        """Cut a trailing partial line (a crash mid-write) so the next append starts on a fresh line."""
-        if not self.path.exists():
+        """Cut a trailing partial line, reading back from the end only as far as the last newline."""
+        try:
+            fd = open_own(self.path, os.O_RDWR)
+        except FileNotFoundError:
             return
-        data = self.path.read_bytes()
-        if not data or data.endswith(b"\n"):
-            return
-        keep = data.rfind(b"\n") + 1
-        log.warning("%s: dropping a partial last line (%d bytes) left by an interrupted run",
-                    self.path, len(data) - keep)
-        with open(self.path, "r+b") as f:
-            f.truncate(keep)
-            f.flush()
-            os.fsync(f.fileno())
+        try:
+            size = os.fstat(fd).st_size
+            if size == 0 or os.pread(fd, 1, size - 1) == b"\n":
+                return
+            keep = _after_last_newline(fd, size)
+            log.warning("%s: dropping a partial last line (%d bytes) left by an interrupted run",
+                        self.path, size - keep)
+            os.ftruncate(fd, keep)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
 
     def records(self) -> Iterator[EpisodeRecord]:
         """Every readable record in file order. A line that is not a record (``123``, no ``episode_id``,
         invalid UTF-8, a hand edit gone wrong) is skipped with one warning naming its line number -- once
-        per line, however often the file is read -- so that episode is simply run again."""
-        if not self.path.exists():
+        per line, however often the file is read -- so that episode is simply run again. A last line
+        without its newline is not a record yet (see the class docstring)."""
+        try:
+            f = open(self.path, "rb")
+        except FileNotFoundError:
             return
-        with open(self.path, "rb") as f:
+        with f:
             for lineno, raw in enumerate(f, 1):
+                if not raw.endswith(b"\n"):
+                    self._note_torn(lineno, len(raw))
+                    break
                 if not raw.strip():
                     continue
                 try:
                     yield EpisodeRecord.from_json(json.loads(raw.decode("utf-8")))
                 except (UnicodeDecodeError, json.JSONDecodeError, ValueError, TypeError, RecursionError) as exc:
-                    if lineno not in self._reported:
-                        self._reported.add(lineno)
-                        log.warning("%s:%d: unreadable line skipped, its episode will be run again (%s)",
+                    self._warn_once(lineno, "%s:%d: unreadable line skipped, its episode will be run again (%s)",
                                     self.path, lineno, _short(exc))
 
+    def _note_torn(self, lineno: int, size: int) -> None:
+        self._warn_once(lineno, "%s:%d: a partial last line (%d bytes, a crash mid-write or a run still "
+                        "writing) is not read", self.path, lineno, size)
+
+    def _warn_once(self, lineno: int, message: str, *args: object) -> None:
+        if lineno not in self._reported:
+            self._reported.add(lineno)
+            log.warning(message, *args)
+
     def append(self, record: EpisodeRecord) -> None:
+        if not self._writable:
+            raise RuntimeError(f"{self.path} was opened for reading; SamplesFile.for_writing appends")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.path, "a", encoding="utf-8") as f:
+        fd = open_own(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(_line(record))
             f.flush()
             os.fsync(f.fileno())

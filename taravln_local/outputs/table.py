@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from taravln_local.outputs.results import (OVERALL, SPLITS, CallTotals, GroupMetrics, GroupSpans, IntervalMethod,
                                            MetricSpan, Profile, RunResults)
+from taravln_local.guided_budget import budget_line, over_budget, stage_budgets
 from taravln_local.stages import STAGES
 
 MAX_ABORTS_LISTED = 10
@@ -90,6 +91,9 @@ def _notes(results: RunResults) -> list[str]:
         lines.append("answers the parsers could not use: " + ", ".join(f"{stage} {n}" for stage, n in failed.items())
                      + f" (--guided {guided}" + ("" if guided == "on" else "; on constrains every answer to its format")
                      + ")")
+    line = _guided_budget_line(results)
+    if line:
+        lines.append(line)
     bert = results.bertscore
     if bert is not None and bert.enabled is False and bert.reason:
         lines.append(f"BERTScore not computed: {bert.reason}")
@@ -101,6 +105,19 @@ def _notes(results: RunResults) -> list[str]:
     if len(results.aborted) > MAX_ABORTS_LISTED:
         lines.append(f"... and {len(results.aborted) - MAX_ABORTS_LISTED} more aborted (see results.json)")
     return lines
+
+
+def _guided_budget_line(results: RunResults) -> str | None:
+    """With ``--guided on``: the stages whose grammar allows a longer answer than their token budget."""
+    config = results.config
+    budgets = [config.unknown.get(key) for key in ("max_new_tokens", "llm_max_new_tokens")]
+    if not config.guided_on or not all(isinstance(b, int) and not isinstance(b, bool) for b in budgets):
+        return None
+    over = over_budget(stage_budgets(*budgets))  # type: ignore[arg-type]  (both checked to be ints)
+    profile = results.profile
+    if profile is not None:  # only the stages the run asked anything of
+        over = {s: v for s, v in over.items() if (st := profile.stage(s)) is not None and (st.calls or st.cached_calls)}
+    return budget_line(over) if over else None
 
 
 def savings_line(calls: CallTotals) -> str | None:

@@ -31,6 +31,7 @@ from taravln_local.report.episode_pick import pick_episodes
 from taravln_local.report.inputs import RunInput, check_comparable, read_inputs
 from taravln_local.report.instruction_diff import diff_words
 from taravln_local.report.paired_table import paired_table, pick_baseline
+from taravln_local.report.report_folder import claim_report_folder
 from taravln_local.report.table_model import Table, to_csv, to_markdown
 from taravln_local.report.timeline import draw_timeline
 
@@ -59,7 +60,10 @@ def _table_files(out: Path, table: Table, tex_label: str | None, wide: bool = Fa
 
 
 def _check_output(out: Path, runs: list[RunInput]) -> None:
-    target = out.resolve()
+    try:
+        target = out.resolve()
+    except OSError as exc:
+        raise UsageError(f"--output_path {out}: {exc.strerror or exc}") from None
     for r in runs:
         if r.path.resolve() == target:
             raise UsageError(f"--output_path {out} is the input folder {r.path}: a report goes into a folder "
@@ -83,7 +87,7 @@ def write_report(runs: list[RunInput], output_path: Path, episodes: list[str] | 
     base = pick_baseline(runs, baseline)  # an unknown label is refused before anything is written
     out = Path(output_path)
     _check_output(out, runs)
-    out.mkdir(parents=True, exist_ok=True)
+    claim_report_folder(out)  # a fresh set: an earlier report's files go; a folder holding others is refused
     sections = []
 
     comparison = tables.comparison_table(runs)
@@ -180,8 +184,10 @@ def _intro(runs: list[RunInput]) -> str:
         f"<td>{html.esc(r.results.n_samples.effective)}</td>"
         f"<td>{html.esc(r.results.n_samples.aborted)}</td></tr>" for r in runs)
     protocol = tables.protocol_text(runs)
-    return (f"<p>{html.esc(tables.dataset_text(runs).capitalize())}; {html.esc(protocol)}. Every number was "
-            f"recomputed from each folder's <code>samples_a2a.jsonl</code> and equals its <code>results.json</code>. "
+    return (f"<p>{html.esc(tables.dataset_text(runs).capitalize())}; {html.esc(protocol)}. Every score and "
+            f"count was recomputed from each folder's <code>samples_a2a.jsonl</code> and equals its "
+            "<code>results.json</code>, whose protocol labels were checked against the records; the latency "
+            "figures are copied from each profile (timings cannot be recomputed). "
             f"Written {html.esc(when)}.</p>"
             "<table><tr><th class=\"text\">run</th><th class=\"text\">folder</th><th class=\"text\">config hash</th>"
             f"<th>scored</th><th>aborted</th></tr>{rows}</table>")

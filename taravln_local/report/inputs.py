@@ -23,6 +23,8 @@ order, that ``run`` and ``score`` aggregated, so even float sums come out bit-id
 
 from __future__ import annotations
 
+import logging
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,8 +37,10 @@ from taravln_local.outputs.results import (GroupMetrics, GroupSpans, IntervalMet
                                            RunResults, interval_blocks)
 from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES, aggregate
+from taravln_local.report.profile_check import plausible_profile
 from taravln_local.record import EpisodeRecord
 
+log = logging.getLogger(__name__)
 MAX_RESAMPLES = 100_000
 
 
@@ -104,6 +108,27 @@ def select_records(by_id: dict[str, EpisodeRecord], config: ResultsConfig) -> li
     return [r for r in by_id.values() if r.episode_id in keep]
 
 
+def protocol_difference(config: ResultsConfig, records: list[EpisodeRecord]) -> str | None:
+    """``config.protocol`` / ``protocol_variant`` against the protocol each record was scored under (a
+    faithful folder relabelled corrected would be mixed into a corrected table), or None when they agree."""
+    for record in records:
+        for key in ("protocol", "protocol_variant"):
+            own = getattr(record, key)
+            if own is not None and own != getattr(config, key):
+                return (f"config.{key}: {getattr(config, key)!r} in {RESULTS_NAME}, {own!r} in the record of "
+                        f"{record.episode_id}")
+    return None
+
+
+def _same_number(written: Any, computed: Any) -> bool:
+    """Equal numbers (an int and a float alike), NaN equal to NaN: a NaN BERTScore mean is the records' own."""
+    if isinstance(written, bool) or isinstance(computed, bool) or not (
+            isinstance(written, (int, float)) and isinstance(computed, (int, float))):
+        return False
+    return written == computed or (isinstance(written, float) and isinstance(computed, float)
+                                   and math.isnan(written) and math.isnan(computed))
+
+
 def first_difference(written: Any, computed: Any, where: str = "results") -> str | None:
     """``"results.all.SR: 0.5 in results.json, 0.4167 from the records"`` for the first unequal leaf, or None."""
     if isinstance(written, dict) and isinstance(computed, dict):
@@ -118,9 +143,7 @@ def first_difference(written: Any, computed: Any, where: str = "results") -> str
             if found:
                 return found
         return None
-    if written == computed and type(written) is type(computed) or (
-            isinstance(written, (int, float)) and isinstance(computed, (int, float))
-            and not isinstance(written, bool) and written == computed):
+    if written == computed and type(written) is type(computed) or _same_number(written, computed):
         return None
     return f"{where}: {written!r} in {RESULTS_NAME}, {computed!r} from the records"
 
@@ -146,18 +169,32 @@ def read_input(path: Path) -> RunInput:
     if complexity not in COMPLEXITY_CHOICES:
         raise UsageError(f"--inputs {path}: config.complexity {complexity!r} is not one of {COMPLEXITY_CHOICES}")
     check_agreement(path, results, records, complexity)
+    try:
+        dropped = plausible_profile(results.profile)  # copied, not recomputed: what no run writes is unknown
+    except UsageError as exc:
+        raise UsageError(f"--inputs {path}: {RESULTS_NAME}: {exc}") from None
+    if dropped:
+        log.warning("--inputs %s: %s: profile values no run writes are shown as unknown: %s", path, RESULTS_NAME,
+                    ", ".join(dropped[:6]) + (f" and {len(dropped) - 6} more" if len(dropped) > 6 else ""))
     return RunInput(path, results, records, intervals=checked_intervals(path, results, records, complexity))
 
 
 def check_agreement(path: Path, results: RunResults, records: list[EpisodeRecord], complexity: str) -> None:
-    """Refuse a folder whose ``results.json`` is not what its records aggregate to."""
-    computed = aggregate(records, complexity)
+    """Refuse a folder whose ``results.json`` is not what its records aggregate to, or whose labels (the
+    protocol and variant, ``unsplit``, ``n-samples.limit``) are not what its records and config say."""
+    try:
+        computed = aggregate(records, complexity)
+    except (TypeError, ValueError, OverflowError) as exc:  # a hand-edited record: NE "far", ISR {} ...
+        raise UsageError(f"--inputs {path}: {SAMPLES_NAME} holds values no run writes ({exc})") from None
     aborted = sum(1 for r in records if not r.ok)
-    counts = results.n_samples
+    counts, config = results.n_samples, results.config
     diff = (first_difference(results.groups_json(), computed["results"])
             or first_difference(counts.effective, len(records) - aborted, "n-samples.effective")
             or first_difference(counts.aborted, aborted, "n-samples.aborted")
-            or first_difference(results.complexity_source, computed["complexity_source"], "complexity_source"))
+            or first_difference(results.complexity_source, computed["complexity_source"], "complexity_source")
+            or first_difference(results.unsplit, computed["unsplit"], "unsplit")
+            or first_difference(counts.limit, config.limit if config.command == "run" else None, "n-samples.limit")
+            or protocol_difference(config, records))
     if diff:
         raise UsageError(f"--inputs {path}: {RESULTS_NAME} disagrees with {SAMPLES_NAME} ({diff}); "
                          "re-create it with `score --runs` on the folder")
@@ -173,6 +210,9 @@ def checked_intervals(path: Path, results: RunResults, records: list[EpisodeReco
     try:
         computed = interval_blocks(records, complexity, method.seed, method.resamples)["intervals"]
     except UsageError as exc:
+        if results.intervals is None:  # an older file (no intervals) whose means hold a NaN: shown without them
+            log.warning("--inputs %s: no 95%% intervals (%s)", path, exc)
+            return {}
         raise UsageError(f"--inputs {path}: {exc}") from None
     if results.intervals is not None:
         written = {name: g.to_json() for name, g in results.intervals.items()}

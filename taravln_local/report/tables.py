@@ -286,6 +286,7 @@ def latency_table(runs: list[RunInput]) -> Table:
     caption = (f"Seconds per call (p50 / p95) per stage and navigator decisions per second of decide time. "
                f"A batched backend's per-call time is its batch's wall time shared out (kind 'amortized' in the "
                f"CSV); a server's is measured per request. The paper's API translator took {lo}-{hi} s per "
-               "instruction.")
+               "instruction. Copied from each results.json's profile (timings cannot be recomputed from the "
+               "records); a value no run writes is shown as unknown (-).")
     notes = [f"no profile (folders written by `score`, not `run`): {', '.join(missing)}"] if missing else []
     return Table("latency", "Latency", columns, rows, caption, notes)

@@ -10,6 +10,7 @@ rule, docs/evaluator.md section 5) and the stage switches is decided here, once,
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -22,6 +23,7 @@ from taravln_local.config import RunConfig
 from taravln_local.data.episode import Episode
 from taravln_local.data.load import load_episode
 from taravln_local.data.validate import check_frame_readable
+from taravln_local.guided_budget import budget_line, over_budget
 from taravln_local.protocol.revisions import revision
 from taravln_local.roles.navigator import Navigator
 from taravln_local.roles.prompt_set import PromptSet
@@ -31,6 +33,8 @@ from taravln_local.roles.translator import Translator
 from taravln_local.runner.backend_pair import BackendPair
 from taravln_local.runner.episode_stages import Stages
 from taravln_local.stages import DECIDE, STL, TRANSLATE
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -72,4 +76,14 @@ def wire_loop(cfg: RunConfig, root: Path, prompts: PromptSet, backends: BackendP
     )
     load = partial(load_episode, root, strict=mode == "corrected", follow_links=cfg.follow_links,
                    horizon=rev.horizon, instruction_field=cfg.instruction_field)
+    if cfg.guided:
+        used = {DECIDE} | ({STL} if backends.llm is not None else set()) | ({TRANSLATE} if uses_translator else set())
+        _warn_over_budget(stages.generation, used)
     return LoopParts(stages, load, bertscore_info)
+
+
+def _warn_over_budget(generation: dict[str, GenerationConfig], used: set[str]) -> None:
+    """One warning per stage whose grammar's longest answer may not fit its token budget (:mod:`guided_budget`)."""
+    over = over_budget({stage: generation[stage].max_new_tokens for stage in sorted(used)})
+    for stage, numbers in over.items():
+        log.warning(budget_line({stage: numbers}))

@@ -38,6 +38,7 @@ the row and the key, not a failure an hour into the sweep.
 
 from __future__ import annotations
 
+import hashlib
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +54,7 @@ DERIVED = {"output_path": "each variant writes into <output_path>/<slug of its n
            "label": "a variant's name is its label"}
 #: the sweep's folder for the report over all its variants; no variant may take it
 REPORT_FOLDER = "report"
+MAX_SLUG = 80  # characters of a variant's folder name
 
 
 @dataclass(frozen=True)
@@ -76,9 +78,17 @@ def slug(name: str) -> str:
     't-aravln-qwen2.5-7b-instruct'
     >>> slug("+ Inessential Removal (IR)")
     'inessential-removal-ir'
+
+    A slug longer than :data:`MAX_SLUG` characters keeps its first 71 and an 8-digit digest of the name, so a
+    300-character name still gives a folder name every file system takes, and two long names two folders.
     """
     out = re.sub(r"[^a-z0-9._-]+", "-", name.lower())
-    return re.sub(r"-{2,}", "-", out).strip("-.")
+    out = re.sub(r"-{2,}", "-", out).strip("-.")
+    if len(out) <= MAX_SLUG:
+        return out
+    # a file system takes 255 bytes per name: a long one keeps its start and a digest of the whole name
+    digest = hashlib.sha256(name.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+    return f"{out[:MAX_SLUG - 9].rstrip('-.')}-{digest}"
 
 
 def _check_keys(where: str, table: dict[str, Any], known: set[str]) -> None:

@@ -2,7 +2,8 @@
 
 A backend is identified by its registry name and its ``--model_args`` without the keys that only say where
 or how fast (``LOCATION_ARGS``: ``device_map``, ``batch_size``, a server's ``concurrency``...; the same split
-as the config hash, :mod:`taravln_local.identity`). So the six rows of the principle ablation share one 7B
+as the config hash, :mod:`taravln_local.identity`) -- except where the model is served (``SERVED_AT_ARGS``:
+a server's ``base_url``): two rows on two servers get two backends, though their config hashes agree. So the six rows of the principle ablation share one 7B
 navigator and one translator LLM, loaded once.
 
 A backend serves stages, and one built for fewer stages than a later variant needs (an ``hf`` backend
@@ -37,6 +38,7 @@ import logging
 
 from taravln_local.backends.answer_cache import AnswerCache, CachingBackend
 from taravln_local.backends.base import Backend, BackendError
+from taravln_local.backends.registry import served_at_args
 from taravln_local.bertscore import BertScorer, ScorerCache
 from taravln_local.config import RunConfig
 from taravln_local.identity import output_model_args
@@ -49,8 +51,11 @@ PoolKey = tuple[str, tuple[tuple[str, str], ...]]
 
 
 def pool_key(request: BackendRequest) -> PoolKey:
-    """What makes two backends the same backend: the registry name and the output-determining model_args."""
-    return request.name, tuple(output_model_args(request.name, request.args).items())
+    """What makes two backends the same backend: the registry name, the output-determining model_args, and
+    where the model is served (``SERVED_AT_ARGS``: two servers are two backends, though they hash alike)."""
+    args = output_model_args(request.name, request.args)
+    args.update({k: request.args[k] for k in served_at_args(request.name) if k in request.args})
+    return request.name, tuple(sorted(args.items()))
 
 
 def _requests(cfg: RunConfig) -> list[BackendRequest]:
