@@ -268,3 +268,123 @@ def test_the_faithful_list_scan_is_the_authors_pattern(text):
 @given(short)
 def test_join_lines_is_the_authors_substitution(text):
     assert join_lines(text) == re.sub(r"\s*\n\s*", " ", text)
+
+
+# --------------------------------------------------------- the folder readers (issue 19): results.json, run_config.json,
+# part files and the prepare labels file. Whatever a copied, hand-edited or planted folder holds, each reader
+# returns or raises its one-line error type -- nothing else.
+import tempfile  # noqa: E402
+
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+from taravln_local.errors import UsageError  # noqa: E402
+from taravln_local.outputs.folder_identity import check_output_folder, read_run_config  # noqa: E402
+from taravln_local.outputs.json_block import ShapeError  # noqa: E402
+from taravln_local.outputs.part_files import RunLog, fold_part_files  # noqa: E402
+from taravln_local.outputs.layout import FolderLayout  # noqa: E402
+from taravln_local.outputs.results import ResultsFileError, RunResults  # noqa: E402
+from taravln_local.outputs.samples import SamplesFile  # noqa: E402
+from taravln_local.recordings.labels import read_labels  # noqa: E402
+
+_SCRATCH = Path(tempfile.mkdtemp(prefix="fuzz_folders_"))
+json_leaves = st.one_of(st.none(), st.booleans(), st.integers(min_value=-(10**40), max_value=10**40),
+                        st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=20))
+json_values = st.recursive(json_leaves, lambda inner: st.one_of(st.lists(inner, max_size=4),
+                                                                st.dictionaries(st.text(max_size=8), inner, max_size=4)),
+                           max_leaves=20)
+#: a results.json shape, so the typed blocks are reached and not only the top-level check
+RESULTS_KEYS = ("results", "config", "n-samples", "profile", "intervals", "interval_method", "aborted", "calls",
+                "unsplit", "bertscore", "backends")
+results_like = st.fixed_dictionaries({"results": st.dictionaries(st.sampled_from(["all", "low", "high", "farm"]),
+                                                                 json_values, max_size=3),
+                                      "config": st.dictionaries(st.sampled_from(
+                                          ["hash", "protocol", "limit", "guided", "principles", "complexity"]),
+                                          json_values, max_size=4)},
+                                     optional={k: json_values for k in RESULTS_KEYS[2:]})
+file_bytes = st.one_of(st.binary(max_size=300), json_values.map(lambda v: json.dumps(v).encode()),
+                       st.integers(1, 3000).map(lambda n: b"[" * n + b"]" * (n % 2) * n),
+                       results_like.map(lambda v: json.dumps(v).encode()))
+_FOLDER = settings(suppress_health_check=[HealthCheck.too_slow])
+
+
+def _folder(name: str) -> Path:
+    out = _SCRATCH / name
+    if out.exists():
+        for p in out.iterdir():
+            p.unlink()
+    out.mkdir(exist_ok=True)
+    return out
+
+
+@_FOLDER
+@given(st.one_of(json_values, results_like))
+def test_run_results_from_json_raises_only_shape_errors(data):
+    try:
+        results = RunResults.from_json(data)
+    except ShapeError:
+        return
+    assert json.dumps(RunResults.from_json(results.to_json()).to_json()) == json.dumps(results.to_json())
+
+
+@_FOLDER
+@given(file_bytes)
+def test_reading_results_json_raises_only_results_file_errors(raw):
+    folder = _folder("results")
+    FolderLayout(folder).results.write_bytes(raw)
+    try:
+        RunResults.read(folder)
+    except ResultsFileError as exc:
+        assert "\n" not in str(exc)
+
+
+@_FOLDER
+@given(st.one_of(file_bytes, st.fixed_dictionaries({"config_hash": st.text(max_size=16), "config": json_values})
+                 .map(lambda v: json.dumps(v).encode())))
+def test_reading_run_config_json_gives_a_config_or_none_and_the_check_one_line(raw):
+    folder = _folder("run_config")
+    FolderLayout(folder).run_config.write_bytes(raw)
+    found = read_run_config(folder)
+    assert found is None or (isinstance(found["config_hash"], str) and isinstance(found["config"], dict))
+    try:
+        check_output_folder(folder, "f" * 16, {"model": "random"}, True, SamplesFile(FolderLayout(folder).samples))
+    except UsageError as exc:
+        assert "\n" not in str(exc)
+
+
+record_lines = st.one_of(st.binary(max_size=200), json_values.map(lambda v: json.dumps(v).encode()),
+                         st.fixed_dictionaries({"episode_id": st.text(max_size=8), "config_hash": st.text(max_size=4)},
+                                               optional={"SR": json_values, "NE": json_values, "steps": json_values})
+                         .map(lambda v: json.dumps(v).encode()))
+
+
+@_FOLDER
+@given(st.lists(st.lists(record_lines, max_size=4), min_size=1, max_size=3), st.booleans())
+def test_part_files_of_any_content_are_read_and_folded_without_raising(parts, torn):
+    folder = _folder("parts")
+    layout = FolderLayout(folder)
+    for rank, lines in enumerate(parts):
+        body = b"\n".join(line.replace(b"\n", b" ") for line in lines)
+        layout.part(rank).write_bytes(body + (b"" if torn else b"\n"))
+    list(RunLog(SamplesFile(layout.samples), layout).records())
+    fold_part_files(folder)
+    assert not layout.parts()
+    list(SamplesFile(layout.samples).records())
+
+
+label_lines = st.one_of(st.text(max_size=80), json_values.map(json.dumps),
+                        st.fixed_dictionaries({"episode_id": json_values, "instruction": json_values,
+                                               "video": json_values, "length": json_values,
+                                               "label": json_values}).map(json.dumps))
+
+
+@_FOLDER
+@given(st.lists(label_lines, max_size=5), st.sampled_from([".jsonl", ".csv"]))
+def test_a_labels_file_of_any_content_gives_entries_and_one_line_problems(lines, suffix):
+    path = _folder("labels") / f"labels{suffix}"
+    path.write_text("\n".join(line.replace("\n", " ") for line in lines), encoding="utf-8", errors="surrogatepass")
+    try:
+        entries, problems = read_labels(path)
+    except UsageError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert all("\n" not in p for p in problems)

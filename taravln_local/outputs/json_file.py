@@ -37,6 +37,6 @@ def read_json_file(path: Path, limit: int = MAX_FOLDER_JSON_BYTES) -> object:
     except UnicodeDecodeError:
         raise JsonFileError("not UTF-8") from None
     except json.JSONDecodeError as exc:
-        raise JsonFileError(f"not JSON ({exc})") from None
+        raise JsonFileError(str(exc)) from None  # "Expecting ... line 1 column 2"
     except RecursionError:
         raise JsonFileError("nested too deeply to be a file we wrote") from None
