@@ -93,3 +93,20 @@ def test_vision_models_reload_with_real_token_budgets(kind, model_type, tokens_d
     with torch.inference_mode():
         out = model.generate(**enc, max_new_tokens=3, do_sample=False)
     assert out.shape[1] <= enc["input_ids"].shape[1] + 3
+
+
+@pytest.mark.parametrize("kind,base", [("qwen2.5-vl-hd32", "qwen2.5-vl"), ("qwen2-hd32", "qwen2")])
+def test_hd32_variants_have_head_dim_32_and_leave_the_default_kinds_alone(kind, base, tmp_path):
+    """vLLM's CPU attention needs head_dim >= 32: the -hd32 kinds have 2 heads, 1 KV head (mrope [4, 6, 6])
+    and are otherwise their base kind; the base kinds keep head_dim 16, so existing hashes hold."""
+    configs = {}
+    for k in (kind, base):
+        config = json.loads((build_tiny(k, tmp_path / k) / "config.json").read_text())
+        configs[k] = config.get("text_config", config)
+    hd32, default = configs[kind], configs[base]
+    assert hd32["hidden_size"] // hd32["num_attention_heads"] == 32 and hd32["num_key_value_heads"] == 1
+    assert default["hidden_size"] // default["num_attention_heads"] == 16 and default["num_key_value_heads"] == 2
+    if "mrope_section" in default["rope_parameters"]:
+        assert hd32["rope_parameters"]["mrope_section"] == [4, 6, 6] and default["rope_parameters"]["mrope_section"] == [2, 3, 3]
+    differ = {k for k in set(hd32) | set(default) if hd32.get(k) != default.get(k)}
+    assert differ <= {"num_attention_heads", "num_key_value_heads", "rope_parameters", "head_dim"}, differ

@@ -12,6 +12,7 @@ settings (patch size, merge size, pixel budget), so visual token counts match th
     # ~/.cache/taravln_local/tiny/qwen2.5-vl-<version>/ ; TARAVLN_CACHE=/some/dir moves the root
 
     build_tiny("qwen2", "/tmp/tiny-qwen2")     # build into a folder of your choice
+    tiny_model_path("qwen2.5-vl-hd32")         # the head_dim-32 variant vLLM's CPU attention can serve
 
 Outputs of these models are noise; the backend says so when it loads one (``tiny:`` model names).
 """
@@ -25,7 +26,11 @@ from pathlib import Path
 
 from taravln_local.testing.tokenizer import build_tokenizer, special_token_ids
 
-KINDS = ("qwen2.5-vl", "qwen3-vl", "qwen2")
+#: ``-hd32``: the same model with 2 attention heads and 1 KV head (head_dim 32). vLLM's CPU attention
+#: supports head_dim 32 and up; at our default 16 its first request gets HTTP 500 and the engine dies.
+#: The default kinds stay as they are: run config hashes and tests depend on their exact weights.
+KINDS = ("qwen2.5-vl", "qwen3-vl", "qwen2", "qwen2.5-vl-hd32", "qwen2-hd32")
+HD32_SUFFIX = "-hd32"
 
 #: Bump when the configs below change, so stale cached folders are not reused.
 FACTORY_VERSION = "1"
@@ -45,6 +50,9 @@ _TEXT = dict(
     max_position_embeddings=4096,
     initializer_range=_INIT_RANGE,
 )
+# The -hd32 kinds: head_dim = hidden 64 / 2 heads = 32, so mrope_section must sum to 32 / 2 = 16.
+_HD32 = dict(num_attention_heads=2, num_key_value_heads=1)
+_HD32_MROPE = [4, 6, 6]
 
 # The real checkpoints' image-processor settings (preprocessor_config.json of the -Instruct models).
 _QWEN25_IMAGE = dict(
@@ -103,10 +111,11 @@ def build_tiny(kind: str, out_dir: str | os.PathLike, seed: int = 0) -> Path:
     tok = build_tokenizer()
     ids = special_token_ids(tok)
     torch.manual_seed(seed)
-    if kind == "qwen2":
-        model = _qwen2(len(tok), ids)
-    elif kind == "qwen2.5-vl":
-        model = _qwen25_vl(len(tok), ids)
+    base, hd32 = kind.removesuffix(HD32_SUFFIX), kind.endswith(HD32_SUFFIX)
+    if base == "qwen2":
+        model = _qwen2(len(tok), ids, hd32)
+    elif base == "qwen2.5-vl":
+        model = _qwen25_vl(len(tok), ids, hd32)
     else:
         model = _qwen3_vl(len(tok), ids)
     model.generation_config = GenerationConfig(
@@ -122,8 +131,8 @@ def build_tiny(kind: str, out_dir: str | os.PathLike, seed: int = 0) -> Path:
     try:
         model.save_pretrained(out)  # safetensors, the transformers 5.x default
         tok.save_pretrained(out)
-        if kind != "qwen2":
-            _save_processor(kind, tok, out)
+        if base != "qwen2":
+            _save_processor(base, tok, out)
     finally:
         if bars_were_on:
             hf_logging.enable_progress_bar()
@@ -139,7 +148,11 @@ def _check_kind(kind: str) -> None:
 # Configs
 
 
-def _qwen2(vocab_size: int, ids: dict[str, int]):
+def _text_config(hd32: bool) -> dict[str, int | float]:
+    return dict(_TEXT, **_HD32) if hd32 else dict(_TEXT)
+
+
+def _qwen2(vocab_size: int, ids: dict[str, int], hd32: bool = False):
     from transformers import Qwen2Config, Qwen2ForCausalLM
 
     config = Qwen2Config(
@@ -149,19 +162,20 @@ def _qwen2(vocab_size: int, ids: dict[str, int]):
         bos_token_id=ids["bos_token_id"],
         eos_token_id=ids["eos_token_id"],
         pad_token_id=ids["pad_token_id"],
-        **_TEXT,
+        **_text_config(hd32),
     )
     return Qwen2ForCausalLM(config)
 
 
-def _qwen25_vl(vocab_size: int, ids: dict[str, int]):
+def _qwen25_vl(vocab_size: int, ids: dict[str, int], hd32: bool = False):
     from transformers import Qwen2_5_VLConfig, Qwen2_5_VLForConditionalGeneration
 
     text = dict(
-        _TEXT,
+        _text_config(hd32),
         vocab_size=vocab_size,
-        # mrope_section must sum to head_dim / 2 (= 64 / 4 / 2 = 8); the default assumes head_dim 128.
-        rope_parameters={"rope_type": "default", "rope_theta": 1e6, "mrope_section": [2, 3, 3]},
+        # mrope_section must sum to head_dim / 2 (64 / 4 / 2 = 8; hd32: 16); the default assumes head_dim 128.
+        rope_parameters={"rope_type": "default", "rope_theta": 1e6,
+                         "mrope_section": list(_HD32_MROPE) if hd32 else [2, 3, 3]},
         bos_token_id=ids["bos_token_id"],
         eos_token_id=ids["eos_token_id"],
         pad_token_id=ids["pad_token_id"],
