@@ -121,10 +121,12 @@ class ChatServer:
     """See the module docstring. ``api_key`` set -> requests without ``Bearer <api_key>`` get HTTP 401."""
 
     def __init__(self, responder: Callable[[dict[str, Any]], Reply] = echo_user, model: str = "test-model",
-                 api_key: str | None = None, lifetime_s: float = 60.0, owned_by: str | None = None):
+                 api_key: str | None = None, lifetime_s: float = 60.0, owned_by: str | None = None,
+                 version: str | None = None):
         self.responder = responder
         self.model = model
         self.owned_by = owned_by  # what /v1/models says owns the model (vLLM: "vllm", SGLang: "sglang", ...)
+        self.version = version  # what GET /version says, as vLLM does at its root (None: no such route)
         self.api_key = api_key
         self.lifetime_s = lifetime_s
         self.requests: list[RecordedRequest] = []
@@ -306,6 +308,8 @@ class _ChatHandler(BaseHTTPRequestHandler):
             if self.owner.owned_by is not None:
                 entry["owned_by"] = self.owner.owned_by
             self._send(200, json.dumps({"object": "list", "data": [entry]}))
+        elif self.path.rstrip("/") == "/version" and self.owner.version is not None:
+            self._send(200, json.dumps({"version": self.owner.version}))
         else:
             self._send(404, json.dumps({"error": {"message": f"no route {self.path}"}}))
 

@@ -34,7 +34,10 @@ unset variable -> no ``Authorization`` header), ``extra_body`` (a JSON object me
 ``@file.json`` -- model_args values cannot hold commas; server options only: a generation setting such as
 ``temperature``, ``top_k``, ``seed`` or ``max_tokens`` is refused, see :data:`SAMPLING_BODY_KEYS`),
 ``server`` (``vllm|sglang|llamacpp|openai``: which request field carries the answer grammar with
-``--guided on``, see :mod:`.openai_guidance`; asked of the server when absent). ``<think>...</think>`` is stripped from answers (raw text kept in ``extra``).
+``--guided on``, see :mod:`.openai_guidance`; asked of the server when absent; a vLLM's ``GET /version``
+picks ``structured_outputs`` or, below 0.12, ``guided_regex``). A guided answer outside its grammar (nor a
+budget-cut start of one) was not constrained: it is recorded ``guided: false``, warned about once
+(:mod:`.grammar_check`). ``<think>...</think>`` is stripped from answers (raw text kept in ``extra``).
 
 The key comes from the environment only (see :mod:`.credentials`): a secret-looking model_arg
 (``api_key=``, ``token=`` ...), ``extra_body`` field or ``base_url`` part (``user:pass@``, ``?key=``) is
@@ -79,13 +82,15 @@ from taravln_local.backends.credentials import (
     secret_fields,
     warn_if_plain_http,
 )
+from taravln_local.backends.grammar_check import under_grammar
 from taravln_local.backends.http_retry import MAX_RESPONSE_BYTES, RetryPolicy, post_json, read_capped
 from taravln_local.backends.openai_guidance import (
-    FIELD_NAMES,
     SERVERS,
+    field_name,
     guided_fields,
     server_from_models,
     tagged_answer,
+    vllm_version,
 )
 from taravln_local.backends.server_facts import ServerFacts
 from taravln_local.messages import Conversation
@@ -98,7 +103,8 @@ DEFAULT_BASE_URL = "http://127.0.0.1:8000/v1"
 KNOWN_ARGS = ("base_url", "llm", "vlm", "model", "concurrency", "timeout", "max_retries", "backoff",
               "max_response_mb", "api_key_env", "extra_body", "server")
 # extra_body may pass server options (chat_template_kwargs, priority, ...) but not what the backend itself owns.
-RESERVED_BODY_KEYS = ("model", "messages", "stream", "n", "structured_outputs", "regex", "grammar", "response_format")
+RESERVED_BODY_KEYS = ("model", "messages", "stream", "n", "structured_outputs", "guided_regex", "regex", "grammar",
+                      "response_format")
 # Generation settings have one way in, GenerationConfig (the run's budgets and seed), which the answer cache and
 # the config hash see. Merged after the body is built, these would override it unseen: a temperature the cache
 # takes for greedy, a max_tokens that replaces the stage's budget. Server aliases included (llama.cpp
@@ -316,7 +322,9 @@ class OpenAIChatBackend:
                         "checked between reads only", httpx.__version__, settings.timeout_s)
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="openai-chat")
         self._server: str | None = None
+        self._vllm_version: tuple[int, ...] | None = None  # GET /version of a vLLM: which guided field it reads
         self._server_lock = threading.Lock()
+        self._unguided_warned = False
         self._refused_seen: set[str] = set()
         self._sampled = False  # a sampled request went out: describe() says how far its seed holds
 
@@ -362,7 +370,7 @@ class OpenAIChatBackend:
         body.update(self.sampler_fields(generation))
         body.update(self.settings.extra_body)
         if generation.answer_format is not None:
-            body.update(guided_fields(self.server_kind(), generation.answer_format))
+            body.update(guided_fields(self.server_kind(), generation.answer_format, self._vllm_version))
         return body
 
     # -- sampling
@@ -402,8 +410,24 @@ class OpenAIChatBackend:
                 kind = server_from_models(json.loads(data)) if ok else None
             except (httpx.HTTPError, ValueError, RecursionError):  # no /models, not JSON, ...: vLLM's field
                 kind = None
-        self._server = kind or "vllm"
+        kind = kind or "vllm"
+        if kind == "vllm":
+            self._vllm_version = vllm_version(self._get_json("/version"))
+        self._server = kind
         return self._server
+
+    def _get_json(self, path: str) -> object:
+        """``GET`` a small JSON document at the server's root (``/version`` is not under ``/v1``); None if absent."""
+        import httpx
+
+        root = self.settings.base_url.removesuffix("/v1")
+        try:
+            with http_deadline.deadline(self.settings.timeout_s) as budget:
+                with self._client.stream("GET", root + path) as response:
+                    data, over = read_capped(response, MAX_MODELS_BYTES, budget)
+            return json.loads(data) if response.status_code == 200 and not over else None
+        except (httpx.HTTPError, ValueError, RecursionError):
+            return None
 
     def _check_guided(self, gen: Generation) -> None:
         """A server that refuses the guided field is a setup problem: one clear line, not an abort per episode."""
@@ -411,7 +435,8 @@ class OpenAIChatBackend:
         if gen.error and status in (400, 422):
             kind = self._server
             raise BackendError(
-                f"openai: the server refused guided decoding ({FIELD_NAMES[kind]} for server={kind}): "
+                f"openai: the server refused guided decoding ({field_name(kind, self._vllm_version)} for "
+                f"server={kind}): "
                 f"{gen.error}; set --model_args server=vllm|sglang|llamacpp|openai to the engine at "
                 f"{self.settings.base_url}, or run with --guided off")
 
@@ -429,9 +454,29 @@ class OpenAIChatBackend:
             self._sampled = True
         if generation.answer_format is not None:
             self._check_guided(gen)
-            gen.extra["guided"] = True
-            gen.text = tagged_answer(self.server_kind(), generation.answer_format, gen.text)
+            raw, gen.text = gen.text, tagged_answer(self.server_kind(), generation.answer_format, gen.text)
+            gen.extra["guided"] = self._was_guided(gen, generation.answer_format, raw)
         return gen
+
+    def _was_guided(self, gen: Generation, answer_format: Any, raw: str) -> bool:
+        """False for an answer the grammar does not allow (see :mod:`.grammar_check`); warned about once.
+        OpenAI's JSON schema bounds no text length, so there the test is that the object had the schema's shape
+        (``tagged_answer`` rewrote it) or was cut by the budget."""
+        finish, kind = gen.extra.get("finish_reason"), self.server_kind()
+        if kind == "openai":
+            allowed = gen.text != raw or finish == "length"
+        else:
+            allowed = under_grammar(answer_format, gen.text, finish)
+        if gen.error is not None or allowed:
+            return True
+        if not self._unguided_warned:  # a race here costs at most a second identical line
+            self._unguided_warned = True
+            version = self._vllm_version
+            said = f" {'.'.join(map(str, version))}" if kind == "vllm" and version else ""
+            log.warning("openai: a %s answer from %s is outside its grammar (finish_reason=%s): the server (%s%s) "
+                        "did not apply %s; such answers are recorded guided: false", answer_format.stage,
+                        self.settings.base_url, finish, kind, said, field_name(kind, version))
+        return False
 
     def _request(self, body: dict[str, Any]) -> Generation:
         s = self.settings

@@ -7,17 +7,20 @@ servers say ``llamacpp`` or ``me``, OpenAI ``openai``/``system``) and falls back
 | server   | field sent with ``--guided on``                                   |
 |----------|-------------------------------------------------------------------|
 | vllm     | ``structured_outputs: {"regex": ...}`` (vLLM >= 0.12)              |
+| vllm     | ``guided_regex: ...`` (vLLM < 0.12, told apart by ``GET /version``) |
 | sglang   | ``regex: ...``                                                    |
 | llamacpp | ``grammar: <GBNF>``                                               |
 | openai   | ``response_format: {"type": "json_schema", ...}``; the JSON answer is written back as tags |
 
     fields = guided_fields("llamacpp", ANSWER_FORMATS["stl"])     # {"grammar": "root ::= ..."}
+    guided_fields("vllm", fmt, vllm_version({"version": "0.11.2"}))  # {"guided_regex": "..."}
     text = tagged_answer("openai", ANSWER_FORMATS["stl"], raw)    # JSON -> <thought>..<subtask_list>..
 """
 
 from __future__ import annotations
 
 import json
+import re
 from typing import Any
 
 SERVERS = ("vllm", "sglang", "llamacpp", "openai")
@@ -25,10 +28,37 @@ _OWNERS = {"vllm": "vllm", "sglang": "sglang", "llamacpp": "llamacpp", "me": "ll
            "openai": "openai", "system": "openai", "openai-internal": "openai"}
 FIELD_NAMES = {"vllm": "structured_outputs", "sglang": "regex", "llamacpp": "grammar", "openai": "response_format"}
 
+#: vLLM read ``guided_regex`` (one of its ``guided_*`` fields) before 0.12, which removed them for
+#: ``structured_outputs``. Later versions still accept ``guided_regex`` with HTTP 200 and ignore it (only
+#: the server log says so), and older ones do not know ``structured_outputs``: the wrong field is an
+#: unconstrained answer that looks like a guided one. So the version decides, from ``GET /version``.
+VLLM_STRUCTURED_OUTPUTS_SINCE = (0, 12)
+VLLM_LEGACY_FIELD = "guided_regex"
+_VERSION = re.compile(r"v?(\d{1,6})\.(\d{1,6})(?:\.(\d{1,6}))?")
 
-def guided_fields(server: str, answer_format: Any) -> dict[str, Any]:
-    """The request-body fields that constrain one answer on ``server``."""
+
+def vllm_version(payload: Any) -> tuple[int, ...] | None:
+    """vLLM's ``GET /version`` answer (``{"version": "0.11.2"}``, ``"0.32.0+cpu"``) as numbers, else None."""
+    version = payload.get("version") if isinstance(payload, dict) else None
+    match = _VERSION.match(version.strip()) if isinstance(version, str) else None
+    return tuple(int(g) for g in match.groups() if g is not None) if match else None
+
+
+def is_legacy_vllm(version: tuple[int, ...] | None) -> bool:
+    """True for a vLLM that reads ``guided_regex``; an unknown version is taken as a current one."""
+    return version is not None and version[:2] < VLLM_STRUCTURED_OUTPUTS_SINCE
+
+
+def field_name(server: str, version: tuple[int, ...] | None = None) -> str:
+    """The request field that carries the grammar on ``server`` (vLLM: by its ``version``)."""
+    return VLLM_LEGACY_FIELD if server == "vllm" and is_legacy_vllm(version) else FIELD_NAMES[server]
+
+
+def guided_fields(server: str, answer_format: Any, version: tuple[int, ...] | None = None) -> dict[str, Any]:
+    """The request-body fields that constrain one answer on ``server`` (``version``: vLLM's, if known)."""
     if server == "vllm":
+        if is_legacy_vllm(version):
+            return {VLLM_LEGACY_FIELD: answer_format.regex()}
         return {"structured_outputs": {"regex": answer_format.regex()}}
     if server == "sglang":
         return {"regex": answer_format.regex()}
