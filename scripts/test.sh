@@ -27,7 +27,7 @@ echo "$vllm_line"
 # --- end vLLM
 export HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1
 set +e
-python -m pytest -q -p no:cacheprovider tests "$@"
+python -m pytest -q -rs -p no:cacheprovider tests "$@"
 rc=$?
 set -e
 if [ "$rc" -eq 5 ]; then
