@@ -15,6 +15,8 @@ What an answer is keyed on -- everything that decides it, and nothing else:
   batch size), and a key that changes with them would never hit,
 - the ``GenerationConfig``: token budget, answer grammar, and every sampling setting with the seed
   (``to_dict()`` holds each field, so a sampled answer is never served for a greedy request or another seed).
+  A greedy request's seed is left out: it changes no greedy answer, and leaving it out lets the repeats of a
+  sweep (``seeds``, one run per seed) share their greedy translations and subtask lists.
 
 A sampled answer is cached too: its seed is derived from (seed, episode, stage, step)
 (:mod:`taravln_local.sample_seeds`), all in the key, so asking again would draw the same answer: reusing it
@@ -70,8 +72,11 @@ def _part(part: Any) -> Any:
 
 def conversation_key(stage: str, conv: Conversation, backend: Any, generation: GenerationConfig) -> str:
     """The cache key (a hex digest) of one conversation for one backend identity and one decoding setting."""
+    decoding = generation.to_dict()
+    if not generation.sampled:
+        decoding.pop("seed")  # see the module docstring: no greedy answer depends on it
     blob = {"stage": stage, "system": conv.system, "user": [_part(p) for p in conv.user_parts],
-            "meta": conv.meta, "backend": backend, "generation": generation.to_dict()}
+            "meta": conv.meta, "backend": backend, "generation": decoding}
     return hashlib.sha256(json.dumps(blob, sort_keys=True, default=str).encode()).hexdigest()
 
 

@@ -32,6 +32,16 @@ from ``name``, so two rows can never share a folder (names whose slugs collide a
     # [('Baseline', 'baseline', 'out/ablation_principles/baseline'), ('+ Inessential Removal (IR)',
     #   'inessential-removal-ir', 'out/ablation_principles/inessential-removal-ir')]
 
+Repeats: ``seeds = [0, 1, 2]`` at the top (or in a variant, for that row; ``sweep --seeds 0,1,2`` wins over
+both) runs each variant once per seed, into ``<output_path>/<slug>/seed-<k>``. Each repeat is an ordinary
+run whose ``seed`` (the run's ``--seed``: what a role without its own seed samples with, and the random
+baseline's seed) is ``k``, so its config hash is its own and it resumes on its own. A repeat cannot also set
+``seed`` or a role's ``seed=`` (every repeat would draw the same answers): that is refused here.
+
+    seeds = [0, 1]
+    [(v.key, v.config.seed) for v in load_experiment("eval/x.toml").variants]
+    # [('baseline/seed-0', 0), ('baseline/seed-1', 1), ...]
+
 Every variant is validated here, before anything runs: a typo in the fifth row is one line naming the file,
 the row and the key, not a failure an hour into the sweep.
 """
@@ -44,10 +54,14 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.config import RunConfig, read_config_table
-from taravln_local.config_fields import input_keys, merge_layers
+from taravln_local.config_fields import input_keys, merge_layers, split_list
 from taravln_local.errors import UsageError
 
 VARIANT_TABLE = "variant"
+#: the key of an experiment file (top level or a variant) that repeats each variant once per seed
+SEEDS_KEY = "seeds"
+#: a repeat's folder under its variant's
+SEED_FOLDER = "seed-{}"
 #: set by the sweep from the variant's name, never written in a variant
 DERIVED = {"output_path": "each variant writes into <output_path>/<slug of its name>",
            "label": "a variant's name is its label"}
@@ -57,9 +71,17 @@ REPORT_FOLDER = "report"
 
 @dataclass(frozen=True)
 class Variant:
+    """One run of the sweep: a row of the file (``name``, ``slug``), once per seed when it repeats."""
+
     name: str
     slug: str
     config: RunConfig
+    seed: int | None = None  # the repeat's seed; None: the row runs once, into its slug's folder
+
+    @property
+    def key(self) -> str:
+        """The run's folder under the sweep's root, distinct per run: ``baseline`` or ``baseline/seed-1``."""
+        return self.slug if self.seed is None else f"{self.slug}/{SEED_FOLDER.format(self.seed)}"
 
 
 @dataclass(frozen=True)
@@ -90,9 +112,59 @@ def _check_keys(where: str, table: dict[str, Any], known: set[str]) -> None:
         raise UsageError(f"{where}: {derived[0]!r} cannot be set per variant: {DERIVED[derived[0]]}")
 
 
+def parse_seeds(where: str, value: object) -> list[int] | None:
+    """``[0, 1, 2]`` (a file) or ``"0,1,2"`` (a flag) as distinct non-negative seeds; None when not given.
+
+    >>> parse_seeds("--seeds", "0, 2")
+    [0, 2]
+    """
+    if value is None:
+        return None
+    items = split_list(value) if isinstance(value, str) else value
+    if not isinstance(items, (list, tuple)) or not items:
+        raise UsageError(f"{where} must be a non-empty list of seeds (e.g. [0, 1, 2]); got {value!r}")
+    seeds: list[int] = []
+    for item in items:
+        text = str(item).strip() if not isinstance(item, bool) else ""
+        if not text.isdigit():
+            raise UsageError(f"{where}: {item!r} is not a seed (an integer >= 0)")
+        seeds.append(int(text))
+    if len(set(seeds)) != len(seeds):
+        raise UsageError(f"{where}: {seeds} names a seed twice (two repeats would be one run)")
+    return seeds
+
+
+def _check_repeatable(where: str, layers: tuple[dict[str, Any], ...], cfg: RunConfig) -> None:
+    """A repeated row takes its seed from the repeat: one set by hand would make every repeat the same."""
+    if any("seed" in layer for layer in layers):
+        raise UsageError(f"{where}: 'seed' and '{SEEDS_KEY}' are both set; {SEEDS_KEY} gives each repeat its seed")
+    fixed = [role for role, gen in (("gen_kwargs", cfg.gen_kwargs), ("llm_gen_kwargs", cfg.llm_gen_kwargs))
+             if gen.seed is not None]
+    if fixed:
+        raise UsageError(f"{where}: {fixed[0]} sets seed={getattr(cfg, fixed[0]).seed}, so every repeat of "
+                         f"'{SEEDS_KEY}' would sample alike; drop it (a role without a seed samples with the run's)")
+
+
+def _runs_of(where: str, name: str, folder: str, root: Path, layers: tuple[dict[str, Any], ...],
+             seeds: list[int] | None) -> list[Variant]:
+    """The runs of one row: one into ``root/folder``, or one per seed into ``root/folder/seed-<k>``."""
+    def build(seed: int | None) -> Variant:
+        run_folder = root / folder if seed is None else root / folder / SEED_FOLDER.format(seed)
+        derived = {"label": name, "output_path": str(run_folder)} | ({} if seed is None else {"seed": seed})
+        try:
+            cfg = RunConfig(**merge_layers(RunConfig, *layers, derived))  # model_args are parsed here too
+        except UsageError as exc:
+            raise UsageError(f"{where}: {exc}") from None
+        if seed is not None:
+            _check_repeatable(where, layers, cfg)
+        return Variant(name, folder, cfg, seed)
+    return [build(None)] if seeds is None else [build(k) for k in seeds]
+
+
 def load_experiment(path: str | Path, output_path: str | Path | None = None,
-                    overrides: dict[str, Any] | None = None) -> Experiment:
-    """Read and validate an experiment file; ``output_path`` and ``overrides`` come from the command line."""
+                    overrides: dict[str, Any] | None = None, seeds: list[int] | None = None) -> Experiment:
+    """Read and validate an experiment file; ``output_path``, ``overrides`` and ``seeds`` (``--seeds``) come
+    from the command line."""
     path = Path(path)
     data = read_config_table(path)
     if "run" in data and VARIANT_TABLE not in data:
@@ -107,6 +179,7 @@ def load_experiment(path: str | Path, output_path: str | Path | None = None,
     if not root:
         raise UsageError(f"--output_path is required (or output_path at the top of {path})")
     known = input_keys(RunConfig)
+    shared_seeds = parse_seeds(f"--config: {path}: {SEEDS_KEY}", data.pop(SEEDS_KEY, None))
     _check_keys(f"--config: {path}", data, known)
     overrides = dict(overrides or {})
     variants: list[Variant] = []
@@ -118,6 +191,7 @@ def load_experiment(path: str | Path, output_path: str | Path | None = None,
             raise UsageError(f"--config: {path}: variant {i} needs a name (a non-empty string)")
         name = name.strip()
         where = f"--config: {path}: variant {name!r}"
+        own_seeds = parse_seeds(f"{where}: {SEEDS_KEY}", table.pop(SEEDS_KEY, None))
         _check_keys(where, table, known)
         folder = slug(name)
         if not folder:
@@ -127,11 +201,6 @@ def load_experiment(path: str | Path, output_path: str | Path | None = None,
         if folder in by_slug:
             raise UsageError(f"{where}: its folder {folder!r} is also variant {by_slug[folder]!r}'s; rename one")
         by_slug[folder] = name
-        derived = {"label": name, "output_path": str(Path(root) / folder)}
-        values = merge_layers(RunConfig, data, table, overrides, derived)
-        try:
-            cfg = RunConfig(**values)  # model_args are parsed here too
-        except UsageError as exc:
-            raise UsageError(f"{where}: {exc}") from None
-        variants.append(Variant(name, folder, cfg))
+        row_seeds = seeds if seeds is not None else own_seeds if own_seeds is not None else shared_seeds
+        variants += _runs_of(where, name, folder, Path(root), (data, table, overrides), row_seeds)
     return Experiment(path, Path(root), variants)

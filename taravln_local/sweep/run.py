@@ -14,7 +14,12 @@ episode selection, every selected episode done, none to retry -- is not run agai
 it, its ``results.json`` (and the profile in it) is kept, and its table is printed. A finished sweep run
 again therefore loads nothing and asks no model anything. Any other variant resumes as ``run`` does.
 
-Command-line options other than ``--config``, ``--output_path``, ``--variants`` and ``--report`` are
+``seeds = [0, 1]`` in the file (or ``--seeds 0,1``) runs each variant once per seed, into
+``<slug>/seed-<k>``: each repeat is a variant of its own here (kept when finished, resumed otherwise, one
+line when it fails), and the report folds a variant's repeats into one row (:mod:`taravln_local.report.seed_rows`).
+Greedy translations and subtask lists do not depend on the seed, so the repeats share them (computed once).
+
+Command-line options other than ``--config``, ``--output_path``, ``--variants``, ``--seeds`` and ``--report`` are
 ``run``'s options and apply to every variant (they win over the file): ``--dataset /mnt/A2A``,
 ``--limit 5``, ``--guided off``...
 
@@ -47,7 +52,7 @@ from taravln_local.pipeline import plan_run, run_evaluation
 from taravln_local.report.build import write_report
 from taravln_local.report.inputs import comparable_key, read_inputs
 from taravln_local.stages import STL, TRANSLATE
-from taravln_local.sweep.experiment import DERIVED, REPORT_FOLDER, Variant, load_experiment
+from taravln_local.sweep.experiment import DERIVED, REPORT_FOLDER, Variant, load_experiment, parse_seeds
 from taravln_local.sweep.models import ModelPool
 
 log = logging.getLogger(__name__)
@@ -63,6 +68,9 @@ class SweepConfig:
                                      "(default: output_path in the file)")
     variants: str | None = option(None, "run only these variants: names or folder names, comma-separated",
                                   takes="list")
+    seeds: str | None = option(None, "run each variant once per seed, into <variant>/seed-<k> (e.g. 0,1,2; "
+                               "wins over seeds in the file); report folds a variant's seeds into one row",
+                               takes="list")
     report: bool = option(True, "write the report over all variants at the end", form=ON_OFF)
 
     def __post_init__(self) -> None:
@@ -71,6 +79,10 @@ class SweepConfig:
     @property
     def variant_list(self) -> list[str] | None:
         return split_list(self.variants) or None
+
+    @property
+    def seed_list(self) -> list[int] | None:
+        return parse_seeds("--seeds", self.seeds)
 
 
 #: ``sweep``'s own options (SweepConfig's fields)
@@ -93,11 +105,11 @@ class VariantOutcome:
 def select_variants(variants: list[Variant], wanted: list[str] | None) -> list[Variant]:
     if not wanted:
         return variants
-    by = {v.name: v for v in variants} | {v.slug: v for v in variants}
+    by = {v.name: v for v in variants} | {v.slug: v for v in variants}  # a row's name picks all its seeds
     unknown = [w for w in wanted if w not in by]
     if unknown:
         raise UsageError(f"--variants: no variant named {', '.join(map(repr, unknown))}; the variants are "
-                         f"{', '.join(v.slug for v in variants)}")
+                         f"{', '.join(dict.fromkeys(v.slug for v in variants))}")
     chosen = {by[w].slug for w in wanted}
     return [v for v in variants if v.slug in chosen]
 
@@ -171,7 +183,7 @@ def _reused_line(results: RunResults) -> str | None:
 def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list[VariantOutcome]:
     """Run the experiment; raises :class:`UsageError` (exit 2) or :class:`IncompleteRun` (exit 3) at the end
     when some variant could not run or hit internal errors (see the module docstring)."""
-    experiment = load_experiment(cfg.config, cfg.output_path, overrides)
+    experiment = load_experiment(cfg.config, cfg.output_path, overrides, cfg.seed_list)
     variants = select_variants(experiment.variants, cfg.variant_list)
     if overrides:
         log.info("for every variant, from the command line: %s",
@@ -180,7 +192,7 @@ def run_sweep(cfg: SweepConfig, overrides: dict[str, Any] | None = None) -> list
              experiment.output_path)
     outcomes, todo = _keep_finished(variants)
     outcomes.update(_run_variants(todo))
-    ordered = [outcomes[v.slug] for v in variants]
+    ordered = [outcomes[v.key] for v in variants]
     report_failed = cfg.report and not _report(ordered, experiment.output_path / REPORT_FOLDER)
     _summary(experiment, ordered)
     _raise_for(ordered, report_failed)
@@ -196,13 +208,13 @@ def _keep_finished(variants: list[Variant]) -> tuple[dict[str, VariantOutcome], 
         try:
             kept = finished_results(v.config)
         except (UsageError, BackendError) as exc:
-            outcomes[v.slug] = VariantOutcome(v, "failed")
+            outcomes[v.key] = VariantOutcome(v, "failed")
             _error(f"variant {v.name!r}: {exc}")
             continue
         if kept is None:
             todo.append(v)
             continue
-        outcomes[v.slug] = VariantOutcome(v, "kept")
+        outcomes[v.key] = VariantOutcome(v, "kept")
         log.info("variant %r: already finished in %s (config %s): nothing to run, results.json kept",
                  v.name, v.config.output_path, kept.config.hash)
         print(f"== {v.name} ({v.config.output_path}, finished earlier)")
@@ -219,7 +231,7 @@ def _run_variants(todo: list[Variant]) -> dict[str, VariantOutcome]:
         for i, v in enumerate(todo):
             print(f"== {v.name} ({v.config.output_path}) [{i + 1}/{len(todo)}]", flush=True)
             try:
-                outcomes[v.slug] = _run_variant(v, pool)
+                outcomes[v.key] = _run_variant(v, pool)
             finally:
                 pool.done_with(i)
     finally:
@@ -261,20 +273,20 @@ def _raise_for(ordered: list[VariantOutcome], report_failed: bool) -> None:
     when every variant ran but some hit internal errors."""
     failed = [o for o in ordered if o.status == "failed"]
     if failed or report_failed:
-        what = [f"{len(failed)} of {len(ordered)} variants could not run ({', '.join(o.variant.slug for o in failed)})"
+        what = [f"{len(failed)} of {len(ordered)} variants could not run ({', '.join(o.variant.key for o in failed)})"
                 ] if failed else []
         raise UsageError("; ".join(what + (["the report failed"] if report_failed else [])) +
                          "; the lines above say why; the same command runs what is missing")
     incomplete = [o for o in ordered if o.status == "incomplete"]
     if incomplete:
         raise IncompleteRun(f"{len(incomplete)} variants have episodes that hit an internal error "
-                            f"({', '.join(o.variant.slug for o in incomplete)}); the same command retries them")
+                            f"({', '.join(o.variant.key for o in incomplete)}); the same command retries them")
 
 
 def _summary(experiment: Any, outcomes: list[VariantOutcome]) -> None:
     words = {"ran": "done", "kept": "done earlier", "incomplete": "internal errors", "failed": "FAILED"}
-    width = max((len(o.variant.slug) for o in outcomes), default=0)
+    width = max((len(o.variant.key) for o in outcomes), default=0)
     print(f"sweep {experiment.path}: {sum(o.has_results for o in outcomes)} of {len(outcomes)} variants have "
           f"results under {experiment.output_path}")
     for o in outcomes:
-        print(f"  {words[o.status]:<15} {o.variant.slug:<{width}}  {o.variant.name}")
+        print(f"  {words[o.status]:<15} {o.variant.key:<{width}}  {o.variant.name}")
