@@ -7,6 +7,7 @@ Model calls are counted by spying on the real backends (the replay backend's and
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -77,6 +78,26 @@ def test_seeds_run_two_folders_per_variant_and_a_second_sweep_makes_no_call(tmp_
     assert main(["sweep", "--config", str(exp)]) == 0
     assert replay_chat == [] and policy_chat == []
     assert capsys.readouterr().out.count("finished earlier") == 4
+
+
+def test_the_report_folds_a_variants_seeds_into_one_row(tmp_path, responses):
+    exp = seeded_experiment(tmp_path, responses)
+    assert main(["sweep", "--config", str(exp)]) == 0
+    report = tmp_path / "out" / "report"
+    rows = list(csv.DictReader((report / "table_comparison.csv").open(encoding="utf-8")))
+    assert [r["method"] for r in rows] == ["Random", "Oracle"]
+    per_seed = {k: json.loads((tmp_path / "out" / "random" / f"seed-{k}" / "results.json").read_text())
+                for k in (0, 1)}
+    sr = [per_seed[k]["results"]["all"]["SR"] for k in (0, 1)]
+    ne = [per_seed[k]["results"]["all"]["NE"] for k in (0, 1)]
+    random_row = rows[0]
+    assert float(random_row["all_SR"]) == pytest.approx(sum(sr) / 2)
+    assert float(random_row["all_NE"]) == pytest.approx(sum(ne) / 2)
+    assert (float(random_row["all_SR_seed_min"]), float(random_row["all_SR_seed_max"])) == (min(sr), max(sr))
+    assert [float(random_row[f"all_NE_seed_{k}"]) for k in (0, 1)] == ne
+    assert random_row["seeds"] == "0 1"
+    md = (report / "table_comparison.md").read_text(encoding="utf-8")
+    assert "mean of 2 seeds" in md and "min-max across seeds" in md
 
 
 def test_sweep_seeds_flag_wins_over_the_file(tmp_path, responses):

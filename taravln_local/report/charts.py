@@ -23,6 +23,7 @@ from taravln_local.outputs.results import OVERALL, Profile, ResultsConfig
 from taravln_local.outputs.table import PAPER_TRANSLATION_S
 from taravln_local.report import names
 from taravln_local.report.inputs import RunInput
+from taravln_local.report.seed_rows import Row
 from taravln_local.report.literal_text import save_literal
 from taravln_local.report.tables import decisions_per_s
 from taravln_local.stages import STAGES
@@ -66,7 +67,7 @@ def short_principle_label(config: ResultsConfig) -> str:
     return "".join(f"+{p}" for p in names.principle_list(config)) or "none"
 
 
-def ablation_chart(rows: list[RunInput], path: Path) -> Path:
+def ablation_chart(rows: list[Row], path: Path) -> Path:
     """Figure 3: SR and NE per principle set; ``rows`` in table order (baseline first)."""
     ticks = [short_principle_label(r.model_config) for r in rows]
     ticks = [t if ticks.count(t) == 1 else f"{t}\n{r.name}" for t, r in zip(ticks, rows)]
@@ -104,7 +105,7 @@ def ablation_chart(rows: list[RunInput], path: Path) -> Path:
     return save(fig, path)
 
 
-def _all_metric(run: RunInput, key: str) -> float | None:
+def _all_metric(run: Row, key: str) -> float | None:
     """SR or NE over the whole set, None when the run has no such number."""
     g = run.group(OVERALL)
     return getattr(g, key) if g is not None else None

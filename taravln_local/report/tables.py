@@ -20,7 +20,7 @@ interval (``[0.606, 0.654]``, the printed table's form) and the CSV its bounds (
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from taravln_local.data.episode import SCENES
 from taravln_local.outputs.results import Profile, StageProfile
@@ -28,6 +28,7 @@ from taravln_local.outputs.table import PAPER_TRANSLATION_S, method_text
 from taravln_local.protocol.revisions import ALL_WRONG, REVISIONS, revision
 from taravln_local.report import names
 from taravln_local.report.inputs import RunInput
+from taravln_local.report.seed_rows import Row, SeedRow, all_seeds, fold_seeds, seeds_text
 from taravln_local.report.table_model import Column, IntervalCell, Table
 from taravln_local.stages import STAGES
 
@@ -48,13 +49,13 @@ def assign_names(runs: list[RunInput]) -> None:
         run.name = name
 
 
-def _metric(run: RunInput, group: str, key: str) -> object:
+def _metric(run: Row, group: str, key: str) -> object:
     """One number of one group (a :data:`METRICS` key, ``n`` or ``aborted``), None when the group is absent."""
     g = run.group(group)
     return getattr(g, key) if g is not None else None
 
 
-def _metrics_present(runs: list[RunInput], groups: list[str]) -> list[str]:
+def _metrics_present(runs: Sequence[Row], groups: list[str]) -> list[str]:
     """SR and NE always; ISR and BERTScore only when some run has a value for them in some group."""
     out = ["SR", "NE"]
     for key in ("ISR", "bertscore_f1"):
@@ -64,11 +65,12 @@ def _metrics_present(runs: list[RunInput], groups: list[str]) -> list[str]:
 
 
 def _metric_columns(prefix: str, group: str | None, metrics: list[str],
-                    headers: dict[str, str] | None = None) -> list[Column]:
+                    headers: dict[str, str] | None = None, seeds: list[int] | None = None) -> list[Column]:
     """A column per metric (``headers`` overrides :data:`METRICS`' header of some), each followed by its
     interval's bounds (CSV); then each metric's 95% interval (Markdown, HTML: after the points, so the
-    points keep the paper's layout, and LaTeX shows them alone); then n and aborted (CSV)."""
-    cols, intervals = [], []
+    points keep the paper's layout, and LaTeX shows them alone); with ``seeds`` (some row folds repeats,
+    :mod:`.seed_rows`) each metric's min-max across seeds and its per-seed numbers (CSV); then n and aborted."""
+    cols, intervals, spreads = [], [], []
     for m in metrics:
         header, better, fmt, tex_fmt = METRICS[m]
         header = (headers or {}).get(m, header)
@@ -76,12 +78,18 @@ def _metric_columns(prefix: str, group: str | None, metrics: list[str],
                  Column(f"{prefix}_{m}_low", f"{header} low", group, forms=CSV_ONLY),
                  Column(f"{prefix}_{m}_high", f"{header} high", group, forms=CSV_ONLY)]
         intervals.append(Column(f"{prefix}_{m}_ci", f"{header} 95% CI", group, fmt=fmt, forms=SHOWN_NOT_TEX))
-    return cols + intervals + [Column(f"{prefix}_n", "n", group, forms=CSV_ONLY),
-                               Column(f"{prefix}_aborted", "aborted", group, forms=CSV_ONLY)]
+        if seeds:
+            spreads += [Column(f"{prefix}_{m}_seeds", f"{header} seeds", group, fmt=fmt, forms=SHOWN_NOT_TEX),
+                        Column(f"{prefix}_{m}_seed_min", f"{header} seed min", group, forms=CSV_ONLY),
+                        Column(f"{prefix}_{m}_seed_max", f"{header} seed max", group, forms=CSV_ONLY)]
+            spreads += [Column(f"{prefix}_{m}_seed_{k}", f"{header} seed {k}", group, forms=CSV_ONLY) for k in seeds]
+    return cols + intervals + spreads + [Column(f"{prefix}_n", "n", group, forms=CSV_ONLY),
+                                         Column(f"{prefix}_aborted", "aborted", group, forms=CSV_ONLY)]
 
 
-def _metric_cells(run: RunInput, group: str, metrics: list[str]) -> list[Any]:
-    """The cells of :func:`_metric_columns`: points with their bounds, the intervals, n and aborted."""
+def _metric_cells(run: Row, group: str, metrics: list[str], seeds: list[int] | None = None) -> list[Any]:
+    """The cells of :func:`_metric_columns`: points with their bounds, the intervals, the seeds' spread and
+    numbers (with ``seeds``), n and aborted."""
     points: list[Any] = []
     intervals: list[IntervalCell | None] = []
     for m in metrics:
@@ -90,10 +98,21 @@ def _metric_cells(run: RunInput, group: str, metrics: list[str]) -> list[Any]:
         bounded = span is not None and span.low is not None and span.high is not None
         points += [_metric(run, group, m), span.low if bounded else None, span.high if bounded else None]
         intervals.append(IntervalCell(span.low, span.high) if bounded else None)
-    return points + intervals + [_metric(run, group, "n"), _metric(run, group, "aborted")]
+    spreads = [cell for m in metrics for cell in _seed_cells(run, group, m, seeds)] if seeds else []
+    return points + intervals + spreads + [_metric(run, group, "n"), _metric(run, group, "aborted")]
 
 
-def interval_text(runs: list[RunInput]) -> str:
+def _seed_cells(run: Row, group: str, metric: str, seeds: list[int]) -> list[Any]:
+    """The spread (an interval-like cell), its bounds, and one number per seed; empty cells for a plain run."""
+    if not isinstance(run, SeedRow):
+        return [None] * (3 + len(seeds))
+    spread = run.spread(group, metric)
+    by_seed = dict(zip(run.seeds, run.per_seed(group, metric)))
+    lead = [IntervalCell(*spread), *spread] if spread is not None else [None, None, None]
+    return lead + [by_seed.get(k) for k in seeds]
+
+
+def interval_text(runs: Sequence[Row]) -> str:
     """How the intervals were made (one phrase when every run made them alike, else per run)."""
     methods = {method_text(r.interval_method) for r in runs}
     how = next(iter(methods)) if len(methods) == 1 else "; ".join(f"{r.name}: {method_text(r.interval_method)}"
@@ -102,7 +121,7 @@ def interval_text(runs: list[RunInput]) -> str:
 
 
 # --------------------------------------------------------------------------------------- captions
-def protocol_text(runs: list[RunInput]) -> str:
+def protocol_text(runs: Sequence[Row]) -> str:
     """``protocol faithful, variant tara (evaluation from 4.0 s)`` -- one for all runs (checked before).
 
     A revision whose window or SR threshold is not T-araVLN's says so too (docs/evaluator.md §5):
@@ -119,12 +138,12 @@ def protocol_text(runs: list[RunInput]) -> str:
     return f"protocol {protocol}, variant {variant} ({', '.join(rules)})"
 
 
-def dataset_text(runs: list[RunInput]) -> str:
+def dataset_text(runs: Sequence[Row]) -> str:
     path = runs[0].dataset_path
     return f"dataset {Path(path).name}" if path else "dataset unknown"
 
 
-def split_text(runs: list[RunInput]) -> str:
+def split_text(runs: Sequence[Row]) -> str:
     sources = {r.results.complexity_source for r in runs}
     words = {"label": "the labelled subtask count", "stl": "each run's subtask list (STL) length",
              "mixed": "the labelled count where present, else the STL length", "none": "nothing (no counts)"}
@@ -134,7 +153,7 @@ def split_text(runs: list[RunInput]) -> str:
         f"{r.name}: {words.get(r.results.complexity_source or '', '?')}" for r in runs))
 
 
-def counts_text(runs: list[RunInput], groups: list[str], labels: list[str]) -> str:
+def counts_text(runs: Sequence[Row], groups: list[str], labels: list[str]) -> str:
     """n per group (once when all runs agree) and every aborted episode count that is not zero."""
     ns = {tuple(_metric(r, g, "n") for g in groups) for r in runs}
     head = " / ".join(labels)
@@ -156,7 +175,7 @@ def counts_text(runs: list[RunInput], groups: list[str], labels: list[str]) -> s
     return f"{n_part}; {a_part}"
 
 
-def coverage_notes(runs: list[RunInput]) -> list[str]:
+def coverage_notes(runs: Sequence[Row]) -> list[str]:
     """Warnings a reader must see: limited runs, runs over different episode sets."""
     notes = []
     limited = [r.name for r in runs if r.results.n_samples.limit]
@@ -173,78 +192,95 @@ def coverage_notes(runs: list[RunInput]) -> list[str]:
 def comparison_table(runs: list[RunInput]) -> Table:
     """Table 1's layout: # | Method | LLM for T. | (low | high | all) x (SR NE [ISR] [BERTScr.])."""
     groups = [g for g, _ in SPLITS]  # low, high, all
-    metrics = _metrics_present(runs, groups)
+    folded = fold_seeds(runs)
+    metrics, seeds = _metrics_present(folded, groups), all_seeds(folded)
     columns = [Column("index", "#"), Column("method", "Method"), Column("llm", "LLM for T."),
                Column("navigator", "Navigator", forms=NOT_TEX), Column("folder", "folder", forms=CSV_ONLY)]
+    columns += [Column("seeds", "seeds", forms=NOT_TEX)] if seeds else []
     for key, title in SPLITS:
-        columns += _metric_columns(key, title, metrics)
+        columns += _metric_columns(key, title, metrics, seeds=seeds)
     rows = []
-    for i, r in enumerate(runs, 1):
+    for i, r in enumerate(folded, 1):
         row: list[Any] = [i, r.name, names.translator_llm(r.model_config) or "-",
                           names.navigator_vlm(r.model_config) or "-", str(r.path)]
+        row += [_seeds_cell(r)] if seeds else []
         for key, _ in SPLITS:
-            row += _metric_cells(r, key, metrics)
+            row += _metric_cells(r, key, metrics, seeds)
         rows.append(row)
     caption = (f"Comparison on the low-complexity portion, the high-complexity portion and the whole of the "
-               f"{dataset_text(runs)} ({split_text(runs)}); {protocol_text(runs)}; "
-               f"{counts_text(runs, ['low', 'high', 'all'], ['low', 'high', 'all'])}; {interval_text(runs)}.")
+               f"{dataset_text(folded)} ({split_text(folded)}); {protocol_text(folded)}; "
+               f"{counts_text(folded, ['low', 'high', 'all'], ['low', 'high', 'all'])}; "
+               f"{_tail_text(folded)}.")
     notes = ["↑ and ↓: higher and lower is better; BERTScore is not ranked: it shows how much the translator "
              "rewrote, not how well."]
-    return Table("table_comparison", "Table 1 -- comparison", columns, rows, caption, coverage_notes(runs) + notes)
+    return Table("table_comparison", "Table 1 -- comparison", columns, rows, caption,
+                 coverage_notes(folded) + notes)
 
 
-def ablation_runs(runs: list[RunInput]) -> list[RunInput]:
+def _seeds_cell(row: Row) -> str | None:
+    """The seeds a folded row averages, space-separated (``0 1 2``); None for a run of its own."""
+    return " ".join(map(str, row.seeds)) if isinstance(row, SeedRow) else None
+
+
+def _tail_text(rows: Sequence[Row]) -> str:
+    """The caption's last phrases: the intervals, and the folded seeds where some row has them."""
+    return "; ".join(t for t in (interval_text(rows), seeds_text(list(rows))) if t)
+
+
+def ablation_runs(runs: list[RunInput]) -> list[Row]:
     """The runs of Table 2 (no policies), baseline first, in principle order; [] when there is no ablation.
 
     An ablation needs two different principle sets among the language-model runs (the translator off
     counts as the empty set): a translator-off run beside a translator-on one, or principle variants.
     """
-    lm = [r for r in runs if not names.is_policy(r.model_config)]
+    lm = [r for r in fold_seeds(runs) if not names.is_policy(r.model_config)]
     sets = {names.principle_set_name(r.model_config) for r in lm}
     if len(sets) < 2:
         return []
     return sorted(lm, key=lambda r: names.principle_order(r.model_config))  # stable: input order within a set
 
 
-def ablation_labels(rows: list[RunInput]) -> list[str]:
+def ablation_labels(rows: list[Row]) -> list[str]:
     """Row names: the principle set, with the run's name where two rows share a set."""
     sets = [names.principle_set_name(r.model_config) for r in rows]
     return [s if sets.count(s) == 1 else f"{s} -- {r.name}" for s, r in zip(sets, rows)]
 
 
-def ablation_table(rows_in: list[RunInput]) -> Table:
+def ablation_table(rows_in: list[Row]) -> Table:
     """Table 2 over :func:`ablation_runs`' rows (computed once by the caller, who also charts them)."""
-    metrics = ["SR", "NE", "bertscore_f1"]
+    metrics, seeds = ["SR", "NE", "bertscore_f1"], all_seeds(rows_in)
     columns = [Column("index", "#"), Column("principles", "Translation Principle"),
                Column("method", "Run", forms=NOT_TEX), Column("folder", "folder", forms=CSV_ONLY)]
-    columns += _metric_columns("all", None, metrics, headers={"bertscore_f1": "BERTScore"})
-    rows = [[i, label, r.name, str(r.path)] + _metric_cells(r, "all", metrics)
+    columns += [Column("seeds", "seeds", forms=NOT_TEX)] if seeds else []
+    columns += _metric_columns("all", None, metrics, headers={"bertscore_f1": "BERTScore"}, seeds=seeds)
+    rows = [[i, label, r.name, str(r.path)] + ([_seeds_cell(r)] if seeds else []) + _metric_cells(r, "all", metrics, seeds)
             for i, (r, label) in enumerate(zip(rows_in, ablation_labels(rows_in)), 1)]
     caption = (f"Ablation of the translation principles on the whole of the {dataset_text(rows_in)}; "
-               f"{protocol_text(rows_in)}; {counts_text(rows_in, ['all'], ['all'])}; {interval_text(rows_in)}. "
+               f"{protocol_text(rows_in)}; {counts_text(rows_in, ['all'], ['all'])}; {_tail_text(rows_in)}. "
                "'+' adds one principle to the baseline (the translator off).")
     return Table("table_ablation", "Table 2 -- translation principles", columns, rows, caption,
                  coverage_notes(rows_in))
 
 
-def scenes_of(runs: list[RunInput]) -> list[str]:
+def scenes_of(runs: Sequence[Row]) -> list[str]:
     present = {k for r in runs for k in r.results.scene_names()}
     return [s for s in SCENES if s in present] + sorted(present - set(SCENES))
 
 
 def per_scene_table(runs: list[RunInput]) -> Table:
-    scenes = scenes_of(runs)
+    folded = fold_seeds(runs)
+    scenes, seeds = scenes_of(folded), all_seeds(folded)
     columns = [Column("method", "Method")]
     for s in scenes:
-        columns += _metric_columns(s, s, ["SR", "NE"])
+        columns += _metric_columns(s, s, ["SR", "NE"], seeds=seeds)
     rows = []
-    for r in runs:
+    for r in folded:
         row: list[Any] = [r.name]
         for s in scenes:
-            row += _metric_cells(r, s, ["SR", "NE"])
+            row += _metric_cells(r, s, ["SR", "NE"], seeds)
         rows.append(row)
-    caption = f"SR↑ and NE↓ per scene; {protocol_text(runs)}; {dataset_text(runs)}; {interval_text(runs)}."
-    return Table("per_scene", "Per scene", columns, rows, caption, coverage_notes(runs))
+    caption = f"SR↑ and NE↓ per scene; {protocol_text(folded)}; {dataset_text(folded)}; {_tail_text(folded)}."
+    return Table("per_scene", "Per scene", columns, rows, caption, coverage_notes(folded))
 
 
 def decisions_per_s(profile: Profile | None) -> float | None:
