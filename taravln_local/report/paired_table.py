@@ -24,6 +24,7 @@ from typing import Any
 from taravln_local.errors import UsageError
 from taravln_local.protocol.paired import EpisodeSetMismatch, PairedComparison, compare_runs
 from taravln_local.report.inputs import RunInput
+from taravln_local.report.sampling_text import sampling_text
 from taravln_local.report.table_model import ZERO_MARK, Column, IntervalCell, Table
 from taravln_local.report.tables import CSV_ONLY, dataset_text, protocol_text
 
@@ -87,7 +88,8 @@ def paired_table(runs: list[RunInput], baseline: RunInput) -> tuple[Table | None
     if not rows:
         return None, refused
     caption = (f"Each run against the baseline {baseline.name} over the episodes both scored "
-               f"(Δ = run minus baseline; NE lower is better); {protocol_text(runs)}; {dataset_text(runs)}. "
+               f"(Δ = run minus baseline; NE lower is better); {protocol_text(runs)}; {dataset_text(runs)}; "
+               f"{sampling_text(runs)}. "
                f"95% intervals by a paired percentile bootstrap over episodes ({method.resamples} resamples, "
                f"seed {method.seed}); {ZERO_MARK}: the interval includes 0, no difference told apart from none. "
                "SR's discordant episodes (only the baseline solved / only the run solved) and the exact two-sided "

@@ -28,6 +28,7 @@ from taravln_local.outputs.table import PAPER_TRANSLATION_S, method_text
 from taravln_local.protocol.revisions import ALL_WRONG, REVISIONS, revision
 from taravln_local.report import names
 from taravln_local.report.inputs import RunInput
+from taravln_local.report.sampling_text import sampling_text
 from taravln_local.report.seed_rows import Row, SeedRow, all_seeds, fold_seeds, seeds_text
 from taravln_local.report.table_model import Column, IntervalCell, Table
 from taravln_local.stages import STAGES
@@ -223,8 +224,8 @@ def _seeds_cell(row: Row) -> str | None:
 
 
 def _tail_text(rows: Sequence[Row]) -> str:
-    """The caption's last phrases: the intervals, and the folded seeds where some row has them."""
-    return "; ".join(t for t in (interval_text(rows), seeds_text(list(rows))) if t)
+    """The caption's last phrases: how each row decoded, the intervals, and the folded seeds where some row has them."""
+    return "; ".join(t for t in (sampling_text(rows), interval_text(rows), seeds_text(list(rows))) if t)
 
 
 def ablation_runs(runs: list[RunInput]) -> list[Row]:
