@@ -12,7 +12,8 @@ The steps (:class:`Run`), in the order resuming needs:
 2. **claim** (:meth:`Run.claim`): the backends are built, and only then is the folder claimed
    (``run_config.json`` written), so a command that fails to start leaves the folder as it was;
 3. **execute** (:meth:`Run.execute`): the episode loop over this process's share of the to-do list;
-4. **finish** (:meth:`Run.finish`): records folded and read back, ``results.json`` written, the table printed.
+4. **finish** (:meth:`Run.finish`): records folded and read back, ``results.json`` written (and, once,
+   ``first_requests.json``: each stage's first request as the model got it), the table printed.
 
 The output folder is used only through :class:`~taravln_local.outputs.run_folder.RunFolder`, and the world
 (one process, or the ranks of ``torchrun`` / ``accelerate launch`` / SLURM) only through its collectives
@@ -40,6 +41,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from taravln_local.backends.base import BackendError
+from taravln_local.backends.first_requests import first_requests, watch_pair
 from taravln_local.bertscore import ScorerSource
 from taravln_local.config import RunConfig, config_block
 from taravln_local.data.dataset_root import resolve_dataset_root
@@ -128,6 +130,7 @@ class Executed:
 
     profile: dict[str, Any]
     bertscore: dict[str, Any]
+    first_requests: dict[str, Any]  # each stage's first request on this rank (backends/first_requests.py)
 
 
 @dataclass
@@ -162,7 +165,8 @@ class Run:
         """Step 3: this process's share of ``todo`` through the episode loop, each record appended as it
         comes; ``owned`` backends are closed after it. Returns once every rank is done (the barrier)."""
         cfg, plan = self.cfg, self.plan
-        parts = wire_loop(cfg, plan.root, plan.prompts, backends, bertscorers)
+        watched = watch_pair(backends.navigator, backends.llm)
+        parts = wire_loop(cfg, plan.root, plan.prompts, BackendPair(*watched), bertscorers)
         share = self.world.share(todo, len(plan.selected))
         progress = ProgressBar(total=share.total, already=share.already,
                                mode=cfg.progress if self.world.is_main else "off")
@@ -175,7 +179,7 @@ class Run:
             progress.close()
             if owned:  # handed-in backends are the caller's
                 backends.close()
-        return Executed(self.world.pooled_profile(profiler), parts.bertscore)
+        return Executed(self.world.pooled_profile(profiler), parts.bertscore, first_requests(*watched))
 
     def finish(self, backends: BackendPair, executed: Executed) -> RunResults:
         """Step 4 (rank 0): the part files folded in, every selected episode's record read back, the results
@@ -197,6 +201,7 @@ class Run:
             bertscore=executed.bertscore, n_selected=len(plan.selected), n_in_dataset=len(plan.all_ids),
         )
         self.folder.write_results(results)
+        self.folder.write_first_requests(plan.run_hash, executed.first_requests)
         if cfg.export_upstream:
             self.folder.export_upstream(records)
         print(format_table(results))

@@ -69,6 +69,7 @@ from typing import Any, Iterable
 
 from taravln_local.backends import http_deadline
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
+from taravln_local.backends.first_requests import RequestCapture, request_meta, without_image_bytes
 from taravln_local.backends.credentials import (
     Redactor,
     check_env_name,
@@ -319,6 +320,7 @@ class OpenAIChatBackend:
         self._server_lock = threading.Lock()
         self._refused_seen: set[str] = set()
         self._sampled = False  # a sampled request went out: describe() says how far its seed holds
+        self._capture = RequestCapture()  # a stage's first request, when a run asks (first_requests.py)
 
     # -- protocol
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
@@ -327,7 +329,21 @@ class OpenAIChatBackend:
             if stage not in self.settings.models:
                 raise BackendError(f"openai: conversation stage {stage!r} is not served by this backend "
                                    f"(serves {sorted(self.settings.models)})")
+        if conversations:  # the batch's first request, body built once more (only while a run's watch asks)
+            self._capture.offer(lambda: self._request_entry(conversations[0], generation))
         return list(self._pool.map(lambda conv: self._one(conv, generation), conversations))
+
+    def request_capture(self, stage: str) -> RequestCapture:
+        """Where this backend keeps a first request (``backends/first_requests.py``): one for every stage."""
+        return self._capture
+
+    def _request_entry(self, conv: Conversation, generation: GenerationConfig) -> dict[str, Any]:
+        """The request body as sent, each image as ``<image WxH jpeg, N bytes>``, never the key or the bytes."""
+        try:
+            body = without_image_bytes(self._body(conv, generation))
+        except OSError as exc:  # the frame is unreadable: the request itself fails the same way
+            return {"form": "request body", "backend": NAME, "error": f"{type(exc).__name__}: {exc}"}
+        return {**request_meta(conv), "form": "request body", "backend": NAME, "url": self._url, "body": body}
 
     def describe(self) -> dict[str, Any]:
         s = self.settings

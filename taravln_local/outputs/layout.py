@@ -5,6 +5,7 @@ one ``OUT``; what is done with those files (claim, append, fold, read) is :mod:`
     layout.samples        # out/demo/samples_a2a.jsonl
     layout.part(2)        # out/demo/samples.rank2.jsonl
     layout.results        # out/demo/results.json
+    layout.first_requests # out/demo/first_requests.json
 """
 
 from __future__ import annotations
@@ -17,10 +18,12 @@ SAMPLES_NAME = "samples_a2a.jsonl"
 RESULTS_NAME = "results.json"
 PROFILE_NAME = "profile.json"
 CONFIG_NAME = "run_config.json"
+#: each stage's first request as the model got it (token ids and text, image sizes): written once per run
+FIRST_REQUESTS_NAME = "first_requests.json"
 LOCK_NAME = ".taravln.lock"
 PART_RE = re.compile(r"^samples\.rank(\d+)\.jsonl$")
 #: what a run writes at its top level (the authors' layout export goes under ``runs/``)
-RUN_FILES = (SAMPLES_NAME, RESULTS_NAME, PROFILE_NAME, CONFIG_NAME)
+RUN_FILES = (SAMPLES_NAME, RESULTS_NAME, PROFILE_NAME, CONFIG_NAME, FIRST_REQUESTS_NAME)
 
 
 def part_name(rank: int) -> str:
@@ -56,6 +59,10 @@ class FolderLayout:
     @property
     def run_config(self) -> Path:
         return self.root / CONFIG_NAME
+
+    @property
+    def first_requests(self) -> Path:
+        return self.root / FIRST_REQUESTS_NAME
 
     @property
     def upstream_runs(self) -> Path:

@@ -15,6 +15,7 @@ them, in the order it does it, so ``pipeline.py`` never names a file or a helper
         folder.fold()                           # rank 0, after the last collective: this run's parts
         done = folder.done(run_hash)            # {episode_id: latest record}
         folder.write_results(results)           # results.json + profile.json
+        folder.write_first_requests(run_hash, stages)  # first_requests.json, once per run
         folder.export_upstream(records)         # --export_upstream: runs/taravln_local/
 
 The samples file is opened once, on first use, and kept: opening it cuts a partial last line (which must
@@ -26,6 +27,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from taravln_local.outputs.first_requests_file import write_first_requests
 from taravln_local.outputs.folder_identity import check_output_folder, claim_output_folder, read_run_config
 from taravln_local.outputs.folder_lock import FolderLock
 from taravln_local.outputs.layout import LOCK_NAME, FolderLayout, rank_lock_name
@@ -105,6 +107,10 @@ class RunFolder:
     def write_results(self, results: RunResults) -> None:
         """``results.json``, and ``profile.json`` beside it when the results carry a profile."""
         write_results(self.root, results)
+
+    def write_first_requests(self, run_hash: str, stages: dict[str, dict[str, Any]]) -> bool:
+        """``first_requests.json`` (each stage's first request), unless it holds this run's already."""
+        return write_first_requests(self.root, run_hash, stages)
 
     def export_upstream(self, records: list[EpisodeRecord]) -> None:
         """The authors' per-episode layout, under ``runs/taravln_local/`` (``--export_upstream``)."""

@@ -32,6 +32,7 @@ import gc
 from typing import Any
 
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
+from taravln_local.backends.first_requests import RequestCapture
 from taravln_local.backends.hf.loading import LoadOptions, ModelSource, is_multimodal, read_config, resolve_source
 from taravln_local.backends.hf.text import HFModel, TextModel
 from taravln_local.backends.hf.vision import VisionModel
@@ -69,6 +70,10 @@ class HFBackend:
         if len(stages) != 1:
             raise BackendError(f"hf: one chat() call must not mix stages, got {sorted(map(str, stages))}")
         return self.model_for(stages.pop()).chat(conversations, generation)
+
+    def request_capture(self, stage: str) -> RequestCapture:
+        """Where the model serving ``stage`` keeps a first request (``backends/first_requests.py``)."""
+        return self.model_for(stage).request_capture
 
     def describe(self) -> dict[str, Any]:
         if self._closed_description is not None:  # results are often written after close()

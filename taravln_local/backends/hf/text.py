@@ -23,6 +23,7 @@ import warnings
 from typing import TYPE_CHECKING, Any
 
 from taravln_local.backends.base import Generation, GenerationConfig
+from taravln_local.backends.first_requests import RequestCapture, request_meta
 from taravln_local.backends.hf.guidance import GrammarGuide
 from taravln_local.backends.hf.loading import LoadOptions, ModelSource, load_tokenizer, model_kwargs
 from taravln_local.backends.hf.oom import OOMBackoff
@@ -82,6 +83,7 @@ class HFModel:
         self._reuse_checked = False
         # the batch size this model settled on after running out of memory; its prefixes go first
         self.backoff = OOMBackoff(src.name, release=self._release_prefixes)
+        self.request_capture = RequestCapture()  # a stage's first request, when a run asks (first_requests.py)
 
     def _release_prefixes(self) -> None:
         if self.prefix_cache is not None:
@@ -130,6 +132,20 @@ class HFModel:
     def input_dtype(self):
         """Floating inputs (pixel values) are cast to this; None leaves them alone (token ids only)."""
         return None
+
+    # -- what the model saw (first_requests.json) --------------------------------------------------------
+    def request_entry(self, inputs: BatchEncoding, extra: dict[str, Any]) -> dict[str, Any]:
+        """The batch's first row as the model got it: its token ids without the left padding, their text."""
+        ids = inputs["input_ids"][0]
+        mask = inputs.get("attention_mask")
+        row = (ids[mask[0].bool()] if mask is not None else ids).tolist()
+        return {"form": "tokens", "backend": "hf", "model": self.src.name, "prompt_tokens": len(row),
+                "token_ids": row, "text": self.tokenizer.decode(row, skip_special_tokens=False),
+                **self.request_facts(extra)}
+
+    def request_facts(self, extra: dict[str, Any]) -> dict[str, Any]:
+        """What else a first request records (a VLM: its pixel budget and the frame's visual tokens)."""
+        return {}
 
     # -- prefix reuse (prefix.py) --------------------------------------------------------------------
     def render(self, conv: Conversation) -> str:
@@ -181,6 +197,9 @@ class HFModel:
         t0 = time.perf_counter()
         inputs, extras = self.encode(conversations)
         ok = [i for i, e in enumerate(extras) if "error" not in e]
+        if ok:
+            self.request_capture.offer(lambda: {**request_meta(conversations[ok[0]]),
+                                                **self.request_entry(inputs, extras[ok[0]])})
         results: list[Generation | None] = [None] * len(conversations)
         for i, e in enumerate(extras):
             if "error" in e:

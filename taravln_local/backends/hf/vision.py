@@ -268,6 +268,14 @@ class VisionModel(HFModel):
             k += n
         return grouped
 
+    def request_facts(self, extra: dict[str, Any]) -> dict[str, Any]:
+        """The effective pixel budget (None: the processor's own) and this request's visual tokens per frame."""
+        factor = self.patch_size * self.merge_size
+        return {"min_pixels": self.budget[0] if self.budget else None,
+                "max_pixels": self.budget[1] if self.budget else None,
+                "visual_tokens": list(extra.get("visual_tokens") or []),
+                "visual_tokens_640x360": visual_tokens_for(360, 640, factor, self.budget) if self.budget else None}
+
     # -- description ----------------------------------------------------------------------------------
     def describe(self) -> dict[str, Any]:
         out = super().describe()
