@@ -84,8 +84,8 @@ def test_score_and_report_skip_a_torn_last_line_and_leave_the_folder_as_it_was(f
     assert cli("score", "--runs", run, "--dataset", "demo", "--bertscore", "off",
                "--output_path", tmp_path / "scored") == 0
     assert samples.read_bytes() == before
-    assert sorted(p.name for p in run.iterdir()) == ["profile.json", "results.json", "run_config.json",
-                                                     "samples_a2a.jsonl"]
+    assert sorted(p.name for p in run.iterdir()) == ["first_requests.json", "profile.json", "results.json",
+                                                     "run_config.json", "samples_a2a.jsonl"]
     reader = SamplesFile(samples)
     assert len(list(reader.records())) == 12 and samples.read_bytes() == before
     with pytest.raises(RuntimeError):

@@ -166,7 +166,7 @@ def test_top_k_on_the_openai_api_is_refused_before_anything_is_sent():
 @pytest.fixture(scope="module")
 def tiny_hf():
     pytest.importorskip("transformers")
-    from taravln_local.backends.hf import create
+    from taravln_local.backends.hf.backend import create
 
     backend = create({"llm": "tiny:qwen2", "vlm": "tiny:qwen2.5-vl", "max_pixels": "57600"},
                      frozenset({"translate", "decide"}))
