@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taravln_local.bertscore import BertScorer, load_bertscorer, score_translations
+from taravln_local.bertscore import BertScorer, score_translations, scorer_for_run
 from taravln_local.config import config_block
 from taravln_local.config_fields import check_fields, option, split_list, written_config
 from taravln_local.config_sections import DatasetOptions, OutputOptions, ScoringOptions, SelectionOptions
@@ -35,11 +35,12 @@ from taravln_local.data.load import discover_episodes, load_episode
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import EpisodeAborted, UsageError
 from taravln_local.identity import score_hash
-from taravln_local.outputs.folder_identity import CONFIG_NAME, read_run_config
+from taravln_local.outputs.folder_identity import read_run_config
 from taravln_local.outputs.folder_lock import FolderLock
 from taravln_local.outputs.json_block import ShapeError
+from taravln_local.outputs.layout import CONFIG_NAME, SAMPLES_NAME
 from taravln_local.outputs.results import ResultsConfig, ResultsFileError, RunResults, build_results, write_results
-from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
+from taravln_local.outputs.samples import SamplesFile
 from taravln_local.outputs.table import format_table
 from taravln_local.outputs.upstream import read_upstream_episode
 from taravln_local.protocol.scoring import score_record
@@ -187,7 +188,7 @@ def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: fl
     source = read_our_folder(runs) if (runs / SAMPLES_NAME).exists() else read_authors_folder(runs)
     ids = _selected_ids(cfg, root, runs, source, dataset_ids)
     out_hash = _output_hash(cfg, source, runs)
-    bertscorer = _bertscorer(cfg)
+    bertscorer, _ = scorer_for_run(True, cfg.bertscore, cfg.bertscore_model, cfg.bertscore_layers)
     records = [_rescored(cfg, root, source, eid, bertscorer) for eid in ids]
     for record in records:
         record.config_hash = out_hash
@@ -251,12 +252,3 @@ def _rescored(cfg: ScoreConfig, root: Path, source: Source, eid: str,
     if not record.ok:
         log.warning("aborted %s", record.abort_reason)
     return record
-
-
-def _bertscorer(cfg: ScoreConfig) -> BertScorer | None:
-    if not cfg.bertscore:
-        return None
-    scorer, reason = load_bertscorer(cfg.bertscore_model, cfg.bertscore_layers)
-    if scorer is None:
-        log.warning("BERTScore disabled: %s", reason)
-    return scorer

@@ -22,7 +22,8 @@ import pytest
 
 from taravln_local.data import demo
 from taravln_local.eval.cli import main
-from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
+from taravln_local.outputs.layout import SAMPLES_NAME
+from taravln_local.outputs.samples import SamplesFile
 from taravln_local.protocol.intervals import intervals_by_group
 from taravln_local.protocol.paired import compare_runs
 from taravln_local.timecode import to_seconds

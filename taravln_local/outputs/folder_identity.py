@@ -91,7 +91,7 @@ def claim_output_folder(out: Path, config_hash: str, config: dict[str, Any], res
     """Write ``run_config.json`` (atomically); with ``resume`` off, first discard the folder's earlier run."""
     layout = FolderLayout(out)
     if not resume:
-        for path in (layout.samples, layout.results, layout.profile):
+        for path in layout.run_files():  # run_config.json is written anew below
             path.unlink(missing_ok=True)
         for part in layout.parts():  # a launched run's part files
             part.unlink()

@@ -69,6 +69,10 @@ class FolderLayout:
         """Where ``--export_upstream`` writes the authors' layout."""
         return self.root / "runs" / "taravln_local"
 
+    def run_files(self) -> list[Path]:
+        """The top-level files a run writes (:data:`RUN_FILES`), present or not."""
+        return [self.root / name for name in RUN_FILES]
+
     def part(self, rank: int) -> Path:
         return self.root / part_name(rank)
 

@@ -78,7 +78,7 @@ class RunFolder:
         """Every record the folder holds: the samples file, then the part files a killed launched run left.
         A symbolic link among the files a run writes is refused first (one line), before anything is read."""
         layout = self.layout
-        refuse_links([layout.samples, layout.results, layout.profile, layout.run_config, *layout.parts()])
+        refuse_links([*layout.run_files(), *layout.parts()])
         return RunLog(self.samples, layout)
 
     def read_run_config(self) -> dict[str, Any] | None:

@@ -21,7 +21,6 @@ import os
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from taravln_local.outputs.layout import SAMPLES_NAME  # noqa: F401  (re-exported: score, report, sweep read it)
 from taravln_local.outputs.atomic_file import write_atomically
 from taravln_local.outputs.own_files import open_own
 from taravln_local.record import EpisodeRecord

@@ -32,10 +32,10 @@ from typing import Any
 from taravln_local.data.load import episode_sort_key
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import UsageError
-from taravln_local.outputs.layout import RESULTS_NAME
+from taravln_local.outputs.layout import RESULTS_NAME, SAMPLES_NAME
 from taravln_local.outputs.results import (GroupMetrics, GroupSpans, IntervalMethod, ResultsConfig, ResultsFileError,
                                            RunResults, interval_blocks)
-from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
+from taravln_local.outputs.samples import SamplesFile
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES, aggregate
 from taravln_local.report.profile_check import plausible_profile
 from taravln_local.record import EpisodeRecord

@@ -45,8 +45,9 @@ from taravln_local.backends.base import BackendError
 from taravln_local.config import RunConfig
 from taravln_local.config_fields import ON_OFF, check_fields, option, split_list
 from taravln_local.errors import IncompleteRun, UsageError
+from taravln_local.outputs.layout import SAMPLES_NAME
 from taravln_local.outputs.results import ResultsFileError, RunResults
-from taravln_local.outputs.samples import SAMPLES_NAME, SamplesFile
+from taravln_local.outputs.samples import SamplesFile
 from taravln_local.outputs.table import format_table
 from taravln_local.pipeline import plan_run, run_evaluation
 from taravln_local.report.build import write_report
