@@ -40,10 +40,10 @@ def mi_demo(tmp_path_factory):
     ds = tmp_path_factory.mktemp("mi") / "A2A-MI"
     for eid in (*WITH_MI, WITHOUT_MI):
         shutil.copytree(root / eid, ds / eid)
-    for eid in WITH_MI:
+    for eid in (*WITH_MI, WITHOUT_MI):  # the demo's own MI copies replaced, or (WITHOUT_MI) taken out
         info_path = ds / eid / "info.json"
-        info = json.loads(info_path.read_text())
-        info.update(mistakes(eid))
+        info = {k: v for k, v in json.loads(info_path.read_text()).items() if k not in ("MIa", "MIn", "MIv")}
+        info.update(mistakes(eid) if eid in WITH_MI else {})
         info_path.write_text(json.dumps(info, indent=4))
     return ds
 

@@ -51,7 +51,8 @@ def test_layout_is_the_authors(demo_root):
     for eid in ids:
         folder = demo_root / eid
         info = json.loads((folder / "info.json").read_text())
-        assert list(info) == ["episode_id", "instruction", "length", "subtask_count"] and info["episode_id"] == eid
+        assert list(info) == ["episode_id", "instruction", "length", "subtask_count", "MIa", "MIn", "MIv"]
+        assert info["episode_id"] == eid
         labels = json.loads((folder / "label.json").read_text())
         assert labels[0]["action"] == "[WAIT]" and labels[0]["time_range"][0] == 0.0
         assert labels[-1] == {"time_range": [labels[-1]["time_range"][0], 999], "action": "[STOP]"}
@@ -68,7 +69,7 @@ def test_layout_is_the_authors(demo_root):
     with Image.open(demo_root / "farm_1" / "frames" / "frame_0'0.jpg") as im:
         assert im.size == (640, 360) and im.format == "JPEG"
     size = sum(p.stat().st_size for p in demo_root.rglob("*") if p.is_file())
-    assert size < 5_000_000
+    assert size < 6_000_000  # 4.2 MB before A2A-MI's three oracle files
 
 
 def test_complexity_lengths_and_principles(demo_root):
@@ -112,7 +113,7 @@ def test_two_builds_are_identical(demo_root, tmp_path):
     a, b = _digest(demo_root), _digest(other)
     assert sorted(a) == sorted(b)  # same frame file lists
     json_files = [k for k in a if k.endswith(".json")]
-    assert len(json_files) == 25 and all(a[k] == b[k] for k in json_files)  # info, label, oracle
+    assert len(json_files) == 28 and all(a[k] == b[k] for k in json_files)  # info, label, 4 oracle files
     assert a == b  # and the same pixels (same Pillow build)
 
 

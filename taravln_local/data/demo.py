@@ -20,6 +20,17 @@ what perfect models would answer: the reference translation, the reference subta
 every frame of the decision horizon the labelled action (during ``[WAIT]`` the next action) with
 the subtask states advanced one change per step. A replay of them scores SR 1 on every demo
 episode, which makes end-to-end tests meaningful.
+
+Each ``info.json`` also holds A2A-MI's ``MIa``, ``MIn`` and ``MIv`` (:mod:`.mistakes`: one mistake each that
+frame 0'0 contradicts), after the keys above, and the set has one oracle file per field
+(``oracle_responses_MIa.json`` ...) for ``--instruction_field``: the text-only translator keeps the mistake,
+the one that sees frame 0'0 (``translator_vision``) and IMAC's ``repair`` correct it, ``check`` answers at every
+frame (``None.``: the list built from the corrected text has nothing left to fix), ``stl`` and ``decide`` as
+the clean oracle's (SR 1)::
+
+    >>> mi = json.loads((root / "oracle_responses_MIa.json").read_text())
+    >>> mi["farm_1"]["repair"].splitlines()[0]
+    '<mistake> blue barrel </mistake>'
 """
 
 from __future__ import annotations
@@ -36,11 +47,13 @@ from taravln_local.data import render
 from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.instructions import DEMO_EPISODES, DemoEpisode, Landmark
 from taravln_local.data.load import discover_episodes, load_episode
+from taravln_local.data.mistakes import DEMO_MISTAKES, MISTAKE_CLASSES, MISTAKE_FIELDS, DemoMistake
 from taravln_local.timecode import Timecode, longest_horizon
 
 DEMO_VERSION = 2  # 2: frames and oracle answers cover every variant's decision horizon
 MARKER = ".demo-complete.json"
 RESPONSES_FILE = "oracle_responses.json"
+MI_RESPONSES_FILE = "oracle_responses_{}.json"  # one per A2A-MI field: oracle_responses_MIa.json ...
 EXTRA_FRAMES = 2  # frames exist past the decision horizon, as in the authors' recordings
 JPEG_QUALITY = 85
 INTERMEDIATE_APPROACH = 1.0  # metres left to a landmark that is passed on the way
@@ -115,7 +128,7 @@ def frame_times(stop_start_time: float) -> list[Timecode]:
 
 def fingerprint() -> str:
     """Changes whenever the scripts or the drawing parameters change: a cached set is then rebuilt."""
-    parts = [DEMO_VERSION, repr(DEMO_EPISODES), render.PALETTES, render.WIDTH, render.HEIGHT, render.FOV,
+    parts = [DEMO_VERSION, repr(DEMO_EPISODES), repr(DEMO_MISTAKES), render.PALETTES, render.WIDTH, render.HEIGHT, render.FOV,
              render.FORWARD_SPEED, render.ROTATE_SPEED, JPEG_QUALITY, EXTRA_FRAMES]
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:16]
 
@@ -129,6 +142,7 @@ def build_demo_dataset(dest: Path) -> None:
         labels = demo_labels(ep)
         info = {"episode_id": ep.episode_id, "instruction": ep.instruction, "length": ep.length,
                 "subtask_count": len(ep.subtasks)}
+        info.update({f: m.instruction for f, m in DEMO_MISTAKES[ep.episode_id].items()})  # A2A-MI, after the rest
         (folder / "info.json").write_text(json.dumps(info, indent=4, ensure_ascii=False) + "\n", encoding="utf-8")
         # one segment per line, like the authors' label template
         lines = ",\n".join("    " + json.dumps(e) for e in labels)
@@ -140,6 +154,10 @@ def build_demo_dataset(dest: Path) -> None:
             im.save(folder / "frames" / f"frame_{t}.jpg", quality=JPEG_QUALITY, optimize=True)
     responses = demo_replay_responses(dest)
     (dest / RESPONSES_FILE).write_text(json.dumps(responses, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
+    for name in MISTAKE_FIELDS:
+        mi = demo_mi_replay_responses(dest, name)
+        (dest / MI_RESPONSES_FILE.format(name)).write_text(json.dumps(mi, indent=1, ensure_ascii=False) + "\n",
+                                                          encoding="utf-8")
 
 
 def default_cache_root() -> Path:
@@ -263,4 +281,73 @@ def demo_replay_responses(root: Path) -> dict[str, dict]:
         if ep is None:
             continue
         out[episode_id] = oracle_responses(ep, load_episode(root, episode_id, strict=True).labels)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The oracle of the A2A-MI copies (MIa / MIn / MIv)
+#
+# What each stage answers when it reads a mistake-injected instruction: the text-only translator keeps the
+# mistake (it cannot see it); the translator that sees frame 0'0, and IMAC's repair call, correct it to the
+# clean instruction; the subtask list is then the clean one (as in oracle_responses.json), so every check
+# call on a decided frame finds nothing left to correct ("None.") and the list is never rewritten; the
+# decisions are the clean oracle's, so SR stays 1 whichever stage repaired the mistake.
+
+NONE = "None."
+
+
+def _saw(m: DemoMistake) -> str:
+    """What frame 0'0 shows against the mistaken words, in one clause."""
+    if m.field == "MIv":
+        return f"frame 0'0 shows the {m.landmark} on the {m.side}, so the turn is {m.clean}, not {m.wrong}"
+    if m.field == "MIa":
+        return f"frame 0'0 shows the {m.landmark.split(' ', 1)[1]} in {m.landmark.split(' ', 1)[0]}, not as the {m.wrong}"
+    return f"frame 0'0 shows the {m.landmark} and no {m.wrong}"
+
+
+def oracle_repair_text(ep: DemoEpisode, m: DemoMistake) -> str:
+    """IMAC's repair answer on frame 0'0: the mistaken span, the clean instruction, why."""
+    return (f"<mistake> {m.span} </mistake>\n<corrected_instruction> {ep.instruction} </corrected_instruction>\n"
+            f"<decision_summary> One evident {MISTAKE_CLASSES[m.field]} mistake: {_saw(m)}. Corrected that "
+            f"alone; everything else is kept as said. </decision_summary>")
+
+
+def oracle_check_texts(ep: DemoEpisode, labels: list[Segment]) -> dict[str, str]:
+    """A check answer for every frame of the longest horizon: the current subtask (the clean list's) agrees
+    with the frame, so no mistake and no rewrite."""
+    spans = subtask_spans(ep)
+    out = {}
+    for t in longest_horizon(first_stop_start(labels)):
+        k = next((i for i, (a, b) in enumerate(spans) if a <= t.value < b), len(spans) - 1)
+        out[str(t)] = (f"<mistake> {NONE} </mistake>\n<corrected_instruction> {NONE} </corrected_instruction>\n"
+                       f"<decision_summary> Subtask NO.{k + 1} agrees with the frame. </decision_summary>")
+    return out
+
+
+def oracle_mi_responses(ep: DemoEpisode, labels: list[Segment], field: str) -> dict:
+    """One episode's replay responses for ``--instruction_field field``: every stage, IMAC's included."""
+    m = DEMO_MISTAKES[ep.episode_id][field]
+    clean = oracle_responses(ep, labels)
+    return {
+        "translator": f"<thought> {ep.translator_thought} </thought>\n"
+                      f"<after_instruction> {m.translation} </after_instruction>",
+        "translator_vision": f"<thought> {_saw(m).capitalize()}: corrected. {ep.translator_thought} </thought>\n"
+                             f"<after_instruction> {ep.translation} </after_instruction>",
+        "repair": oracle_repair_text(ep, m),
+        "stl": clean["stl"],
+        "check": oracle_check_texts(ep, labels),
+        "decide": clean["decide"],
+    }
+
+
+def demo_mi_replay_responses(root: Path, field: str) -> dict[str, dict]:
+    """:func:`demo_replay_responses` for the A2A-MI field ``field`` (``MIa``, ``MIn`` or ``MIv``)."""
+    if field not in MISTAKE_FIELDS:
+        raise ValueError(f"unknown A2A-MI field {field!r}; expected one of {MISTAKE_FIELDS}")
+    out: dict[str, dict] = {}
+    for episode_id in discover_episodes(root):
+        ep = _BY_ID.get(episode_id)
+        if ep is None:
+            continue
+        out[episode_id] = oracle_mi_responses(ep, load_episode(root, episode_id, strict=True).labels, field)
     return out
