@@ -18,7 +18,7 @@ one-line reason instead of an exception, so the run says so once and goes on.
 Everything that loads or applies an encoder lives here, for ``run``, ``score`` and ``sweep`` alike:
 
     scorer, info = scorer_for_run(uses_translator=True, enabled=True, model=None, layers=None)
-    score_translations(scorer, records)     # fills bertscore_f1 (and bertscore_f1_clean for A2A-MI)
+    score_translations(scorer, records)     # fills bertscore_f1 (and bertscore_f1_clean, _mistaken for A2A-MI)
     cache = ScorerCache()                   # a sweep: one encoder per (model, layers) for all its runs
     scorer, info = scorer_for_run(True, True, None, None, source=cache.load)
 
@@ -188,7 +188,14 @@ def scorer_for_run(uses_translator: bool, enabled: bool, model: str | None, laye
 def score_translations(bertscorer: BertScorer, records: list[EpisodeRecord]) -> None:
     """BERTScore F1 of each translation against what the model read (``bertscore_f1``) and, for an A2A-MI
     run, against the clean instruction too (``bertscore_f1_clean``: how much of the injected mistake the
-    translator repaired). ``run`` and ``score --bertscore on`` both call this."""
+    translator repaired); and the instruction the model read against the clean one (``bertscore_f1_mistaken``:
+    what the injected mistake costs before anything repairs it), translation or not. ``run`` and
+    ``score --bertscore on`` both call this."""
+    mistaken = [r for r in records if r.before_instruction is not None and r.clean_instruction is not None]
+    if mistaken:
+        for r, f1 in zip(mistaken, bertscorer.score([r.before_instruction for r in mistaken],
+                                                    [r.clean_instruction for r in mistaken])):
+            r.bertscore_f1_mistaken = f1
     scored = [r for r in records if r.after_instruction is not None and r.before_instruction is not None]
     if not scored:
         return

@@ -112,6 +112,7 @@ class EpisodeRecord:
     translator_generation: dict[str, Any] | None = None
     bertscore_f1: float | None = None  # translation vs before_instruction
     bertscore_f1_clean: float | None = None  # A2A-MI: translation vs clean_instruction (how much was repaired)
+    bertscore_f1_mistaken: float | None = None  # A2A-MI: before_instruction vs clean_instruction (the mistake's cost)
     # --- subtask list and states
     stl_raw: str | None = None
     stl_parsed: bool | None = None  # False: the answer held no usable list (aborted, or --stl_fallback single)

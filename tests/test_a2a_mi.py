@@ -76,6 +76,8 @@ def test_the_translator_reads_the_chosen_field_and_the_record_scores_both_texts(
         assert r["bertscore_f1"] == pytest.approx(scorer.score([TRANSLATION], [mistakes(eid)[field]])[0], abs=1e-6)
         assert r["bertscore_f1_clean"] == pytest.approx(scorer.score([TRANSLATION], [clean])[0], abs=1e-6)
         assert r["bertscore_f1"] != r["bertscore_f1_clean"]
+        # what the mistake alone costs: the text read against the clean one
+        assert r["bertscore_f1_mistaken"] == pytest.approx(scorer.score([mistakes(eid)[field]], [clean])[0], abs=1e-6)
     # an episode without the field: aborted while loading, with one line
     lost = recs[WITHOUT_MI]
     assert (lost["status"], lost["abort_stage"]) == ("aborted", "load")
@@ -85,6 +87,9 @@ def test_the_translator_reads_the_chosen_field_and_the_record_scores_both_texts(
     results = read_results(tmp_path / "run")
     mean = (recs["farm_1"]["bertscore_f1_clean"] + recs["farm_2"]["bertscore_f1_clean"]) / 2
     assert results["results"]["all"]["bertscore_f1_clean"] == pytest.approx(mean)
+    mean = (recs["farm_1"]["bertscore_f1_mistaken"] + recs["farm_2"]["bertscore_f1_mistaken"]) / 2
+    assert results["results"]["all"]["bertscore_f1_mistaken"] == pytest.approx(mean)
+    assert results["intervals"]["all"]["bertscore_f1_mistaken"]["point"] == results["results"]["all"]["bertscore_f1_mistaken"]
     assert results["config"]["instruction_field"] == field
 
     # score --bertscore on gives both scores back from the run's texts
@@ -94,6 +99,7 @@ def test_the_translator_reads_the_chosen_field_and_the_record_scores_both_texts(
     for eid in WITH_MI:
         assert scored[eid]["bertscore_f1_clean"] == pytest.approx(recs[eid]["bertscore_f1_clean"], abs=1e-6)
         assert scored[eid]["bertscore_f1"] == pytest.approx(recs[eid]["bertscore_f1"], abs=1e-6)
+        assert scored[eid]["bertscore_f1_mistaken"] == pytest.approx(recs[eid]["bertscore_f1_mistaken"], abs=1e-6)
 
 
 def test_translator_off_gives_the_field_to_the_subtask_list(mi_demo, tmp_path):

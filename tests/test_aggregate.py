@@ -32,7 +32,7 @@ def test_all_group_exact():
     # ok: village_1, farm_1, farm_2, forest_1, forest_2 -> n 5
     # SR = (1+1+0+0+0)/5 = 0.4; NE = (0.5+1.5+0+4+2)/5 = 1.6
     # ISR = (3+2+1+0-1)/(3+2+2+4+0) = 5/11; bertscore = (0.75+0.5+0.25)/3 = 0.5
-    assert a == {"SR": 0.4, "NE": 1.6, "ISR": 5 / 11, "ISR_counts": [5, 11], "bertscore_f1": 0.5, "bertscore_f1_clean": None,
+    assert a == {"SR": 0.4, "NE": 1.6, "ISR": 5 / 11, "ISR_counts": [5, 11], "bertscore_f1": 0.5, "bertscore_f1_clean": None, "bertscore_f1_mistaken": None,
                  "n": 5, "aborted": 1}
 
 
@@ -40,7 +40,7 @@ def test_scenes_in_authors_order():
     out = aggregate(RECORDS)["results"]
     assert list(out) == ["all", "farm", "forest", "village", "low", "high"]
     # farm ok: farm_1, farm_2 -> SR 0.5, NE 0.75, ISR 3/4; farm_3 aborted
-    assert out["farm"] == {"SR": 0.5, "NE": 0.75, "ISR": 0.75, "ISR_counts": [3, 4], "bertscore_f1": 0.5, "bertscore_f1_clean": None,
+    assert out["farm"] == {"SR": 0.5, "NE": 0.75, "ISR": 0.75, "ISR_counts": [3, 4], "bertscore_f1": 0.5, "bertscore_f1_clean": None, "bertscore_f1_mistaken": None,
                            "n": 2, "aborted": 1}
     # forest: ISR (0 + -1) / (4 + 0) = -0.25, exactly what the micro ratio gives
     assert out["forest"]["ISR"] == -0.25 and out["forest"]["NE"] == 3.0
@@ -60,7 +60,7 @@ def test_low_high_split():
 def test_empty_groups_and_no_bertscore():
     out = aggregate([rec("garden_1", "garden", status="aborted", ISR=None)])
     a = out["results"]["all"]
-    assert a == {"SR": None, "NE": None, "ISR": None, "ISR_counts": [0, 0], "bertscore_f1": None, "bertscore_f1_clean": None,
+    assert a == {"SR": None, "NE": None, "ISR": None, "ISR_counts": [0, 0], "bertscore_f1": None, "bertscore_f1_clean": None, "bertscore_f1_mistaken": None,
                  "n": 0, "aborted": 1}
     assert out["complexity_source"] == "none" and out["unsplit"] == 1
     assert aggregate([])["results"]["all"]["n"] == 0

@@ -112,7 +112,7 @@ def test_points_are_the_aggregates_floats_in_every_group():
     assert list(by_group) == list(agg)
     for name, g in by_group.items():
         a = agg[name]
-        for metric in ("SR", "NE", "ISR", "bertscore_f1", "bertscore_f1_clean"):
+        for metric in ("SR", "NE", "ISR", "bertscore_f1", "bertscore_f1_clean", "bertscore_f1_mistaken"):
             got = getattr(g, metric)
             assert (got.point if got is not None else None) == a[metric], (name, metric)
             if got is not None and metric in ("SR", "NE", "ISR"):
@@ -133,7 +133,7 @@ def test_groups_match_the_aggregates_counts():
 def test_empty_group_has_no_intervals():
     g = group_intervals([rec("farm_1", "farm", SR=None, NE=None, ISR=None, status="aborted")])
     assert g.to_json() == {"SR": None, "SR_bootstrap": None, "NE": None, "ISR": None, "bertscore_f1": None,
-                           "bertscore_f1_clean": None, "SR_interval": SR_INTERVAL}
+                           "bertscore_f1_clean": None, "bertscore_f1_mistaken": None, "SR_interval": SR_INTERVAL}
 
 
 def test_to_json_and_reproducibility():

@@ -71,6 +71,7 @@ class GroupMetrics(JsonBlock):
     ISR_counts: list[float] | None = None  # [sum done, sum total]
     bertscore_f1: float | None = None
     bertscore_f1_clean: float | None = None
+    bertscore_f1_mistaken: float | None = None
     n: int = 0  # scored episodes
     aborted: int = 0
     NE_by_branch: dict[str, BranchMetrics] | None = None  # ``all`` only, when some episode has a branch
@@ -102,10 +103,11 @@ class GroupSpans(JsonBlock):
     ISR: MetricSpan | None = None
     bertscore_f1: MetricSpan | None = None
     bertscore_f1_clean: MetricSpan | None = None
+    bertscore_f1_mistaken: MetricSpan | None = None
     SR_interval: str | None = None
 
     def metric(self, name: str) -> MetricSpan | None:
-        """``SR``, ``NE``, ``ISR``, ``bertscore_f1`` or ``bertscore_f1_clean``."""
+        """``SR``, ``NE``, ``ISR``, ``bertscore_f1``, ``bertscore_f1_clean`` or ``bertscore_f1_mistaken``."""
         return getattr(self, name)
 
 

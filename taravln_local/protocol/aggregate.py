@@ -9,7 +9,8 @@ every group also says how many episodes were aborted, so nothing drops out unsee
 - ``ISR``: Σdone / Σtotal over ok episodes (a micro ratio, Q16), ``None`` when Σtotal <= 0;
   ``ISR_counts`` keeps ``[Σdone, Σtotal]``.
 - ``bertscore_f1``: mean of the non-null values of ok episodes, ``None`` if there are none;
-  ``bertscore_f1_clean`` the same for the A2A-MI score against the clean instruction.
+  ``bertscore_f1_clean`` the same for the A2A-MI score against the clean instruction, and
+  ``bertscore_f1_mistaken`` for the mistake-injected instruction itself against the clean one.
 - Complexity split: ``low`` = 2 subtasks, ``high`` = 3 or more; 1 or unknown is in neither group
   and is counted as ``unsplit`` (episodes, any status). The count is the labelled one
   (``subtask_count_source == "label"``) or the STL one; ``complexity`` picks which (see
@@ -39,6 +40,8 @@ LOW_SUBTASKS = 2  # low complexity: exactly two subtasks
 HIGH_SUBTASKS = 3  # high complexity: three or more
 #: the groups every results block has besides one per scene: the whole set, then low and high complexity
 FIXED_GROUPS = ("all", "low", "high")
+#: the BERTScore means of a group: translation vs what was read, translation vs clean, read vs clean (A2A-MI)
+BERTSCORES = ("bertscore_f1", "bertscore_f1_clean", "bertscore_f1_mistaken")
 
 
 def _mean(values: Sequence[float]) -> float | None:
@@ -55,6 +58,7 @@ def group_stats(records: Iterable[EpisodeRecord]) -> dict:
     total = sum(r.ISR[1] for r in ok)
     bert = [r.bertscore_f1 for r in ok if r.bertscore_f1 is not None]
     bert_clean = [r.bertscore_f1_clean for r in ok if r.bertscore_f1_clean is not None]
+    bert_mistaken = [r.bertscore_f1_mistaken for r in ok if r.bertscore_f1_mistaken is not None]
     return {
         "SR": _mean([r.SR for r in ok]),
         "NE": _mean([r.NE for r in ok]),
@@ -62,6 +66,7 @@ def group_stats(records: Iterable[EpisodeRecord]) -> dict:
         "ISR_counts": [done, total],
         "bertscore_f1": _mean(bert),
         "bertscore_f1_clean": _mean(bert_clean),
+        "bertscore_f1_mistaken": _mean(bert_mistaken),
         "n": len(ok),
         "aborted": len(records) - len(ok),
     }

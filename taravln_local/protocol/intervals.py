@@ -34,8 +34,8 @@ from dataclasses import dataclass
 from typing import Iterable
 
 from taravln_local.data.episode import SCENES
-from taravln_local.protocol.aggregate import (COMPLEXITY_CHOICES, HIGH_SUBTASKS, LOW_SUBTASKS, complexity_count,
-                                              group_stats)
+from taravln_local.protocol.aggregate import (BERTSCORES, COMPLEXITY_CHOICES, HIGH_SUBTASKS, LOW_SUBTASKS,
+                                              complexity_count, group_stats)
 from taravln_local.protocol.bootstrap import (BOOTSTRAP, DEFAULT_RESAMPLES, DEFAULT_SEED, LEVEL, MetricInterval,
                                               Statistic, bootstrap_all, episode_order, from_replicates, mean_of,
                                               ratio_of)
@@ -65,7 +65,7 @@ def check_scored(record: EpisodeRecord) -> None:
         raise NonFiniteValue(f"{record.episode_id}: ISR is {record.ISR!r}; expected [done, total]")
     for value in record.ISR:
         _finite(record, "ISR", value)
-    for name in ("bertscore_f1", "bertscore_f1_clean"):
+    for name in BERTSCORES:
         if getattr(record, name) is not None:
             _finite(record, name, getattr(record, name))
 
@@ -99,11 +99,12 @@ class GroupIntervals:
     ISR: MetricInterval | None
     bertscore_f1: MetricInterval | None
     bertscore_f1_clean: MetricInterval | None
+    bertscore_f1_mistaken: MetricInterval | None = None
     SR_interval: str = SR_INTERVAL
 
     def to_json(self) -> dict[str, object]:
         out: dict[str, object] = {}
-        for name in ("SR", "SR_bootstrap", "NE", "ISR", "bertscore_f1", "bertscore_f1_clean"):
+        for name in ("SR", "SR_bootstrap", "NE", "ISR", *BERTSCORES):
             interval = getattr(self, name)
             out[name] = interval.to_json() if interval is not None else None
         out["SR_interval"] = self.SR_interval
@@ -134,7 +135,7 @@ def group_intervals(records: Iterable[EpisodeRecord], seed: int = DEFAULT_SEED,
         "NE": (stats["NE"], len(ok), mean_of([r.NE for r in ok])),
         "ISR": (stats["ISR"], len(ok), ratio_of([r.ISR[0] for r in ok], [r.ISR[1] for r in ok])),
     }
-    for name in ("bertscore_f1", "bertscore_f1_clean"):
+    for name in BERTSCORES:
         values = [getattr(r, name) for r in ok if getattr(r, name) is not None]
         plans[name] = (stats[name], len(values), mean_of(values))
     # a metric the group has no value for (no ok episode, no score, Σtotal <= 0) has no interval
@@ -147,6 +148,7 @@ def group_intervals(records: Iterable[EpisodeRecord], seed: int = DEFAULT_SEED,
         ISR=found.get("ISR"),
         bertscore_f1=found.get("bertscore_f1"),
         bertscore_f1_clean=found.get("bertscore_f1_clean"),
+        bertscore_f1_mistaken=found.get("bertscore_f1_mistaken"),
     )
 
 

@@ -31,7 +31,7 @@ from taravln_local.report.inputs import RunInput
 NOT_COMPARED = frozenset({"hash", "seed", "output_path", "batch_size", "resume", "progress", "offline",
                           "fail_fast", "export_upstream"})
 #: the metrics a folded row averages (a :class:`GroupMetrics` field each)
-FOLDED = ("SR", "NE", "ISR", "bertscore_f1", "bertscore_f1_clean")
+FOLDED = ("SR", "NE", "ISR", "bertscore_f1", "bertscore_f1_clean", "bertscore_f1_mistaken")
 
 
 def run_seed(run: RunInput) -> int | None:
