@@ -58,6 +58,11 @@ class ScoreConfig:
     protocol: str = ScoringOptions.protocol.field()
     protocol_variant: str = ScoringOptions.protocol_variant.field()
     complexity: str = ScoringOptions.complexity.field()
+    # None: what the run read -- its config's for our folders, the export's sidecar or "instruction" for the
+    # authors' layout; a value the run's config contradicts is refused
+    instruction_field: str | None = DatasetOptions.instruction_field.field(
+        default=None, help="info.json field the run's model read (A2A-MI: MIa, MIn, MIv; the clean instruction is "
+                           "then kept beside it); default: the run's own, or instruction for the authors' layout")
     scenes: str | None = SelectionOptions.scenes.field()
     episodes: str | None = SelectionOptions.episodes.field()
     # off unless asked: scoring runs on a CPU from the files alone, and an encoder is a download
@@ -95,6 +100,7 @@ class Source:
     run_settings: dict[str, Any] | None = None  # protocol / protocol_variant / complexity of the run
     prompt_hashes: dict[str, str] | None = None
     file_errors: dict[str, EpisodeAborted] | None = None  # authors' layout: run files that could not be read
+    instruction_field: str | None = None  # what the run's config says its model read (our folders)
 
     @property
     def authors(self) -> bool:
@@ -136,14 +142,16 @@ def read_our_folder(runs: Path) -> Source:
         run_hash = hashes.pop() if len(hashes) == 1 else None
     results = _results_or_none(runs)
     run_config = _run_config(runs, lock, results)
-    settings = None
+    settings, field = None, None
     if run_config is not None:  # as the file says: a key it lacks is None, not run's default
         settings = {k: getattr(run_config, k) if run_config.has(k) else None for k in SETTINGS}
+        # a run from before --instruction_field read the instruction
+        field = run_config.instruction_field if run_config.has("instruction_field") else "instruction"
     prompt_hashes = (run_config.prompt_hashes if run_config is not None else None) \
         or (results.prompt_hashes if results is not None else None)
     return Source(records, {"layout": "samples", "runs_path": str(runs.resolve()), "config_hash": run_hash,
                            "run_config": run_config.to_json() if run_config is not None else None},
-                  run_hash, settings, prompt_hashes)
+                  run_hash, settings, prompt_hashes, instruction_field=field)
 
 
 def read_authors_folder(runs: Path) -> Source:
@@ -186,10 +194,11 @@ def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: fl
     """Read ``--runs``, score the selected episodes, write the records and results into ``out``."""
     dataset_ids = discover_episodes(root)
     source = read_our_folder(runs) if (runs / SAMPLES_NAME).exists() else read_authors_folder(runs)
+    field = _instruction_field(cfg, source, runs)
     ids = _selected_ids(cfg, root, runs, source, dataset_ids)
     out_hash = _output_hash(cfg, source, runs)
     bertscorer, _ = scorer_for_run(True, cfg.bertscore, cfg.bertscore_model, cfg.bertscore_layers)
-    records = [_rescored(cfg, root, source, eid, bertscorer) for eid in ids]
+    records = [_rescored(cfg, root, source, eid, bertscorer, field) for eid in ids]
     for record in records:
         record.config_hash = out_hash
 
@@ -215,30 +224,45 @@ def _selected_ids(cfg: ScoreConfig, root: Path, runs: Path, source: Source, data
     return ids
 
 
+def _instruction_field(cfg: ScoreConfig, source: Source, runs: Path) -> str | None:
+    """The field the run's model read: ``--instruction_field``, else the run's config's; None for the
+    authors' layout without the flag (each episode's texts are then the export's sidecar's, or the dataset's
+    instruction). A flag that the run's config contradicts would pair the records with another text: refused."""
+    ran = source.instruction_field
+    if cfg.instruction_field is not None and ran is not None and cfg.instruction_field != ran:
+        raise UsageError(f"--instruction_field {cfg.instruction_field}: the run in {runs} read {ran!r} "
+                         f"(its config); leave the flag out or pass {ran}")
+    return cfg.instruction_field or ran
+
+
 def _output_hash(cfg: ScoreConfig, source: Source, runs: Path) -> str:
     """The run's own hash when scored with the run's own settings (its records come back as they were),
     else a hash of what was scored and how."""
     settings = {"protocol": cfg.protocol, "protocol_variant": cfg.protocol_variant, "complexity": cfg.complexity}
     if source.run_hash is not None and source.run_settings == settings:
         return source.run_hash
-    return score_hash(source.run_hash or f"upstream:{runs.resolve()}", cfg.protocol, cfg.protocol_variant,
-                      cfg.complexity)
+    upstream = f"upstream:{runs.resolve()}"
+    if source.run_hash is None and cfg.instruction_field not in (None, "instruction"):  # other texts, other records
+        upstream += f":{cfg.instruction_field}"
+    return score_hash(source.run_hash or upstream, cfg.protocol, cfg.protocol_variant, cfg.complexity)
 
 
 def _rescored(cfg: ScoreConfig, root: Path, source: Source, eid: str,
-              bertscorer: BertScorer | None) -> EpisodeRecord:
+              bertscorer: BertScorer | None, field: str | None) -> EpisodeRecord:
     """One episode's record scored again (or kept aborted, with the reason it has or gets here)."""
     record = source.records[eid]
     ep = None
     if record.rescorable or source.authors:
         try:  # the label problem first: that is why the authors leave an empty folder
             ep = load_episode(root, eid, strict=cfg.protocol == "corrected", frames=False,
-                              follow_links=cfg.follow_links)
+                              follow_links=cfg.follow_links, instruction_field=field or "instruction")
         except EpisodeAborted as exc:
             if record.rescorable:
                 record.abort(exc, LOAD)
     if ep is not None and source.authors:  # what the authors' run files do not repeat
-        record.before_instruction, record.warnings = ep.instruction, list(ep.warnings)
+        if field is not None or record.before_instruction is None:  # else the texts our export's sidecar kept
+            record.before_instruction, record.clean_instruction = ep.instruction, ep.clean_instruction
+        record.warnings = list(ep.warnings)
         if eid in source.file_errors:
             record.abort(source.file_errors[eid], LOAD)
         if not record.rescorable:  # lost after loading: grouped into low / high by its count, as in the run
@@ -248,6 +272,8 @@ def _rescored(cfg: ScoreConfig, root: Path, source: Source, eid: str,
         if bertscorer is not None:  # against what the model read, and the clean text of an A2A-MI run
             if record.before_instruction is None:
                 record.before_instruction = ep.instruction
+            if record.clean_instruction is None:
+                record.clean_instruction = ep.clean_instruction
             score_translations(bertscorer, [record])
     if not record.ok:
         log.warning("aborted %s", record.abort_reason)

@@ -189,6 +189,7 @@ class ResultsConfig(JsonBlock):
     llm_model_args: str | None = None
     translator: str | bool = _run_default("translator")
     principles: str | list[str] = _run_default("principles")
+    instruction_field: str | None = None  # A2A-MI: what the model read; absent (None) in runs from before it
     guided: str | bool | None = None
     scenes: str | list[str] | None = None
     episodes: str | list[str] | None = None

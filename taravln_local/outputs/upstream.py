@@ -10,7 +10,8 @@
 The authors' layout has no way to say that an episode was lost (their pipeline just leaves a partial
 folder) or that a run stopped calling the model early. An export therefore adds
 ``taravln_episode.json`` (status, abort reason and stage, why the decisions ended, the authors'
-call count); the authors' own folders have none, and are read as complete runs of their loop.
+call count, and the instruction the model read beside the clean one of an A2A-MI run); the authors' own
+folders have none, and are read as complete runs of their loop.
 
 ``run --export_upstream`` then ``score`` on the exported folder gives back the run's records on every
 field these files hold (a test).
@@ -29,7 +30,10 @@ from taravln_local.text_safety import dumps
 
 SIDECAR = "taravln_episode.json"
 _SIDECAR_FIELDS = ("status", "abort_reason", "abort_stage", "upstream_exception", "end_reason",
-                   "n_decision_calls_upstream", "n_decision_calls_upstream_range")
+                   "n_decision_calls_upstream", "n_decision_calls_upstream_range",
+                   # A2A-MI: the text the model read and the clean one (after_instruction.json holds neither
+                   # when the translator is off, and never the clean one)
+                   "before_instruction", "clean_instruction")
 
 
 def _dump(path: Path, data: Any, indent: int) -> None:
@@ -141,6 +145,9 @@ def read_upstream_episode(run_dir: Path, record: EpisodeRecord) -> None:
         record.n_decision_calls_upstream = len(record.steps)
         record.n_decision_calls_upstream_range = [len(record.steps), len(record.steps)]
         return
+    for name in ("before_instruction", "clean_instruction"):  # older exports have neither
+        if isinstance(sidecar.get(name), str):
+            setattr(record, name, sidecar[name])
     record.end_reason = sidecar.get("end_reason")
     record.n_decision_calls_upstream = sidecar.get("n_decision_calls_upstream")
     record.n_decision_calls_upstream_range = sidecar.get("n_decision_calls_upstream_range")
