@@ -123,3 +123,27 @@ def samples_by_id(out: Path) -> dict[str, dict]:
 def read_results(out: Path) -> dict:
     """``out/results.json`` as written."""
     return json.loads(FolderLayout(Path(out)).results.read_text(encoding="utf-8"))
+
+
+def write_run_folder(out: Path, records: list, **config) -> Path:
+    """A hand-written output folder: ``records`` (:class:`~taravln_local.record.EpisodeRecord`) as its
+    ``samples_a2a.jsonl`` and the ``results.json`` a run would write for them, under a config block of
+    ``command = "run"``, a hash, a dataset path, protocol faithful / variant tara and ``config`` on top. Each
+    record gets the hash and the protocol labels, so ``report`` reads the folder as a finished run::
+
+        write_run_folder(tmp / "a", [EpisodeRecord("farm_1", "farm", SR=1, NE=0.5, ISR=[2, 2])], label="A")
+    """
+    import time
+
+    from taravln_local.outputs.results import build_results, write_results
+    from taravln_local.outputs.samples import SamplesFile
+
+    out = Path(out)
+    block = {"hash": "0" * 16, "command": "run", "dataset_path": "/data/A2A-MI", "protocol": "faithful",
+             "protocol_variant": "tara", "complexity": "auto", **config}
+    for r in records:
+        r.config_hash, r.protocol, r.protocol_variant = block["hash"], block["protocol"], block["protocol_variant"]
+    SamplesFile.write_all(FolderLayout(out).samples, records)
+    write_results(out, build_results(records, config=block, prompt_hashes={}, profile=None, started=time.time(),
+                                     complexity=block["complexity"]))
+    return out

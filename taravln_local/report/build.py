@@ -10,9 +10,17 @@ refuses inputs under different protocols, protocol variants or datasets, names t
     ablation.png                    Figure 3 layout (*)       episodes/<episode_id>.png  Figure 4 layout
     index.html                      all of the above
 
+    table_repair.{md,csv,tex}       per A2A-MI mistake class: mistaken / translated vs clean BERTScore, SR (**)
+
 (*) only when the inputs hold an ablation (two principle sets, the translator off counting as one);
 otherwise ``index.html`` says it was skipped and why. The paired table needs two inputs; one over a
 different episode set than the baseline is left out of it with one line (:mod:`.paired_table`).
+(**) only when some input read an A2A-MI field (``--instruction_field``).
+
+Runs that read different instruction fields are refused in one table; ``group_by="instruction_field"``
+(``report --group_by``, and ``sweep`` always) writes the method tables -- comparison, paired, ablation,
+per scene -- once per field instead, each named for it (``table_comparison_MIa.md``, ``ablation_MIa.png``);
+the repair table, latency and the timelines cover every run. With one field the files are as ungrouped.
 
     index = build_report([Path("out/random"), Path("out/agrivln"), Path("out/tara")], Path("out/report"))
     index.name   # 'index.html'
@@ -22,13 +30,14 @@ from __future__ import annotations
 
 import logging
 import re
+from dataclasses import replace
 from datetime import datetime, timezone
 from pathlib import Path
 
 from taravln_local.errors import UsageError
 from taravln_local.report import charts, html, latex, tables
 from taravln_local.report.episode_pick import pick_episodes
-from taravln_local.report.inputs import RunInput, check_comparable, read_inputs
+from taravln_local.report.inputs import RunInput, check_comparable, instruction_groups, read_inputs
 from taravln_local.report.instruction_diff import diff_words
 from taravln_local.report.paired_table import paired_table, pick_baseline
 from taravln_local.report.report_folder import claim_report_folder
@@ -71,47 +80,34 @@ def _check_output(out: Path, runs: list[RunInput]) -> None:
 
 
 def build_report(inputs: list[Path], output_path: Path, episodes: list[str] | None = None,
-                 baseline: str | None = None) -> Path:
+                 baseline: str | None = None, group_by: str | None = None) -> Path:
     """Write the report of ``inputs`` into ``output_path``; returns the path of its ``index.html``.
-    ``baseline`` names the paired table's baseline row (default: the first input)."""
+    ``baseline`` names the paired table's baseline row (default: the first input); ``group_by``
+    (``instruction_field``) splits the method tables into one per instruction field the runs read."""
     charts.require_matplotlib()
-    return write_report(read_inputs([Path(p) for p in inputs]), output_path, episodes, baseline)
+    return write_report(read_inputs([Path(p) for p in inputs]), output_path, episodes, baseline, group_by)
 
 
 def write_report(runs: list[RunInput], output_path: Path, episodes: list[str] | None = None,
-                 baseline: str | None = None) -> Path:
+                 baseline: str | None = None, group_by: str | None = None) -> Path:
     """:func:`build_report` for inputs already read with :func:`~.inputs.read_inputs`."""
     charts.require_matplotlib()
     check_comparable(runs)
+    groups = instruction_groups(runs, group_by)  # runs over different instructions: refused unless split
     tables.assign_names(runs)
     base = pick_baseline(runs, baseline)  # an unknown label is refused before anything is written
     out = Path(output_path)
     _check_output(out, runs)
     claim_report_folder(out)  # a fresh set: an earlier report's files go; a folder holding others is refused
     sections = []
-
-    comparison = tables.comparison_table(runs)
-    files = _table_files(out, comparison, "tab:comparison", wide=True)
-    sections.append(html.Section("comparison", "Table 1 -- comparison",
-                                 html.table_html(comparison) + html.files_html(files)))
-
-    sections.append(_paired_section(out, runs, base))
-
-    ablation_rows = tables.ablation_runs(runs)
-    if ablation_rows:
-        ablation = tables.ablation_table(ablation_rows)
-        files = _table_files(out, ablation, "tab:ablation")
-        chart = charts.ablation_chart(ablation_rows, out / "ablation.png").name
-        body = html.table_html(ablation) + html.files_html(files) + html.image_html(chart, "ablation chart")
-    else:
-        body = ('<p class="skip">Skipped: Table 2 and its chart need runs with different principle sets (the '
-                "translator off counts as one), and these inputs hold only one.</p>")
-        log.info("no ablation among the inputs: table_ablation and ablation.png skipped")
-    sections.append(html.Section("ablation", "Table 2 / Figure 3 -- translation principles", body))
-
-    scenes = tables.per_scene_table(runs)
-    files = _table_files(out, scenes, None)
-    sections.append(html.Section("scenes", "Per scene", html.table_html(scenes) + html.files_html(files)))
+    for field, members in groups:
+        sections += _method_sections(out, members, base if base in members else members[0], field)
+    repair_rows = tables.repair_rows(runs)
+    if repair_rows:
+        repair = tables.repair_table(repair_rows)
+        files = _table_files(out, repair, "tab:repair")
+        sections.append(html.Section("repair", "Repair of A2A-MI mistakes",
+                                     html.table_html(repair) + html.files_html(files)))
 
     latency = tables.latency_table(runs)
     files = [_write(out, "latency.md", f"# {latency.title}\n\n{to_markdown(latency)}")]
@@ -128,16 +124,63 @@ def write_report(runs: list[RunInput], output_path: Path, episodes: list[str] | 
     return index
 
 
-def _paired_section(out: Path, runs: list[RunInput], baseline: RunInput) -> html.Section:
-    title = f"Paired comparison -- against {baseline.name}"
+def _in_group(table: Table, field: str | None) -> Table:
+    """``table`` as one instruction field's (``table_comparison_MIa``, "... (MIa)"); as it is when ungrouped."""
+    if field is None:
+        return table
+    return replace(table, name=f"{table.name}_{_slug(field)}", title=f"{table.title} ({field})")
+
+
+def _slug(field: str) -> str:
+    return _SAFE.sub("_", field).lstrip(".") or "field"
+
+
+def _method_sections(out: Path, runs: list[RunInput], base: RunInput, field: str | None) -> list[html.Section]:
+    """Tables 1 and 2, the paired table and the per-scene table of ``runs``: the runs of one instruction field
+    (``field``; None: the report is not split)."""
+    suffix = "" if field is None else f" ({field})"
+    tag = "" if field is None else f"-{_slug(field)}"  # in anchors and LaTeX labels
+    sections = []
+    comparison = _in_group(tables.comparison_table(runs), field)
+    files = _table_files(out, comparison, f"tab:comparison{tag}", wide=True)
+    sections.append(html.Section(f"comparison{tag}", f"Table 1 -- comparison{suffix}",
+                                 html.table_html(comparison) + html.files_html(files)))
+
+    sections.append(_paired_section(out, runs, base, field))
+
+    ablation_rows = tables.ablation_runs(runs)
+    if ablation_rows:
+        ablation = _in_group(tables.ablation_table(ablation_rows), field)
+        files = _table_files(out, ablation, f"tab:ablation{tag}")
+        chart_name = "ablation.png" if field is None else f"ablation_{_slug(field)}.png"
+        chart = charts.ablation_chart(ablation_rows, out / chart_name).name
+        body = html.table_html(ablation) + html.files_html(files) + html.image_html(chart, "ablation chart")
+    else:
+        body = ('<p class="skip">Skipped: Table 2 and its chart need runs with different principle sets (the '
+                "translator off counts as one), and these inputs hold only one.</p>")
+        log.info("no ablation among the inputs%s: table_ablation and ablation.png skipped", suffix)
+    sections.append(html.Section(f"ablation{tag}", f"Table 2 / Figure 3 -- translation principles{suffix}", body))
+
+    scenes = _in_group(tables.per_scene_table(runs), field)
+    files = _table_files(out, scenes, None)
+    sections.append(html.Section(f"scenes{tag}", f"Per scene{suffix}",
+                                 html.table_html(scenes) + html.files_html(files)))
+    return sections
+
+
+def _paired_section(out: Path, runs: list[RunInput], baseline: RunInput, field: str | None = None) -> html.Section:
+    suffix = "" if field is None else f" ({field})"
+    anchor = "paired" if field is None else f"paired-{_slug(field)}"
+    title = f"Paired comparison -- against {baseline.name}{suffix}"
     if len(runs) < 2:
-        return html.Section("paired", title, '<p class="skip">Skipped: a paired comparison needs two inputs.</p>')
+        return html.Section(anchor, title, '<p class="skip">Skipped: a paired comparison needs two inputs.</p>')
     table, refused = paired_table(runs, baseline)
     if table is None:  # every other input covers different episodes: nothing to pair, and said so
         body = "".join(f'<p class="note">{html.esc(line)}</p>' for line in refused)
-        return html.Section("paired", title, body)
-    files = _table_files(out, table, "tab:paired", wide=True)
-    return html.Section("paired", title, html.table_html(table) + html.files_html(files))
+        return html.Section(anchor, title, body)
+    table = _in_group(table, field)
+    files = _table_files(out, table, "tab:" + anchor, wide=True)
+    return html.Section(anchor, title, html.table_html(table) + html.files_html(files))
 
 
 def _episodes(out: Path, runs: list[RunInput], episodes: list[str] | None) -> str:

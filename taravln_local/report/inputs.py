@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from taravln_local.data.load import episode_sort_key
+from taravln_local.data.load import INSTRUCTION_FIELDS, episode_sort_key
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import UsageError
 from taravln_local.outputs.layout import RESULTS_NAME, SAMPLES_NAME
@@ -90,6 +90,12 @@ class RunInput:
     @property
     def protocol(self) -> tuple[str | None, str | None]:
         return self.config.protocol, self.config.protocol_variant
+
+    @property
+    def instruction_field(self) -> str:
+        """The info.json field the model read: ``instruction``, or an A2A-MI copy (``MIa`` ...); for a ``score``
+        output its ``--instruction_field``, else its run's."""
+        return self.config.instruction_field or self.model_config.instruction_field or "instruction"
 
     @property
     def dataset_path(self) -> str | None:
@@ -234,6 +240,31 @@ def read_inputs(paths: list[Path]) -> list[RunInput]:
     if not paths:
         raise UsageError("--inputs: at least one output folder is needed")
     return [read_input(Path(p)) for p in paths]
+
+
+#: config keys ``report --group_by`` splits the method tables by
+GROUP_KEYS = ("instruction_field",)
+
+
+def instruction_groups(runs: list[RunInput], group_by: str | None) -> list[tuple[str | None, list[RunInput]]]:
+    """``[(None, runs)]`` when every run read one instruction field; else, with ``group_by`` set, one
+    ``(field, runs)`` per field (instruction, MIa, MIn, MIv order; input order within one). Runs that read
+    different instructions in one table without ``group_by`` are refused: a mistake-injected run is no rival
+    of a clean one."""
+    if group_by is not None and group_by not in GROUP_KEYS:
+        raise UsageError(f"--group_by must be one of {', '.join(GROUP_KEYS)}; got {group_by!r}")
+    by_field: dict[str, list[RunInput]] = {}
+    for r in runs:
+        by_field.setdefault(r.instruction_field, []).append(r)
+    if len(by_field) == 1:
+        return [(None, runs)]
+    if group_by is None:
+        listed = "; ".join(f"{f}: {', '.join(str(r.path) for r in rs)}" for f, rs in by_field.items())
+        raise UsageError(f"--inputs mix instruction fields ({listed}); runs that read different instructions are "
+                         "not comparable in one table -- pass --group_by instruction_field (a table per field) or "
+                         "report them separately")
+    order = {f: i for i, f in enumerate(INSTRUCTION_FIELDS)}
+    return sorted(by_field.items(), key=lambda kv: order.get(kv[0], len(order)))
 
 
 def comparable_key(run: RunInput) -> tuple[str | None, str | None, str | None]:

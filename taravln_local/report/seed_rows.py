@@ -99,6 +99,10 @@ class SeedRow:
     def dataset_path(self) -> str | None:
         return self.runs[0].dataset_path
 
+    @property
+    def instruction_field(self) -> str:
+        return self.runs[0].instruction_field  # a config key: alike in every repeat
+
     def per_seed(self, group: str, metric: str) -> list[float | None]:
         """One number per seed, in seed order of :attr:`runs`."""
         out = []

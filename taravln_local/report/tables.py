@@ -19,10 +19,12 @@ interval (``[0.606, 0.654]``, the printed table's form) and the CSV its bounds (
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
 from taravln_local.data.episode import SCENES
+from taravln_local.data.load import INSTRUCTION_FIELDS
 from taravln_local.outputs.results import Profile, StageProfile
 from taravln_local.outputs.table import PAPER_TRANSLATION_S, method_text
 from taravln_local.protocol.revisions import ALL_WRONG, REVISIONS, revision
@@ -38,7 +40,11 @@ TARA = revision("tara")
 SPLITS = (("low", "A2A (low)"), ("high", "A2A (high)"), ("all", "A2A"))
 # key in results -> (header, better, Markdown format, LaTeX format)
 METRICS = {"SR": ("SR", "max", ".3f", ".2f"), "NE": ("NE", "min", ".3f", ".2f"),
-           "ISR": ("ISR", "max", ".3f", ".2f"), "bertscore_f1": ("BERTScr.", None, ".4f", ".4f")}
+           "ISR": ("ISR", "max", ".3f", ".2f"), "bertscore_f1": ("BERTScr.", None, ".4f", ".4f"),
+           "bertscore_f1_clean": ("BERTScore (clean)", None, ".4f", ".4f"),
+           "bertscore_f1_mistaken": ("BERTScore (mistaken)", None, ".4f", ".4f")}
+CLEAN_NOTE = ("BERTScore (clean): an A2A-MI run's translation (or repaired instruction) against the clean "
+              "instruction, where the model read a mistake-injected one (--instruction_field).")
 CSV_ONLY = frozenset({"csv"})
 NOT_TEX = frozenset({"md", "csv", "html"})
 SHOWN_NOT_TEX = frozenset({"md", "html"})  # an interval cell: the CSV has its bounds as numbers instead
@@ -57,9 +63,10 @@ def _metric(run: Row, group: str, key: str) -> object:
 
 
 def _metrics_present(runs: Sequence[Row], groups: list[str]) -> list[str]:
-    """SR and NE always; ISR and BERTScore only when some run has a value for them in some group."""
+    """SR and NE always; ISR, BERTScore and BERTScore (clean) only when some run has a value for them in some
+    group."""
     out = ["SR", "NE"]
-    for key in ("ISR", "bertscore_f1"):
+    for key in ("ISR", "bertscore_f1", "bertscore_f1_clean"):
         if any(_metric(r, g, key) is not None for r in runs for g in groups):
             out.append(key)
     return out
@@ -214,6 +221,8 @@ def comparison_table(runs: list[RunInput]) -> Table:
                f"{_tail_text(folded)}.")
     notes = ["↑ and ↓: higher and lower is better; BERTScore is not ranked: it shows how much the translator "
              "rewrote, not how well."]
+    if "bertscore_f1_clean" in metrics:
+        notes.append(CLEAN_NOTE)
     return Table("table_comparison", "Table 1 -- comparison", columns, rows, caption,
                  coverage_notes(folded) + notes)
 
@@ -250,6 +259,8 @@ def ablation_labels(rows: list[Row]) -> list[str]:
 def ablation_table(rows_in: list[Row]) -> Table:
     """Table 2 over :func:`ablation_runs`' rows (computed once by the caller, who also charts them)."""
     metrics, seeds = ["SR", "NE", "bertscore_f1"], all_seeds(rows_in)
+    if any(_metric(r, "all", "bertscore_f1_clean") is not None for r in rows_in):
+        metrics.append("bertscore_f1_clean")
     columns = [Column("index", "#"), Column("principles", "Translation Principle"),
                Column("method", "Run", forms=NOT_TEX), Column("folder", "folder", forms=CSV_ONLY)]
     columns += [Column("seeds", "seeds", forms=NOT_TEX)] if seeds else []
@@ -261,6 +272,41 @@ def ablation_table(rows_in: list[Row]) -> Table:
                "'+' adds one principle to the baseline (the translator off).")
     return Table("table_ablation", "Table 2 -- translation principles", columns, rows, caption,
                  coverage_notes(rows_in))
+
+
+REPAIR_METRICS = ["bertscore_f1_mistaken", "bertscore_f1_clean", "SR"]
+REPAIR_HEADERS = {"bertscore_f1_mistaken": "BERTScore mistaken vs clean",
+                  "bertscore_f1_clean": "BERTScore translated vs clean"}
+
+
+def repair_rows(runs: list[RunInput]) -> list[Row]:
+    """The rows of the repair table: the runs that read an A2A-MI field, by field (``MIa``, ``MIn``, ``MIv``)
+    and in input order within one; [] when none did."""
+    order = {f: i for i, f in enumerate(INSTRUCTION_FIELDS)}
+    rows = [r for r in fold_seeds(runs) if r.instruction_field != "instruction"]
+    return sorted(rows, key=lambda r: order.get(r.instruction_field, len(order)))  # stable
+
+
+def repair_table(rows_in: list[Row]) -> Table:
+    """Per mistake class (the instruction field read): the mistaken instruction's BERTScore against the clean
+    one, the translation's (or the repaired instruction's) against the clean one, and SR; nothing ranked."""
+    seeds = all_seeds(rows_in)
+    columns = [Column("index", "#"), Column("instruction_field", "Mistake"), Column("method", "Run"),
+               Column("folder", "folder", forms=CSV_ONLY)]
+    columns += [Column("seeds", "seeds", forms=NOT_TEX)] if seeds else []
+    # rows of different mistake classes are no rivals: no column is ranked (no arrows, no bold)
+    columns += [replace(c, better=None) for c in _metric_columns("all", None, REPAIR_METRICS,
+                                                                 headers=REPAIR_HEADERS, seeds=seeds)]
+    rows = [[i, r.instruction_field, r.name, str(r.path)] + ([_seeds_cell(r)] if seeds else [])
+            + _metric_cells(r, "all", REPAIR_METRICS, seeds) for i, r in enumerate(rows_in, 1)]
+    caption = (f"Per A2A-MI mistake class (the instruction field each run read; the class each field carries: "
+               f"docs/evaluator.md §5.2) on the whole of the {dataset_text(rows_in)}: BERTScore F1 of the "
+               "mistake-injected instruction against the clean one (what the mistake costs before any repair), of "
+               "the run's translation or repaired instruction against the clean one (above the first: the run gave "
+               f"back part of what the mistake took), and SR; {protocol_text(rows_in)}; "
+               f"{counts_text(rows_in, ['all'], ['all'])}; {_tail_text(rows_in)}. A run that scored no BERTScore "
+               "(the translator off, --bertscore off) shows '-'; nothing is ranked across mistake classes.")
+    return Table("table_repair", "Repair of A2A-MI mistakes", columns, rows, caption, coverage_notes(rows_in))
 
 
 def scenes_of(runs: Sequence[Row]) -> list[str]:

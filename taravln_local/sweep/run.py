@@ -150,15 +150,16 @@ def write_reports(inputs: list[Path], output_path: Path) -> list[Path]:
     groups: dict[tuple, list] = {}
     for run in read_inputs(inputs) if inputs else []:
         groups.setdefault(comparable_key(run), []).append(run)
+    # a sweep over A2A-MI's fields is one experiment: its method tables come one per instruction field
     if len(groups) == 1:
-        return [write_report(next(iter(groups.values())), output_path)]
+        return [write_report(next(iter(groups.values())), output_path, group_by="instruction_field")]
     names: dict[str, int] = {}
     out = []
     for (protocol, variant, _), runs in groups.items():
         name = f"{protocol}-{variant}"
         names[name] = names.get(name, 0) + 1
         folder = name if names[name] == 1 else f"{name}-{names[name]}"
-        out.append(write_report(runs, output_path / folder))
+        out.append(write_report(runs, output_path / folder, group_by="instruction_field"))
     return out
 
 
