@@ -14,6 +14,7 @@ import io
 import pytest
 
 from helpers import read_results, run_cli, write_run_folder
+from taravln_local.data import demo
 from taravln_local.record import EpisodeRecord
 
 # label -> (instruction_field, translator, per episode (SR, NE, ISR, bertscore_f1, _clean, _mistaken))
@@ -136,3 +137,25 @@ def test_an_unknown_group_key_is_refused(folders, tmp_path):
     res = run_cli("report", "--inputs", folders["text MIa"], "--output_path", tmp_path / "r",
                   "--group_by", "seed", expect=2)
     assert "--group_by" in res.err and not (tmp_path / "r").exists()
+
+
+def test_a_sweep_over_the_demo_fields_groups_its_report(tmp_path):
+    """The demo's MI oracle files, two fields and the clean instruction in one sweep: its report splits by field."""
+    root = demo.ensure_demo_dataset(tmp_path / "cache")
+    variants = "".join(f"""
+[[variant]]
+name = "oracle {field}"
+model = "replay"
+model_args = "responses={root / (demo.RESPONSES_FILE if field == 'instruction' else demo.MI_RESPONSES_FILE.format(field))}"
+instruction_field = "{field}"
+""" for field in ("instruction", "MIa", "MIv"))
+    exp = tmp_path / "exp.toml"
+    exp.write_text(f'dataset = "{root}"\noutput_path = "{tmp_path / "out"}"\nepisodes = "farm_1,forest_2"\n'
+                   f'bertscore = "off"\n{variants}', encoding="utf-8")
+    run_cli("sweep", "--config", exp)
+    report = tmp_path / "out" / "report"
+    for field in ("instruction", "MIa", "MIv"):
+        rows = _csv(report / f"table_comparison_{field}.csv")
+        assert [(r["method"], r["all_SR"]) for r in rows] == [(f"oracle {field}", "1.0")]
+    assert [(r["instruction_field"], r["method"], r["all_bertscore_f1_mistaken"]) for r in
+            _csv(report / "table_repair.csv")] == [("MIa", "oracle MIa", ""), ("MIv", "oracle MIv", "")]
