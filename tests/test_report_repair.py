@@ -108,6 +108,10 @@ def test_groups_split_the_method_tables_and_the_repair_table_spans_them(folders,
     assert "BERTScore (clean)" not in (out / "table_comparison_instruction.md").read_text()
     assert [r["method"] for r in _csv(out / "table_paired_MIn.csv")] == ["imac MIn"]  # against its group's first
     assert not (out / "table_paired_instruction.csv").exists()  # one run: nothing to pair
+    # only MIn holds an ablation (the translator off beside on); it shows the clean BERTScore too
+    assert [(r["method"], r["all_bertscore_f1_clean"]) for r in _csv(out / "table_ablation_MIn.csv")] == \
+           [("off MIn", ""), ("imac MIn", "0.875")]
+    assert (out / "ablation_MIn.png").is_file() and not list(out.glob("table_ablation_MIa*"))
 
     # the repair table: by mistake class, then input order; every number the results.json one
     rows = _csv(out / "table_repair.csv")
