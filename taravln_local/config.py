@@ -22,16 +22,18 @@ from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
 from taravln_local.backends.registry import LANGUAGE_BACKENDS, MODEL_MAPPING
-from taravln_local.config_fields import (LOCATION, ON_OFF, OUTPUT, OnOff, alias_clashes, check_fields,
+from taravln_local.config_fields import (LATER, LOCATION, ON_OFF, OUTPUT, OnOff, alias_clashes, check_fields,
                                          fold_aliases, input_keys, merge_layers, option, spec_of, split_list,
-                                         written_config)
+                                         WrittenWhenSet, written_config)
 from taravln_local.config_sections import (DatasetOptions, GenerationOptions, OutputOptions, ScoringOptions,
                                            SelectionOptions)
 from taravln_local.data.episode import SCENES as SCENE_NAMES
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import UsageError
 from taravln_local.gen_kwargs import GenKwargs
+from taravln_local.model_args import POLICIES
 from taravln_local.roles.prompt_set import PRINCIPLES as PRINCIPLE_NAMES
+from taravln_local.roles.translator import VISION_MODES
 from taravln_local.sampling_presets import resolve_presets
 from taravln_local.secret_args import refuse_secrets
 from taravln_local.stages import STL_FALLBACKS
@@ -54,6 +56,10 @@ class RunConfig:
                               role=OUTPUT, form=ON_OFF)
     principles: str = option(",".join(PRINCIPLE_NAMES), "translation principles, any subset of IR,ER,HL,RR,RM "
                              "(empty string: none)", takes="list", role=OUTPUT)
+    translator_vision: str = option("off", "first_frame: the translator reads frame 0'0 with the instruction, on a "
+                                    "VLM (the navigator's, or --llm_model when that names one) -- our extension, "
+                                    "not the paper's", VISION_MODES, role=LATER,
+                                    form=WrittenWhenSet("off"))
     protocol: str = ScoringOptions.protocol.field()
     protocol_variant: str = ScoringOptions.protocol_variant.field()
     instruction_field: str = DatasetOptions.instruction_field.field()
@@ -99,6 +105,13 @@ class RunConfig:
         unknown = [p for p in self.principle_list if p not in PRINCIPLE_NAMES]
         if unknown:
             raise UsageError(f"--principles: unknown {unknown}; choose from {','.join(PRINCIPLE_NAMES)}")
+        if self.translator_vision != "off":
+            if self.model in POLICIES:
+                raise UsageError(f"--translator_vision {self.translator_vision}: --model {self.model} is an action "
+                                 "policy, which runs no translator")
+            if not self.translator:
+                raise UsageError(f"--translator_vision {self.translator_vision} needs the translator; "
+                                 "it is off (--translator off)")
         bad_scenes = [s for s in self.scene_list or [] if s not in SCENE_NAMES]
         if bad_scenes:
             raise UsageError(f"--scenes: unknown {bad_scenes}; choose from {','.join(SCENE_NAMES)}")

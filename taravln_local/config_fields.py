@@ -51,6 +51,10 @@ class Form:
         """Written keys that are also read as input, each to the part of the value it sets."""
         return {}
 
+    def written_default(self, name: str, default: object) -> dict[str, object]:
+        """The keys a block stands for when the field is at its default (:func:`written_defaults`)."""
+        return self.write(name, default)
+
     def merge(self, name: str, base: object, more: object) -> object:
         """``more`` given over ``base`` (a later layer of defaults < file < command line)."""
         return more
@@ -74,6 +78,25 @@ class OnOff(Form):
 
 
 ON_OFF = OnOff()
+
+
+class WrittenWhenSet(Form):
+    """A field added after runs were written, left out of the config block while at ``default``: the block
+    (``results.json``, ``run_config.json``) of every run that does not use it stays exactly as it was, and the
+    hash with it; once set, it is written (and hashed) like any field. Reading a block without it gives the
+    default, as for any missing key.
+
+        translator_vision: str = option("off", "...", ("off", "first_frame"), role=LATER, form=WrittenWhenSet("off"))
+    """
+
+    def __init__(self, default: object) -> None:
+        self.default = default
+
+    def write(self, name: str, value: object) -> dict[str, object]:
+        return {} if value == self.default else {name: value}
+
+    def written_default(self, name: str, default: object) -> dict[str, object]:
+        return {name: default}  # what a block without the key means
 
 
 @dataclass(frozen=True)
@@ -262,5 +285,5 @@ def written_defaults(cls: type, role: str) -> dict[str, Any]:
     for f in fields(cls):
         spec = spec_of(f)
         if spec.role == role:
-            out.update(spec.form.write(f.name, f.default) if spec.form is not None else {f.name: f.default})
+            out.update(spec.form.written_default(f.name, f.default) if spec.form is not None else {f.name: f.default})
     return out

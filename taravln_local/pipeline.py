@@ -56,7 +56,8 @@ from taravln_local.outputs.table import format_table
 from taravln_local.profiling import Profiler
 from taravln_local.progress import ProgressBar
 from taravln_local.roles.prompt_set import PromptSet
-from taravln_local.runner.backend_pair import BackendPair, build_backends
+from taravln_local.roles.translator import FIRST_FRAME
+from taravln_local.runner.backend_pair import BackendPair, build_backends, refuse_blind_translator
 from taravln_local.runner.loop import Runner
 from taravln_local.runner.wiring import wire_loop
 
@@ -102,7 +103,8 @@ def plan_run(cfg: RunConfig) -> RunPlan:
     all_ids = discover_episodes(root)
     selected = select_episodes(all_ids, cfg)
     prompts = PromptSet()
-    prompt_hashes = prompts.hashes(cfg.principle_list)
+    refuse_blind_translator(cfg)  # before anything is written
+    prompt_hashes = prompts.hashes(cfg.principle_list, vision=cfg.translator_vision == FIRST_FRAME)
     located = {"dataset_path": str(root), "prompt_hashes": prompt_hashes}
     return RunPlan(root, all_ids, selected, prompts, prompt_hashes, config_hash(cfg.to_dict(), located),
                    resume=cfg.resume, folder_config=config_block(cfg, root, prompt_hashes=prompt_hashes))

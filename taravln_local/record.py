@@ -110,6 +110,8 @@ class EpisodeRecord:
     translator_parsed: bool | None = None
     translator_raw: str | None = None
     translator_generation: dict[str, Any] | None = None
+    translator_frame: str | None = None  # --translator_vision first_frame: the frame the translator saw ("0'0")
+    translator_visual_tokens: int | None = None  # that frame's visual tokens (hf; None where unknown, openai)
     bertscore_f1: float | None = None  # translation vs before_instruction
     bertscore_f1_clean: float | None = None  # A2A-MI: translation vs clean_instruction (how much was repaired)
     # --- subtask list and states
@@ -195,7 +197,7 @@ class EpisodeRecord:
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
         for f in fields(self):
-            if f.name == "unknown":
+            if f.name == "unknown" or (f.name in _VISION_FIELDS and self.translator_frame is None):
                 continue
             value = getattr(self, f.name)
             out[f.name] = [s.to_json() for s in value] if f.name == "steps" else value
@@ -222,5 +224,8 @@ class EpisodeRecord:
         return record
 
 
+# written only for a translator that saw a frame (--translator_vision first_frame): every other record's line
+# stays as it was before the vision translator existed
+_VISION_FIELDS = ("translator_frame", "translator_visual_tokens")
 _SCORE_FIELDS = ("type", "stop_t", "SR", "NE", "ISR", "RNE", "ne_branch", "decided_at", "path_length",
                  "label_stop_time", "protocol", "protocol_variant")

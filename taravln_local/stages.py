@@ -20,6 +20,9 @@ STL = "stl"
 DECIDE = "decide"
 STAGES = (TRANSLATE, STL, DECIDE)
 LANGUAGE_STAGES = frozenset({TRANSLATE, STL})  # served by the LLM (``llm=``, or ``--llm_model``)
+# stages whose every conversation carries a frame: always served by the VLM (``vlm=``, the navigator's model);
+# translate joins them per run with --translator_vision first_frame (``backends/routing.py``)
+VLM_STAGES = frozenset({DECIDE})
 
 # --stl_fallback: an unusable subtask list drops the episode (as upstream), or becomes one subtask
 STL_FALLBACKS = ("abort", "single")

@@ -76,7 +76,8 @@ def test_the_hash_lists_follow_from_each_fields_identity_role():
     # the hand lists they replaced (main before issue 18), less "config", which RunConfig never had
     assert set(NON_OUTPUT_FIELDS) == {"output_path", "batch_size", "scenes", "episodes", "limit", "resume",
                                       "export_upstream", "progress", "offline", "fail_fast", "label"}
-    assert LATER_FIELDS == {"follow_links": False, "instruction_field": "instruction"}
+    # translator_vision (issue 22) is left out of the written block at its default: WRITTEN_KEYS below holds
+    assert LATER_FIELDS == {"follow_links": False, "instruction_field": "instruction", "translator_vision": "off"}
 
 
 def test_a_new_field_without_an_identity_role_is_refused():

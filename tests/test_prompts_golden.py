@@ -18,7 +18,7 @@ import pytest
 
 from taravln_local.messages import Conversation, TextPart
 from taravln_local.roles import PRINCIPLES, Navigator, PromptSet, SubtaskListBuilder, Translator
-from taravln_local.roles.prompt_set import FILES
+from taravln_local.roles.prompt_set import FILES, VISION_FILES
 
 GOLDEN = Path(__file__).parent / "golden"
 INSTRUCTION = "Good morning! Um, go forward to the shed... no, to the barn, and stop there. Thanks!"
@@ -65,6 +65,30 @@ def prompts() -> PromptSet:
 )
 def test_translator_golden(prompts, name, principles):
     check_golden(name, render(Translator(prompts, principles).conversation("farm_1", INSTRUCTION)))
+
+
+@pytest.mark.parametrize("name,principles",
+                         [("translator_vision_all.txt", PRINCIPLES), ("translator_vision_none.txt", [])])
+def test_vision_translator_golden(prompts, name, principles):
+    """--translator_vision first_frame: the grounding rules before the format, frame 0'0 after the same text."""
+    conv = Translator(prompts, principles, vision=True).conversation("farm_1", INSTRUCTION, Path("frames/frame_0'0.jpg"))
+    check_golden(name, render(conv))
+
+
+def test_vision_translator_adds_only_the_grounding_block(prompts):
+    for principles in (PRINCIPLES, ["RM"], []):
+        text, seeing = (Translator(prompts, principles, vision=v) for v in (False, True))
+        fmt = read(prompts, "translator/format.md")
+        assert seeing.system == text.system.removesuffix(fmt) + read(prompts, "translator/grounding.md") + "\n\n" + fmt
+        a = text.conversation("farm_1", INSTRUCTION)
+        b = seeing.conversation("farm_1", INSTRUCTION, Path("frames/frame_0'0.jpg"))
+        assert a.user == b.user_parts[0].text and [p.path.name for p in b.images] == ["frame_0'0.jpg"]
+        assert a.meta == b.meta == {"stage": "translate", "episode_id": "farm_1"}
+    with pytest.raises(ValueError):
+        Translator(prompts, PRINCIPLES, vision=True).conversation("farm_1", INSTRUCTION)
+    grounding = read(prompts, "translator/grounding.md")
+    for fact in ("colour", "left or right", "number of objects", "clearly", "When in doubt, keep the speaker's words"):
+        assert fact in grounding, fact
 
 
 def test_stl_golden(prompts):
@@ -115,6 +139,16 @@ def test_hashes_cover_files_and_assembled_prompts(prompts, tmp_path):
     assert other["translator/principles/RM.md"] != hashes["translator/principles/RM.md"]
     assert other["translator_system[IR,ER,HL,RR,RM]"] != hashes["translator_system[IR,ER,HL,RR,RM]"]
     assert other["navigator_system"] == hashes["navigator_system"]
+
+
+def test_the_grounding_file_is_hashed_only_for_a_seeing_translator(prompts):
+    text, seeing = prompts.hashes(["IR", "RM"]), prompts.hashes(["IR", "RM"], vision=True)
+    assert "translator/grounding.md" in VISION_FILES and not set(VISION_FILES) & set(text)
+    assert "translator_vision_system[IR,RM]" not in text
+    # the seeing translator's hashes are the text ones plus the grounding file and the prompt it assembles
+    assert {k: v for k, v in seeing.items() if k in text} == text
+    assert set(seeing) - set(text) == {"translator/grounding.md", "translator_vision_system[IR,RM]"}
+    assert seeing["translator_vision_system[IR,RM]"] != seeing["translator_system[IR,RM]"]
 
 
 def test_missing_prompt_file_is_loud(prompts, tmp_path):

@@ -16,7 +16,7 @@ from typing import Any
 from taravln_local.actions import ACTIONS, FORWARD
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.messages import Conversation
-from taravln_local.stages import DECIDE
+from taravln_local.stages import DECIDE, VLM_STAGES
 
 
 def _answer(action: str) -> str:
@@ -73,7 +73,7 @@ class FixedPolicy(_Policy):
         return {"backend": self.name, "action": self.fixed}
 
 
-def create_random(args: dict[str, str], stages: frozenset[str]) -> RandomPolicy:
+def create_random(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str] = VLM_STAGES) -> RandomPolicy:
     unknown = set(args) - {"seed"}
     if unknown:
         raise BackendError(f"random: unknown model_args {sorted(unknown)}; expected seed=N")
@@ -83,7 +83,7 @@ def create_random(args: dict[str, str], stages: frozenset[str]) -> RandomPolicy:
         raise BackendError(f"random: seed must be an integer, got {args['seed']!r}") from None
 
 
-def create_fixed(args: dict[str, str], stages: frozenset[str]) -> FixedPolicy:
+def create_fixed(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str] = VLM_STAGES) -> FixedPolicy:
     unknown = set(args) - {"action"}
     if unknown:
         raise BackendError(f"fixed: unknown model_args {sorted(unknown)}; expected action=[FORWARD]")

@@ -54,12 +54,13 @@ class RequestCapture:
         return entry
 
 
-def capture_of(backend: object, stage: str) -> RequestCapture | None:
-    """The capture of the backend that answers ``stage``, looking through wrappers (``inner``)."""
+def capture_of(backend: object, stage: str, carries_image: bool | None = None) -> RequestCapture | None:
+    """The capture of the backend that answers ``stage`` (a conversation with or without an image: two models
+    may answer one stage, ``routing.py``), looking through wrappers (``inner``)."""
     while backend is not None:
         find = getattr(backend, "request_capture", None)
         if callable(find):
-            return find(stage)
+            return find(stage, carries_image)
         backend = getattr(backend, "inner", None)
     return None
 
@@ -126,7 +127,7 @@ class FirstRequestWatch:
         stage = conversations[0].meta.get("stage") if conversations else None
         if stage is None or stage in self.entries:
             return self.inner.chat(conversations, generation)
-        capture = capture_of(self.inner, stage)
+        capture = capture_of(self.inner, stage, bool(conversations[0].images))
         if capture is not None:
             capture.arm()
         try:

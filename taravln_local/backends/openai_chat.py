@@ -25,7 +25,7 @@ Three kinds of failure are kept apart:
     [gen] = backend.chat([conversation], GenerationConfig(max_new_tokens=64))
 
 ``model_args``: ``base_url`` (default ``http://127.0.0.1:8000/v1``), ``llm`` (translator + STL), ``vlm``
-(navigator), ``model`` (fallback for both), ``concurrency`` (8), ``timeout`` (120 s: the deadline of each
+(navigator, and a translation that sees frame 0'0 with ``--translator_vision first_frame``), ``model`` (fallback for both), ``concurrency`` (8), ``timeout`` (120 s: the deadline of each
 HTTP request as a whole -- connect, send and the read of the entire answer, however the server paces its
 bytes; see :mod:`.http_deadline`), ``max_retries`` (4, i.e. up to 5 tries, so a conversation takes at
 most ``5 * timeout`` plus the capped back-off waits), ``backoff`` (0.5 s base), ``max_response_mb``
@@ -84,6 +84,7 @@ from taravln_local.backends.credentials import (
     warn_if_plain_http,
 )
 from taravln_local.backends.grammar_check import under_grammar
+from taravln_local.backends.image_models import names_a_vlm
 from taravln_local.backends.http_retry import MAX_RESPONSE_BYTES, RetryPolicy, post_json, read_capped
 from taravln_local.backends.openai_guidance import (
     SERVERS,
@@ -96,7 +97,8 @@ from taravln_local.backends.openai_guidance import (
 from taravln_local.backends.server_facts import ServerFacts
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
-from taravln_local.stages import LANGUAGE_STAGES, STAGES
+from taravln_local.backends.routing import seeing_stages, slot_for
+from taravln_local.stages import LANGUAGE_STAGES, STAGES, VLM_STAGES
 from taravln_local.text_safety import cap
 
 NAME = "openai"
@@ -143,6 +145,8 @@ class OpenAISettings:
 
     base_url: str
     models: dict[str, str]
+    # stages that also come with an image beyond decide (translate with --translator_vision) -> the model sent
+    image_models: dict[str, str] = field(default_factory=dict)
     concurrency: int = 8
     timeout_s: float = 120.0
     retry: RetryPolicy = field(default_factory=RetryPolicy)
@@ -152,7 +156,8 @@ class OpenAISettings:
     server: str | None = None  # vllm | sglang | llamacpp | openai; None: ask the server when guided
 
     @classmethod
-    def from_args(cls, args: dict[str, str], stages: frozenset[str]) -> "OpenAISettings":
+    def from_args(cls, args: dict[str, str], stages: frozenset[str],
+                  vision_stages: frozenset[str] = VLM_STAGES) -> "OpenAISettings":
         refuse_secret_args(NAME, args, KNOWN_ARGS)
         unknown = sorted(set(args) - set(KNOWN_ARGS))
         if unknown:
@@ -169,11 +174,14 @@ class OpenAISettings:
 
         models: dict[str, str] = {}
         for stage in sorted(stages):
-            own = "llm" if stage in LANGUAGE_STAGES else "vlm"
+            own = slot_for(stage, False, True)
             name = args.get(own) or args.get("model")
             if not name:
                 raise BackendError(f"openai: no model for stage {stage!r}: give {own}=NAME or model=NAME")
             models[stage] = name
+        # a language stage that sees an image: vlm= (or model=), else llm= (the run checked it names a VLM)
+        image_models = {stage: args.get("vlm") or args.get("model") or models[stage]
+                        for stage in sorted(seeing_stages(stages, vision_stages) & LANGUAGE_STAGES)}
 
         server = args.get("server") or None
         if server is not None and server not in SERVERS:
@@ -181,7 +189,7 @@ class OpenAISettings:
         retry = RetryPolicy(max_retries=_int(args, "max_retries", 4, minimum=0),
                             backoff_s=_float(args, "backoff", 0.5, minimum=0.0))
         max_mb = _float(args, "max_response_mb", MAX_RESPONSE_BYTES / 2**20, minimum=1 / 1024)
-        return cls(base_url=base_url, models=models, concurrency=_int(args, "concurrency", 8, minimum=1),
+        return cls(base_url=base_url, models=models, image_models=image_models, concurrency=_int(args, "concurrency", 8, minimum=1),
                    timeout_s=_float(args, "timeout", 120.0, minimum=1e-3), retry=retry,
                    max_response_bytes=int(max_mb * 2**20),
                    api_key_env=check_env_name(NAME, args.get("api_key_env", "OPENAI_API_KEY")),
@@ -344,9 +352,17 @@ class OpenAIChatBackend:
             self._capture.offer(lambda: self._request_entry(conversations[0], generation))
         return list(self._pool.map(lambda conv: self._one(conv, generation), conversations))
 
-    def request_capture(self, stage: str) -> RequestCapture:
+    def request_capture(self, stage: str, carries_image: bool | None = None) -> RequestCapture:
         """Where this backend keeps a first request (``backends/first_requests.py``): one for every stage."""
         return self._capture
+
+    def model_for(self, conv: Conversation) -> str:
+        """The model name sent for ``conv``: its stage's, or the image model's when it carries an image
+        (``routing.py``)."""
+        stage = conv.meta["stage"]
+        if conv.images and stage in self.settings.image_models:
+            return self.settings.image_models[stage]
+        return self.settings.models[stage]
 
     def _request_entry(self, conv: Conversation, generation: GenerationConfig) -> dict[str, Any]:
         """The request body as sent, each image as ``<image WxH jpeg, N bytes>``, never the key or the bytes."""
@@ -359,6 +375,7 @@ class OpenAIChatBackend:
     def describe(self) -> dict[str, Any]:
         s = self.settings
         return {"backend": NAME, "base_url": s.base_url, "models": dict(s.models),
+                **({"image_models": dict(s.image_models)} if s.image_models else {}),
                 "concurrency": s.concurrency, "timeout_s": s.timeout_s, "max_retries": s.retry.max_retries,
                 "backoff_s": s.retry.backoff_s, "max_response_bytes": s.max_response_bytes,
                 "extra_body": dict(s.extra_body), "server": self._server or s.server,
@@ -377,7 +394,7 @@ class OpenAIChatBackend:
     # -- one request
     def _body(self, conv: Conversation, generation: GenerationConfig) -> dict[str, Any]:
         body: dict[str, Any] = {
-            "model": self.settings.models[conv.meta["stage"]],
+            "model": self.model_for(conv),
             "messages": conv.to_openai_messages(),
             "max_tokens": generation.max_new_tokens,
             "temperature": generation.temperature,
@@ -543,11 +560,18 @@ class OpenAIChatBackend:
         return gen
 
 
-def create(args: dict[str, str], stages: frozenset[str]) -> OpenAIChatBackend:
-    """Registry entry point: validate ``model_args`` (BackendError if unusable) and build the backend."""
-    settings = OpenAISettings.from_args(dict(args), frozenset(stages))
+def create(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str] = VLM_STAGES) -> OpenAIChatBackend:
+    """Registry entry point: validate ``model_args`` (BackendError if unusable) and build the backend;
+    ``vision_stages``: the stages whose conversations carry an image (``routing.py``)."""
+    settings = OpenAISettings.from_args(dict(args), frozenset(stages), frozenset(vision_stages))
     try:
         import httpx  # noqa: F401
     except ImportError:
         raise BackendError("openai: needs httpx (pip install 'taravln_local[openai]')") from None
     return OpenAIChatBackend(settings, os.environ.get(settings.api_key_env))
+
+
+def sees_images(args: dict[str, str]) -> bool:
+    """Whether these model_args see images in the language stages: a ``vlm=``, or a ``model=`` (else ``llm=``)
+    that a model card names a VLM (``image_models.py``): the model such a translation is sent to."""
+    return bool(args.get("vlm")) or names_a_vlm(args.get("model") or args.get("llm"))

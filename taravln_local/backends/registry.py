@@ -8,8 +8,10 @@ torch, transformers, bitsandbytes or an HTTP client (the backend modules import 
     location_args("openai")      # ('base_url', 'concurrency', ...): never part of the config hash
 
 Every target is ``module:function`` with the signature
-``create(args: dict[str, str], stages: frozenset[str]) -> Backend``; the module may declare
-``LOCATION_ARGS``, the ``--model_args`` keys that only say where or how fast, and ``SERVED_AT_ARGS``, those of
+``create(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str]) -> Backend``
+(``vision_stages``: the stages whose conversations carry an image, see :mod:`.routing`); the module may declare
+``sees_images(args) -> bool`` (whether those model_args name a model that reads images, for
+``--translator_vision`` on ``--llm_model``), ``LOCATION_ARGS``, the ``--model_args`` keys that only say where or how fast, and ``SERVED_AT_ARGS``, those of
 them that say where the model is served (a sweep never shares a backend across them).
 """
 
@@ -19,6 +21,7 @@ import importlib
 
 from taravln_local.backends.base import Backend, BackendError
 from taravln_local.model_args import POLICIES
+from taravln_local.stages import VLM_STAGES
 
 MODEL_MAPPING: dict[str, str] = {
     "hf": "taravln_local.backends.hf.backend:create",
@@ -44,8 +47,20 @@ def _module(name: str):
         ) from exc
 
 
-def create_backend(name: str, args: dict[str, str], stages: frozenset[str]) -> Backend:
-    return getattr(_module(name), MODEL_MAPPING[name].split(":")[1])(args, stages)
+def create_backend(name: str, args: dict[str, str], stages: frozenset[str],
+                   vision_stages: frozenset[str] = VLM_STAGES) -> Backend:
+    """The backend ``name`` for ``stages``; ``vision_stages``: those whose conversations carry an image
+    (``routing.py``: they need a model that sees)."""
+    return getattr(_module(name), MODEL_MAPPING[name].split(":")[1])(args, stages, vision_stages)
+
+
+def sees_images(name: str | None, args: dict[str, str]) -> bool:
+    """Whether backend ``name`` with these ``model_args`` has a model that reads images for the language
+    stages (its ``sees_images(args)``; a backend that declares none has not)."""
+    if not name:
+        return False
+    check = getattr(_module(name), "sees_images", None)
+    return bool(check(args)) if callable(check) else False
 
 
 def location_args(name: str | None) -> tuple[str, ...]:

@@ -6,7 +6,8 @@ The raw texts go through the same parsers as live model output, so a replay run 
 by step what the authors' loop would have done with those responses. A missing entry is an error
 for that one episode (``Generation.error`` names the episode, stage and time), never for the run.
 
-The file's keys are its own: ``translator`` holds the answers of the ``translate`` stage.
+The file's keys are its own: ``translator`` holds the answers of the ``translate`` stage, ``translator_vision``
+those of a translation that sees frame 0'0 (``--translator_vision first_frame``: its conversation carries an image).
 
     python -m taravln_local.eval run --dataset demo --output_path out/r --model replay \
         --model_args responses=responses.json
@@ -20,9 +21,12 @@ from typing import Any
 
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.messages import Conversation
-from taravln_local.stages import DECIDE, STL, TRANSLATE
+from taravln_local.stages import DECIDE, STL, TRANSLATE, VLM_STAGES
 
 FILE_KEYS = {TRANSLATE: "translator", STL: "stl", DECIDE: "decide"}  # stage -> key in the responses file
+# a stage's key when its conversation carries an image but the stage's own key is a text one's (a translation
+# that sees frame 0'0, --translator_vision first_frame): a replay can hold both answers side by side
+IMAGE_FILE_KEYS = {TRANSLATE: "translator_vision"}
 
 
 def load_responses(path: Path) -> dict[str, Any]:
@@ -48,7 +52,8 @@ class ReplayBackend:
 
     def _lookup(self, conv: Conversation) -> str:
         stage = conv.meta.get("stage")
-        key = FILE_KEYS.get(stage, str(stage))
+        key = IMAGE_FILE_KEYS.get(stage) if conv.images else None
+        key = key or FILE_KEYS.get(stage, str(stage))
         episode_id = conv.meta.get("episode_id")
         entry = self.responses.get(episode_id)
         where = f"{self.path.name}[{episode_id!r}]"
@@ -86,10 +91,15 @@ class ReplayBackend:
         pass
 
 
-def create(args: dict[str, str], stages: frozenset[str]) -> ReplayBackend:
+def create(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str] = VLM_STAGES) -> ReplayBackend:
     unknown = set(args) - {"responses"}
     if unknown:
         raise BackendError(f"replay: unknown model_args {sorted(unknown)}; expected responses=FILE")
     if "responses" not in args:
         raise BackendError("replay: needs --model_args responses=FILE")
     return ReplayBackend(Path(args["responses"]))
+
+
+def sees_images(args: dict[str, str]) -> bool:
+    """A recording answers a conversation with an image from its own key (``translator_vision``)."""
+    return True

@@ -11,6 +11,7 @@ result always says which prompt texts produced it. See ``prompts/README.md`` for
     prompts.translator_system([])                   # base + format (no principles)
     prompts.navigator_system, prompts.stl_system
     prompts.hashes(["IR", "RM"])                    # {"translator/base.md": "ab12...", ..., "translator_system[IR,RM]": ...}
+    prompts.translator_system(["RM"], vision=True)  # ... + the grounding rules (translator sees frame 0'0) + format
 """
 
 from __future__ import annotations
@@ -27,9 +28,12 @@ PRINCIPLES = ("IR", "ER", "HL", "RR", "RM")
 _BASE = "translator/base.md"
 _INTRO = "translator/principles_intro.md"
 _FORMAT = "translator/format.md"
+_GROUNDING = "translator/grounding.md"
 _STL = "stl/system.md"
 _NAVIGATOR = "navigator/system.md"
 FILES = (_BASE, _INTRO, *(f"translator/principles/{p}.md" for p in PRINCIPLES), _FORMAT, _STL, _NAVIGATOR)
+#: read like FILES, hashed only for a run whose translator sees frame 0'0 (so every other run keeps its hash)
+VISION_FILES = (_GROUNDING,)
 
 
 def _sha256(data: bytes) -> str:
@@ -59,7 +63,7 @@ class PromptSet:
     def __init__(self, root: str | Path | None = None):
         self.root = Path(root) if root is not None else resource_dir("prompts")
         self._raw: dict[str, bytes] = {}
-        for rel in FILES:
+        for rel in FILES + VISION_FILES:
             path = self.root / rel
             if not path.is_file():
                 raise FileNotFoundError(f"prompt file missing: {path}")
@@ -75,8 +79,9 @@ class PromptSet:
         title, _, body = self._text(f"translator/principles/{name}.md").partition("\n")
         return title.strip(), body.strip()
 
-    def translator_system(self, principles: Sequence[str]) -> str:
-        """τ_base ⊕ the enabled principles (paper order, numbered 1..k) ⊕ τ_fmt."""
+    def translator_system(self, principles: Sequence[str], vision: bool = False) -> str:
+        """τ_base ⊕ the enabled principles (paper order, numbered 1..k) ⊕ τ_fmt; ``vision`` (the translator
+        sees frame 0'0, our extension) puts the grounding rules between the principles and τ_fmt."""
         blocks = [self._text(_BASE)]
         enabled = normalize_principles(principles)
         if enabled:
@@ -84,18 +89,26 @@ class PromptSet:
             for number, name in enumerate(enabled, start=1):
                 title, body = self.principle(name)
                 blocks.append(f"Principle {number}: {title}\n{body}")
+        if vision:
+            blocks.append(self._text(_GROUNDING))
         blocks.append(self._text(_FORMAT))
         return "\n\n".join(blocks)
 
-    def hashes(self, principles: Sequence[str] | None = None) -> dict[str, str]:
+    def hashes(self, principles: Sequence[str] | None = None, vision: bool = False) -> dict[str, str]:
         """SHA-256 of every prompt file (raw bytes) and of the assembled system prompts.
 
         ``principles`` picks the translator subset whose assembled prompt is hashed (default: all
-        five); its key is ``translator_system[IR,ER,...]`` (``translator_system[]`` for none).
+        five); its key is ``translator_system[IR,ER,...]`` (``translator_system[]`` for none). ``vision``
+        (``--translator_vision first_frame``) adds the grounding file and the assembled prompt the translator
+        then reads, ``translator_vision_system[IR,...]``; without it neither is hashed, so a run whose
+        translator reads text only keeps the hash it had before the vision translator existed.
         """
         enabled = normalize_principles(PRINCIPLES if principles is None else principles)
-        out = {rel: _sha256(data) for rel, data in self._raw.items()}
+        out = {rel: _sha256(data) for rel, data in self._raw.items() if vision or rel not in VISION_FILES}
         out[f"translator_system[{','.join(enabled)}]"] = _sha256(self.translator_system(enabled).encode("utf-8"))
+        if vision:
+            out[f"translator_vision_system[{','.join(enabled)}]"] = _sha256(
+                self.translator_system(enabled, vision=True).encode("utf-8"))
         out["stl_system"] = _sha256(self.stl_system.encode("utf-8"))
         out["navigator_system"] = _sha256(self.navigator_system.encode("utf-8"))
         return out

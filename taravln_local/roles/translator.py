@@ -19,15 +19,20 @@ final ``.!?`` may be followed by closing quotes or brackets, and an empty transl
     conv = translator.conversation("farm_1", "Hi! Go forward to the shed, thanks.")
     t = translator.parse("<thought>drop greeting</thought><after_instruction>Go forward to the shed.</after_instruction>")
     t.after_instruction, t.parsed     # ('Go forward to the shed.', True)
+
+    seeing = Translator(PromptSet(), PRINCIPLES, vision=True)   # --translator_vision first_frame
+    conv = seeing.conversation("farm_1", "Go to the blue gate.", episode.frame_path(TRANSLATOR_FRAME))
+    [image] = conv.images                                       # the answer is parsed the same way
 """
 
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
-from taravln_local.messages import Conversation
+from taravln_local.messages import Conversation, ImagePart, TextPart
 from taravln_local.roles.prompt_set import PromptSet, normalize_principles
 from taravln_local.roles.tags import check_mode, first_tag, strip_think
 from taravln_local.stages import TRANSLATE
@@ -86,16 +91,33 @@ def clean_corrected(s: str) -> str:
     return s
 
 
+#: ``--translator_vision``: the translator reads text only (the paper's), or also the episode's first frame
+OFF, FIRST_FRAME = "off", "first_frame"
+VISION_MODES = (OFF, FIRST_FRAME)
+#: the frame a seeing translator is shown: where the robot stands before its first action
+TRANSLATOR_FRAME = "0'0"
+
+
 class Translator:
-    def __init__(self, prompts: PromptSet, principles: Sequence[str], mode: str = "faithful"):
+    """``vision``: the translator sees frame 0'0 (our extension, ``--translator_vision first_frame``): its system
+    prompt adds the grounding rules and its user turn carries the frame after the same text."""
+
+    def __init__(self, prompts: PromptSet, principles: Sequence[str], mode: str = "faithful", vision: bool = False):
         self.mode = check_mode(mode)
         self.principles = normalize_principles(principles)
-        self.system = prompts.translator_system(self.principles)
+        self.vision = vision
+        self.system = prompts.translator_system(self.principles, vision=vision)
 
-    def conversation(self, episode_id: str, instruction: str) -> Conversation:
+    def conversation(self, episode_id: str, instruction: str, frame_path: Path | None = None) -> Conversation:
+        """The translation request; a seeing translator must be given its frame, a text one none."""
+        if self.vision != (frame_path is not None):
+            raise ValueError("a seeing translator needs frame 0'0, a text translator takes no image"
+                             if self.vision else "this translator reads text only: no frame")
+        text = f"<before_instruction> {instruction} </before_instruction>"
         return Conversation(
             system=self.system,
-            user=f"<before_instruction> {instruction} </before_instruction>",
+            # static text first, the image last (as the navigator's), so the system turn stays a shared prefix
+            user=[TextPart(text), ImagePart(Path(frame_path))] if frame_path is not None else text,
             meta={"stage": TRANSLATE, "episode_id": episode_id},
         )
 

@@ -7,6 +7,10 @@ language backend (``--llm_model``) or the navigator's own -- unless the navigato
 becomes a backend: a plain run creates it from the registry, a sweep's ``ModelPool`` hands out the one it
 already loaded for an earlier variant.
 
+With ``--translator_vision first_frame`` the translate stage joins the request's ``vision_stages``, so the VLM of
+the backend that translates answers it (``backends/routing.py``): the navigator's backend, or ``--llm_model`` when
+that names a VLM; a text-only ``--llm_model`` is refused (:func:`refuse_blind_translator`) before anything runs.
+
     pair = build_backends(cfg)                     # BackendPair(navigator, llm or None), ours to close
     pair = build_backends(cfg, make=pool.backend)  # the pool's: the pool closes them
     pair.describe()                                # the ``backends`` block of results.json
@@ -18,18 +22,22 @@ from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple
 
 from taravln_local.backends.base import Backend, parse_model_args
-from taravln_local.backends.registry import create_backend
+from taravln_local.backends.registry import create_backend, sees_images
 from taravln_local.config import RunConfig
-from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STL, TRANSLATE
+from taravln_local.errors import UsageError
+from taravln_local.roles.translator import FIRST_FRAME
+from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STL, TRANSLATE, VLM_STAGES
 
 
 @dataclass(frozen=True)
 class BackendRequest:
-    """One backend a run needs: its registry name, its parsed ``--model_args`` and the stages it serves."""
+    """One backend a run needs: its registry name, its parsed ``--model_args``, the stages it serves and of
+    those the ones whose conversations carry an image (``backends/routing.py``: the VLM answers them)."""
 
     name: str
     args: dict[str, str]
     stages: frozenset[str]
+    vision_stages: frozenset[str] = VLM_STAGES
 
 
 class BackendPair(NamedTuple):
@@ -52,22 +60,39 @@ class BackendPair(NamedTuple):
 MakeBackend = Callable[[BackendRequest], Backend]
 
 
+def translator_sees(cfg: RunConfig) -> bool:
+    """Whether the run's translator is shown frame 0'0 (``--translator_vision first_frame``)."""
+    return cfg.translator_vision == FIRST_FRAME and cfg.translator
+
+
+def refuse_blind_translator(cfg: RunConfig) -> None:
+    """A seeing translator runs on the navigator's backend (its VLM), or on ``--llm_model`` when that names a
+    VLM; a text-only ``--llm_model`` is refused (one line, exit 2), never silently passed over."""
+    if translator_sees(cfg) and cfg.llm_model and not sees_images(cfg.llm_model, parse_model_args(cfg.llm_model_args)):
+        raise UsageError(f"--translator_vision {cfg.translator_vision}: --llm_model {cfg.llm_model} "
+                         f"({cfg.llm_model_args or 'no model_args'}) names no VLM, so the translator could not see "
+                         "the frame; give it vlm=<model> (or an image-text-to-text llm=), or drop --llm_model to "
+                         "translate on the navigator's VLM")
+
+
 def backend_requests(cfg: RunConfig) -> tuple[BackendRequest, BackendRequest | None]:
     """(the navigator's backend, a separate translator/STL backend or None: then the navigator's serves them,
     unless it is an action policy, which needs no language at all)."""
     nav_args = parse_model_args(cfg.model_args)
     if cfg.model == "random":
         nav_args.setdefault("seed", str(cfg.seed))
+    seeing = VLM_STAGES | (frozenset({TRANSLATE}) if translator_sees(cfg) else frozenset())
     if cfg.llm_model:
+        refuse_blind_translator(cfg)
         return (BackendRequest(cfg.model, nav_args, frozenset({DECIDE})),
-                BackendRequest(cfg.llm_model, parse_model_args(cfg.llm_model_args), LANGUAGE_STAGES))
+                BackendRequest(cfg.llm_model, parse_model_args(cfg.llm_model_args), LANGUAGE_STAGES, seeing))
     stages = frozenset({DECIDE, STL} | ({TRANSLATE} if cfg.translator else set()))
-    return BackendRequest(cfg.model, nav_args, stages), None
+    return BackendRequest(cfg.model, nav_args, stages, seeing), None
 
 
 def create_requested(request: BackendRequest) -> Backend:
     """A new backend from the registry (``model_args`` are validated here; a bad one raises BackendError)."""
-    return create_backend(request.name, request.args, request.stages)
+    return create_backend(request.name, request.args, request.stages, request.vision_stages)
 
 
 def build_backends(cfg: RunConfig, make: MakeBackend = create_requested) -> BackendPair:

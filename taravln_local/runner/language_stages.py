@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import re
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 from taravln_local.backends.base import Generation
@@ -22,6 +23,7 @@ from taravln_local.data.episode import Episode
 from taravln_local.errors import EpisodeAborted
 from taravln_local.messages import Conversation
 from taravln_local.record import EpisodeRecord, generation_facts
+from taravln_local.roles.translator import TRANSLATOR_FRAME
 from taravln_local.runner.episode_stages import Stages
 from taravln_local.stages import STL, TRANSLATE
 
@@ -73,12 +75,20 @@ def stl_input(record: EpisodeRecord, protocol: str) -> str:
 
 
 def translate(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> tuple[list[Preparation], list[Failure]]:
-    convs = [stages.translator.conversation(p.episode.episode_id, p.episode.instruction) for p in preps]
+    """One translator batch. A seeing translator (``--translator_vision first_frame``) is shown each episode's
+    frame 0'0, checked like a navigator's frame: one that cannot be sent fails its episode at this stage."""
+    failures: list[Failure] = []
+    if stages.translator.vision:
+        preps, failures = _with_first_frame(stages, preps)
+    convs = [stages.translator.conversation(p.episode.episode_id, p.episode.instruction, _frame(stages, p))
+             for p in preps]
     gens = run_batch(TRANSLATE, convs)
-    live, failures = [], []
+    live = []
     for p, gen in zip(preps, gens):
         rec = p.record
         rec.translator_generation = generation_facts(gen)
+        if stages.translator.vision:
+            rec.translator_frame, rec.translator_visual_tokens = TRANSLATOR_FRAME, _visual_tokens(gen)
         if gen.error:
             failures.append(Failure(p, EpisodeAborted(f"translator: {gen.error}", transient=gen.error_transient), TRANSLATE))
             continue
@@ -89,6 +99,31 @@ def translate(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> 
     if stages.bertscorer is not None and live:
         score_translations(stages.bertscorer, [p.record for p in live])
     return live, failures
+
+
+def _frame(stages: Stages, prep: Preparation) -> Path | None:
+    return prep.episode.frame_path(TRANSLATOR_FRAME) if stages.translator.vision else None
+
+
+def _with_first_frame(stages: Stages, preps: list[Preparation]) -> tuple[list[Preparation], list[Failure]]:
+    """The episodes whose frame 0'0 can be sent, and a failure for each one whose frame cannot."""
+    ready, failures = [], []
+    for p in preps:
+        try:
+            stages.check_frame(p.episode.frame_path(TRANSLATOR_FRAME))
+        except EpisodeAborted as exc:
+            p.record.translator_frame = TRANSLATOR_FRAME
+            failures.append(Failure(p, EpisodeAborted(f"translator: {exc.reason}", transient=exc.transient),
+                                    TRANSLATE))
+            continue
+        ready.append(p)
+    return ready, failures
+
+
+def _visual_tokens(gen: Generation) -> int | None:
+    """The one frame's visual tokens as the backend counted them (hf); None where it does not say."""
+    counts = gen.extra.get("visual_tokens")
+    return int(counts[0]) if isinstance(counts, list) and len(counts) == 1 else None
 
 
 def build_subtask_lists(stages: Stages, preps: list[Preparation],

@@ -29,7 +29,7 @@ from taravln_local.roles.navigator import Navigator
 from taravln_local.roles.prompt_set import PromptSet
 from taravln_local.roles.subtask_state import SubtaskTracker
 from taravln_local.roles.subtasks import SubtaskListBuilder
-from taravln_local.roles.translator import Translator
+from taravln_local.roles.translator import FIRST_FRAME, Translator
 from taravln_local.runner.backend_pair import BackendPair
 from taravln_local.runner.episode_stages import Stages
 from taravln_local.stages import DECIDE, STL, TRANSLATE
@@ -60,7 +60,8 @@ def wire_loop(cfg: RunConfig, root: Path, prompts: PromptSet, backends: BackendP
     """The loop's parts for ``cfg`` over the dataset at ``root``; ``bertscorers`` loads the encoder (default:
     ``bertscore.load_bertscorer``; a sweep passes its shared cache)."""
     mode, rev = cfg.protocol, revision(cfg.protocol_variant)
-    translator = Translator(prompts, cfg.principle_list, mode) if cfg.translator else None
+    translator = Translator(prompts, cfg.principle_list, mode, vision=cfg.translator_vision == FIRST_FRAME) \
+        if cfg.translator else None
     uses_translator = backends.llm is not None and translator is not None
     bertscorer, bertscore_info = scorer_for_run(uses_translator, cfg.bertscore, cfg.bertscore_model,
                                                 cfg.bertscore_layers, bertscorers)

@@ -73,12 +73,14 @@ class ModelPool:
     def __init__(self, configs: list[RunConfig]):
         self.cache = AnswerCache()
         self._stages: dict[PoolKey, set[str]] = {}
+        self._vision: dict[PoolKey, set[str]] = {}  # of those, the stages whose conversations may carry an image
         self._users: dict[PoolKey, int] = {}  # how many variants use each backend
         self._last: dict[PoolKey, int] = {}
         for i, cfg in enumerate(configs):
             for request in _requests(cfg):
                 key = pool_key(request)
                 self._stages.setdefault(key, set()).update(request.stages)
+                self._vision.setdefault(key, set()).update(request.vision_stages)
                 self._users[key] = self._users.get(key, 0) + 1
                 self._last[key] = i
         self._built: dict[PoolKey, CachingBackend | BackendError] = {}
@@ -106,7 +108,8 @@ class ModelPool:
         log.info("building backend %s for %s (used by %d variant%s)", _describe(key), ", ".join(sorted(stages)),
                  users, "" if users == 1 else "s")
         try:
-            inner = create_requested(BackendRequest(request.name, request.args, stages))
+            vision = frozenset(self._vision.get(key, set()) | request.vision_stages)
+            inner = create_requested(BackendRequest(request.name, request.args, stages, vision))
         except BackendError as exc:
             self._built[key] = exc
             raise

@@ -1,6 +1,8 @@
 """The ``hf`` backend: transformers models in-process, routed by stage.
 
-The translator and the STL builder share one LLM (``llm=``); the navigator uses the VLM (``vlm=``).
+The translator and the STL builder share one LLM (``llm=``); the navigator uses the VLM (``vlm=``), and so
+does every conversation that carries an image (a translation that sees frame 0'0, ``--translator_vision
+first_frame``: its stage is in ``vision_stages``; ``backends/routing.py``).
 Only the models for the stages asked for are loaded, and a name given for both (``llm == vlm``, one
 multimodal model) is loaded once and serves every stage. Names: a model card, a local folder, a
 ``.gguf`` file, a hub id (read from the local HF cache when offline), or ``tiny:qwen2.5-vl`` /
@@ -37,8 +39,10 @@ from taravln_local.backends.hf.loading import LoadOptions, ModelSource, is_multi
 from taravln_local.backends.hf.text import HFModel, TextModel
 from taravln_local.backends.hf.vision import VisionModel
 from taravln_local.backends.hf.weights import one_line
+from taravln_local.backends.image_models import names_a_vlm
+from taravln_local.backends.routing import VLM, seeing_stages, slot_for
 from taravln_local.messages import Conversation
-from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STAGES
+from taravln_local.stages import LANGUAGE_STAGES, STAGES, VLM_STAGES
 
 # where the model sits, how many answers per generate(), whether (and how much) prefix is prefilled once
 LOCATION_ARGS = ("device_map", "batch_size", "prefix_cache", "prefix_cache_mb")
@@ -50,17 +54,26 @@ class HFBackend:
     name = "hf"
     needs_language = True
 
-    def __init__(self, models: dict[str, HFModel], stage_to_model: dict[str, str], opts: LoadOptions):
+    def __init__(self, models: dict[str, HFModel], stage_to_model: dict[str, str], opts: LoadOptions,
+                 image_stage_to_model: dict[str, str] | None = None):
         self.models = models
-        self.stage_to_model = stage_to_model
+        self.stage_to_model = stage_to_model  # the model of a stage's conversations without an image
+        # stages that also come with an image (decide; translate with --translator_vision) -> their model
+        self.image_stage_to_model = dict(image_stage_to_model or {})
         self.opts = opts
         self._closed_description: dict[str, Any] | None = None
 
-    def model_for(self, stage: str) -> HFModel:
-        slot = self.stage_to_model.get(stage)
+    def model_for(self, stage: str, carries_image: bool | None = None) -> HFModel:
+        """The model that answers ``stage`` (``routing.py``); ``carries_image`` None: the stage's image model
+        when the backend was made to see images for it, else its text model."""
+        if carries_image is None:
+            carries_image = stage in self.image_stage_to_model
+        slot = (self.image_stage_to_model if carries_image else self.stage_to_model).get(stage)
         if slot is None:
-            raise BackendError(f"hf: stage {stage!r} was not requested when the backend was created "
-                               f"(serving {', '.join(sorted(self.stage_to_model)) or 'nothing'})")
+            served = sorted(self.stage_to_model) if not carries_image else sorted(self.image_stage_to_model)
+            what = "with an image " if carries_image and stage in self.stage_to_model else ""
+            raise BackendError(f"hf: stage {stage!r} {what}was not requested when the backend was created "
+                               f"(serving {', '.join(served) or 'nothing'})")
         return self.models[slot]
 
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
@@ -69,11 +82,14 @@ class HFBackend:
         stages = {c.meta.get("stage") for c in conversations}
         if len(stages) != 1:
             raise BackendError(f"hf: one chat() call must not mix stages, got {sorted(map(str, stages))}")
-        return self.model_for(stages.pop()).chat(conversations, generation)
+        seeing = {bool(c.images) for c in conversations}
+        if len(seeing) != 1:
+            raise BackendError("hf: one chat() call must not mix conversations with and without an image")
+        return self.model_for(stages.pop(), seeing.pop()).chat(conversations, generation)
 
-    def request_capture(self, stage: str) -> RequestCapture:
+    def request_capture(self, stage: str, carries_image: bool | None = None) -> RequestCapture:
         """Where the model serving ``stage`` keeps a first request (``backends/first_requests.py``)."""
-        return self.model_for(stage).request_capture
+        return self.model_for(stage, carries_image).request_capture
 
     def describe(self) -> dict[str, Any]:
         if self._closed_description is not None:  # results are often written after close()
@@ -85,6 +101,7 @@ class HFBackend:
             "backend": "hf",
             "models": models,
             "stages": dict(self.stage_to_model),
+            **({"image_stages": dict(self.image_stage_to_model)} if self._sees_beyond_decide() else {}),
             "shared_llm_vlm": len(self.models) == 2 and self.models["llm"] is self.models["vlm"],
             "dtype": opts.resolved_dtype,
             "dtype_arg": opts.dtype,
@@ -100,6 +117,10 @@ class HFBackend:
             "allow_pickle": opts.allow_pickle,
             "random_weights": any(d["random_weights"] for d in models.values()),
         }
+
+    def _sees_beyond_decide(self) -> bool:
+        """Whether a stage besides the VLM stages sees images (described only then: old descriptions stay)."""
+        return bool(set(self.image_stage_to_model) - VLM_STAGES)
 
     def close(self) -> None:
         if self._closed_description is None:
@@ -136,13 +157,17 @@ def _load(src: ModelSource, opts: LoadOptions, want: str) -> HFModel:
         raise BackendError(f"hf: cannot load {want}={src.name!r} ({src.path}): {one_line(str(exc))}") from exc
 
 
-def create(args: dict[str, str], stages: frozenset[str]) -> HFBackend:
-    """Build the backend for ``stages`` (a subset of translate / stl / decide) from ``--model_args``."""
+def create(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str] = VLM_STAGES) -> HFBackend:
+    """Build the backend for ``stages`` (a subset of translate / stl / decide) from ``--model_args``;
+    ``vision_stages``: the stages whose conversations carry an image (``routing.py``)."""
     unknown = set(stages) - set(STAGES)
     if unknown:
         raise BackendError(f"hf: unknown stages {sorted(unknown)}; stages are {', '.join(STAGES)}")
     opts = LoadOptions.from_args(dict(args))
-    need_llm, need_vlm = bool(stages & LANGUAGE_STAGES), DECIDE in stages
+    seeing = seeing_stages(stages, vision_stages)
+    image_slots = {stage: slot_for(stage, True, bool(args.get("vlm"))) for stage in seeing}
+    need_llm = bool(stages & LANGUAGE_STAGES)
+    need_vlm = VLM in image_slots.values() or bool(stages - LANGUAGE_STAGES)
     if need_llm and not args.get("llm"):
         raise BackendError("hf: the translate / stl stages need llm=<model> (it may equal vlm=)")
     if need_vlm and not args.get("vlm"):
@@ -160,5 +185,15 @@ def create(args: dict[str, str], stages: frozenset[str]) -> HFBackend:
     else:
         for slot, src in sources.items():
             models[slot] = _load(src, opts, slot)
-    stage_to_model = {stage: ("vlm" if stage == DECIDE else "llm") for stage in stages}
-    return HFBackend(models, stage_to_model, opts)
+    for stage, slot in sorted(image_slots.items()):
+        if not isinstance(models[slot], VisionModel):  # llm= serves a stage that sees a frame: it must see
+            raise BackendError(f"hf: {stage} with an image needs an image-text-to-text model, and llm="
+                               f"{args['llm']!r} is text-only; give vlm=<model> (it may equal llm=)")
+    stage_to_model = {stage: slot_for(stage, False, VLM in models) for stage in stages}
+    return HFBackend(models, stage_to_model, opts, image_slots)
+
+
+def sees_images(args: dict[str, str]) -> bool:
+    """Whether these model_args see images in the language stages: a ``vlm=``, or an ``llm=`` that names an
+    image-text-to-text model (``image_models.py``; decided without loading it)."""
+    return bool(args.get("vlm")) or names_a_vlm(args.get("llm"))

@@ -33,12 +33,17 @@ from taravln_local.backends.hf.sampling import row_sampler
 from taravln_local.backends.hf.weights import load_weights
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
+from taravln_local.stages import DECIDE
 
 if TYPE_CHECKING:  # annotations only: torch and transformers load when a model does
     import torch
     from transformers import BatchEncoding, LogitsProcessor
 
 log = logging.getLogger(__name__)
+
+#: stages whose prompts repeat from call to call up to their frame (each episode's next step): their row
+#: prefixes are cached (``prefix.py``); every other stage reuses its shared system turn only
+ROW_PREFIX_STAGES = frozenset({DECIDE})
 
 
 def _first_token_clock() -> LogitsProcessor:
@@ -182,9 +187,12 @@ class HFModel:
             return None
         ids, mask = inputs["input_ids"], inputs["attention_mask"]
         rows = [ids[i][mask[i] == 1].tolist() for i in range(ids.shape[0])]
+        # a row prefix only where later calls repeat it (a navigator's next steps); a translation that sees its
+        # frame is asked once per episode: its system turn is shared, the rest is not worth keeping
+        ends = [self.row_prefix_end(r) if c.meta.get("stage") in ROW_PREFIX_STAGES else None
+                for r, c in zip(rows, conversations)]
         plan = self.prefix_cache.plan(rows, self.shared_prefix(systems.pop()), self.tokenizer.pad_token_id,
-                                      reserve=reserve, row_ends=[self.row_prefix_end(r) for r in rows],
-                                      positions=self.text_positions)
+                                      reserve=reserve, row_ends=ends, positions=self.text_positions)
         if plan is not None:
             plan.extra_inputs = self.reuse_inputs(inputs, plan)
         return plan
