@@ -207,3 +207,34 @@ def test_out_of_memory_releases_the_row_prefixes_and_halves_their_budget(tmp_pat
     assert calls == [3, 2, 1] and [g.text for g in again] == reference
     assert vlm.prefix_cache.row_budget == 32 * 2 ** 20  # halved once, and rebuilt as needed
     assert vlm.prefix_cache.stats["row_evictions"] == 3 and len(vlm.prefix_cache._rows) == 3
+
+
+def test_a_translation_that_sees_its_frame_shares_the_system_turn_and_keeps_no_row_prefix(tmp_path):
+    """--translator_vision first_frame: the translate batch with images goes to the VLM, reuses the translator's
+    system turn across the batch (the same greedy answers as without reuse), and stores no per-episode prefix
+    (each episode is translated once; the navigator's row prefixes keep their budget)."""
+    from PIL import Image
+
+    from taravln_local.backends.hf.backend import create
+    from taravln_local.roles import PRINCIPLES, PromptSet, Translator
+
+    translator = Translator(PromptSet(), PRINCIPLES, vision=True)
+    convs = []
+    for i, text in enumerate(["Go to the blue gate.", "Um, walk on to the red barrel and stop, thanks.",
+                              "Turn left to face the shed... no, the barn."]):
+        frame = tmp_path / f"f{i}.jpg"
+        Image.new("RGB", (640, 360), (60 + 40 * i, 140, 40)).save(frame)
+        convs.append(translator.conversation(f"farm_{i}", text, frame))
+    args = {"llm": "tiny:qwen2", "vlm": "tiny:qwen2.5-vl", "max_pixels": "57600"}
+    stages, seeing = frozenset({"translate", "stl", "decide"}), frozenset({"decide", "translate"})
+    on = create(args, stages, seeing)
+    off = create({**args, "prefix_cache": "off"}, stages, seeing)
+    gen = GenerationConfig(max_new_tokens=12)
+    got, plain = on.chat(convs, gen), off.chat(convs, gen)
+    assert [g.text for g in got] == [g.text for g in plain]
+    vlm = on.models["vlm"]
+    assert on.model_for("translate", carries_image=True) is vlm and on.model_for("translate", False) is on.models["llm"]
+    cached = {g.extra["prefix_cached_tokens"] for g in got}  # the system turn, once for the three rows
+    assert len(cached) == 1 and 1000 < cached.pop() <= len(vlm.shared_prefix(translator.system))
+    assert [g.extra["visual_tokens"] for g in got] == [[66]] * 3
+    assert vlm.prefix_cache.describe()["row_prefixes"] == 0 and vlm.prefix_cache.enabled
