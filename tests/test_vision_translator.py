@@ -247,3 +247,46 @@ def test_the_hash_changes_only_with_first_frame():
     # the grounding file alone changes it too: the seeing translator's hash covers its prompt
     assert config_hash(seen, {"prompt_hashes": prompts.hashes(vision=True)}) != \
         config_hash(seen, {"prompt_hashes": prompts.hashes()})
+
+
+def test_report_names_the_seeing_translator_by_its_vlm():
+    from taravln_local.outputs.results import ResultsConfig
+    from taravln_local.report import names
+
+    hf = dict(model="hf", model_args="llm=qwen2.5-7b-instruct,vlm=qwen2.5-vl-7b-instruct")
+    assert names.method_name(ResultsConfig(**hf)) == "T-araVLN (Qwen2.5-7B-Instruct)"
+    seen = ResultsConfig(**hf, translator_vision="first_frame")
+    assert names.method_name(seen) == "T-araVLN + first frame (Qwen2.5-VL-7B-Instruct)"
+    assert names.translator_llm(ResultsConfig(model="hf", model_args="vlm=v", llm_model="hf",
+                                              llm_model_args="llm=tiny:qwen2.5-vl", translator_vision="first_frame",
+                                              principles="RM")) == "tiny:qwen2.5-vl"
+    assert names.method_name(ResultsConfig(model="openai", model_args="model=m", translator_vision="first_frame",
+                                           principles="RM")) == "T-araVLN[RM] + first frame (m)"
+
+
+def test_a_sweep_builds_one_backend_seeing_for_every_variant_that_needs_it(monkeypatch):
+    """A text and a seeing translator over one backend: built once, for the union of the stages that carry an
+    image (routing is per conversation, so the text variant's translations still go to its LLM)."""
+    from taravln_local.sweep import models
+
+    made = []
+    monkeypatch.setattr(models, "create_requested", lambda request: made.append(request) or _Stub())
+    base = dict(dataset="demo", output_path="o", model="hf", model_args="llm=tiny:qwen2,vlm=tiny:qwen2.5-vl")
+    pool = models.ModelPool([RunConfig(**base), RunConfig(**base, translator_vision="first_frame")])
+    first, second = pool.backends_for(RunConfig(**base)), pool.backends_for(RunConfig(**base, translator_vision="first_frame"))
+    assert first.navigator is second.navigator and len(made) == 1
+    assert made[0].stages == frozenset({"translate", "stl", "decide"})
+    assert made[0].vision_stages == frozenset({"decide", "translate"})
+
+
+class _Stub:
+    name, needs_language = "stub", True
+
+    def chat(self, conversations, generation):
+        return []
+
+    def describe(self):
+        return {}
+
+    def close(self):
+        pass

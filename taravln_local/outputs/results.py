@@ -187,6 +187,7 @@ class ResultsConfig(JsonBlock):
     llm_model_args: str | None = None
     translator: str | bool = _run_default("translator")
     principles: str | list[str] = _run_default("principles")
+    translator_vision: str | None = None  # written only when set (first_frame): absent means off
     guided: str | bool | None = None
     scenes: str | list[str] | None = None
     episodes: str | list[str] | None = None

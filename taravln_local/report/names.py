@@ -13,6 +13,8 @@ local path by its folder or file name.
     method_name(ResultsConfig(model="hf", model_args="llm=qwen2.5-7b-instruct,vlm=..."))
                                                                           # 'T-araVLN (Qwen2.5-7B-Instruct)'
     principle_set_name(ResultsConfig(model="hf", principles="RM"))        # '+ Representational Movement'
+    method_name(ResultsConfig(model="hf", model_args="llm=qwen2.5-7b-instruct,vlm=qwen2.5-vl-7b-instruct",
+                              translator_vision="first_frame"))  # 'T-araVLN + first frame (Qwen2.5-VL-7B-Instruct)'
 
 Two runs that would get the same name are told apart by what differs between them (the navigator,
 then the principle set, then the folder name), so a row is never ambiguous.
@@ -78,13 +80,22 @@ def _model_of(backend: str | None, args: dict[str, str], key: str) -> str | None
     return display_model(args.get(key)) or (str(backend) if backend else None)
 
 
+def translator_sees(config: ResultsConfig) -> bool:
+    """Whether the translator was shown frame 0'0 (``--translator_vision first_frame``, our extension)."""
+    return translates(config) and config.translator_vision == "first_frame"
+
+
 def translator_llm(config: ResultsConfig) -> str | None:
-    """The LLM behind the translator ("LLM for T." in Table 1), or None when nothing translates."""
+    """The LLM behind the translator ("LLM for T." in Table 1), or None when nothing translates; a translator that
+    sees frame 0'0 names the VLM that answered it (``vlm=`` of its backend, else that backend's ``llm=``)."""
     if not translates(config):
         return None
-    if config.llm_model:
-        return _model_of(config.llm_model, _args(config.llm_model_args), "llm")
-    return _model_of(config.model, _args(config.model_args), "llm")
+    backend, args = (config.llm_model, _args(config.llm_model_args)) if config.llm_model else \
+        (config.model, _args(config.model_args))
+    key = "llm"
+    if translator_sees(config):  # as backends/routing.py sends it (openai's model= before its llm=)
+        key = next((k for k in ("vlm", "model") if k in args), "llm")
+    return _model_of(backend, args, key)
 
 
 def navigator_vlm(config: ResultsConfig) -> str | None:
@@ -138,6 +149,8 @@ def method_name(config: ResultsConfig) -> str:
         return "AgriVLN-style"
     ps = principle_list(config)
     tag = "" if len(ps) == len(PRINCIPLES) else f"[{','.join(ps) or 'none'}]"
+    if translator_sees(config):
+        tag += " + first frame"
     return f"T-araVLN{tag} ({translator_llm(config)})"
 
 

@@ -130,8 +130,9 @@ class ModelPool:
             if key[0] != "hf":
                 continue
             args = dict(key[1])
+            sees = "decide" in stages or bool(stages & self._vision.get(key, set()) - {"decide"})  # a VLM is loaded
             loads = ([args["llm"]] if stages - {"decide"} and "llm" in args else []) + \
-                    ([args["vlm"]] if "decide" in stages and "vlm" in args else [])
+                    ([args["vlm"]] if sees and "vlm" in args else [])
             for name in set(loads):
                 seen.setdefault((key[0], name), []).append(key)
         for (backend, name), keys in seen.items():
