@@ -119,7 +119,8 @@ def test_openai_translate_request_carries_one_image_frame_0_0_to_the_vlm(tmp_pat
         got[eid] = base64.b64decode(url.split(",", 1)[1])
     assert got == {eid: first_frame(eid).read_bytes() for eid in EPISODES}
     # the subtask lists still go to the text LLM, without an image
-    stl = [b for b in requests if isinstance(b["messages"][1]["content"], str) and "<instruction>" in b["messages"][1]["content"]]
+    users = [(b, b["messages"][1]["content"]) for b in requests]
+    stl = [b for b, user in users if isinstance(user, str) and "<instruction>" in user]
     assert len(stl) == len(EPISODES) and {b["model"] for b in stl} == {"text-llm"}
     recs = samples_by_id(out)
     assert all((recs[e]["translator_frame"], recs[e]["translator_visual_tokens"]) == ("0'0", None) for e in EPISODES)
@@ -216,8 +217,8 @@ def test_a_first_frame_that_cannot_be_sent_fails_its_episode_at_translate():
 
     def run_batch(stage, convs):
         sent.extend((stage, c.meta["episode_id"], [p.path for p in c.images]) for c in convs)
-        return [Generation("<thought>t</thought><after_instruction>Go.</after_instruction>", extra={"visual_tokens": [7]})
-                for _ in convs]
+        answer = "<thought>t</thought><after_instruction>Go.</after_instruction>"
+        return [Generation(answer, extra={"visual_tokens": [7]}) for _ in convs]
 
     live, failures = translate(stages, preps, run_batch)
     assert sent == [("translate", "garden_1", [first_frame("garden_1")])]
@@ -273,7 +274,8 @@ def test_a_sweep_builds_one_backend_seeing_for_every_variant_that_needs_it(monke
     monkeypatch.setattr(models, "create_requested", lambda request: made.append(request) or _Stub())
     base = dict(dataset="demo", output_path="o", model="hf", model_args="llm=tiny:qwen2,vlm=tiny:qwen2.5-vl")
     pool = models.ModelPool([RunConfig(**base), RunConfig(**base, translator_vision="first_frame")])
-    first, second = pool.backends_for(RunConfig(**base)), pool.backends_for(RunConfig(**base, translator_vision="first_frame"))
+    first = pool.backends_for(RunConfig(**base))
+    second = pool.backends_for(RunConfig(**base, translator_vision="first_frame"))
     assert first.navigator is second.navigator and len(made) == 1
     assert made[0].stages == frozenset({"translate", "stl", "decide"})
     assert made[0].vision_stages == frozenset({"decide", "translate"})

@@ -73,7 +73,8 @@ class FixedPolicy(_Policy):
         return {"backend": self.name, "action": self.fixed}
 
 
-def create_random(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str] = VLM_STAGES) -> RandomPolicy:
+def create_random(args: dict[str, str], stages: frozenset[str],
+                  vision_stages: frozenset[str] = VLM_STAGES) -> RandomPolicy:
     unknown = set(args) - {"seed"}
     if unknown:
         raise BackendError(f"random: unknown model_args {sorted(unknown)}; expected seed=N")
@@ -83,7 +84,8 @@ def create_random(args: dict[str, str], stages: frozenset[str], vision_stages: f
         raise BackendError(f"random: seed must be an integer, got {args['seed']!r}") from None
 
 
-def create_fixed(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str] = VLM_STAGES) -> FixedPolicy:
+def create_fixed(args: dict[str, str], stages: frozenset[str],
+                 vision_stages: frozenset[str] = VLM_STAGES) -> FixedPolicy:
     unknown = set(args) - {"action"}
     if unknown:
         raise BackendError(f"fixed: unknown model_args {sorted(unknown)}; expected action=[FORWARD]")

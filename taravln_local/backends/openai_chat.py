@@ -25,8 +25,8 @@ Three kinds of failure are kept apart:
     [gen] = backend.chat([conversation], GenerationConfig(max_new_tokens=64))
 
 ``model_args``: ``base_url`` (default ``http://127.0.0.1:8000/v1``), ``llm`` (translator + STL), ``vlm``
-(navigator, and a translation that sees frame 0'0 with ``--translator_vision first_frame``), ``model`` (fallback for both), ``concurrency`` (8), ``timeout`` (120 s: the deadline of each
-HTTP request as a whole -- connect, send and the read of the entire answer, however the server paces its
+(navigator, and a translation that sees frame 0'0 with ``--translator_vision first_frame``), ``model`` (fallback
+for both), ``concurrency`` (8), ``timeout`` (120 s: the deadline of each HTTP request as a whole -- connect, send and the read of the entire answer, however the server paces its
 bytes; see :mod:`.http_deadline`), ``max_retries`` (4, i.e. up to 5 tries, so a conversation takes at
 most ``5 * timeout`` plus the capped back-off waits), ``backoff`` (0.5 s base), ``max_response_mb``
 (4: a larger answer body is not read, see :mod:`.http_retry`), ``api_key_env`` (``OPENAI_API_KEY``;
@@ -84,8 +84,8 @@ from taravln_local.backends.credentials import (
     warn_if_plain_http,
 )
 from taravln_local.backends.grammar_check import under_grammar
-from taravln_local.backends.image_models import names_a_vlm
 from taravln_local.backends.http_retry import MAX_RESPONSE_BYTES, RetryPolicy, post_json, read_capped
+from taravln_local.backends.image_models import names_a_vlm
 from taravln_local.backends.openai_guidance import (
     SERVERS,
     field_name,
@@ -94,10 +94,10 @@ from taravln_local.backends.openai_guidance import (
     tagged_answer,
     vllm_version,
 )
+from taravln_local.backends.routing import seeing_stages, slot_for
 from taravln_local.backends.server_facts import ServerFacts
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
-from taravln_local.backends.routing import seeing_stages, slot_for
 from taravln_local.stages import LANGUAGE_STAGES, STAGES, VLM_STAGES
 from taravln_local.text_safety import cap
 
@@ -189,7 +189,8 @@ class OpenAISettings:
         retry = RetryPolicy(max_retries=_int(args, "max_retries", 4, minimum=0),
                             backoff_s=_float(args, "backoff", 0.5, minimum=0.0))
         max_mb = _float(args, "max_response_mb", MAX_RESPONSE_BYTES / 2**20, minimum=1 / 1024)
-        return cls(base_url=base_url, models=models, image_models=image_models, concurrency=_int(args, "concurrency", 8, minimum=1),
+        return cls(base_url=base_url, models=models, image_models=image_models,
+                   concurrency=_int(args, "concurrency", 8, minimum=1),
                    timeout_s=_float(args, "timeout", 120.0, minimum=1e-3), retry=retry,
                    max_response_bytes=int(max_mb * 2**20),
                    api_key_env=check_env_name(NAME, args.get("api_key_env", "OPENAI_API_KEY")),
@@ -560,7 +561,8 @@ class OpenAIChatBackend:
         return gen
 
 
-def create(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str] = VLM_STAGES) -> OpenAIChatBackend:
+def create(args: dict[str, str], stages: frozenset[str],
+           vision_stages: frozenset[str] = VLM_STAGES) -> OpenAIChatBackend:
     """Registry entry point: validate ``model_args`` (BackendError if unusable) and build the backend;
     ``vision_stages``: the stages whose conversations carry an image (``routing.py``)."""
     settings = OpenAISettings.from_args(dict(args), frozenset(stages), frozenset(vision_stages))

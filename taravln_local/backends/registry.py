@@ -11,8 +11,9 @@ Every target is ``module:function`` with the signature
 ``create(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str]) -> Backend``
 (``vision_stages``: the stages whose conversations carry an image, see :mod:`.routing`); the module may declare
 ``sees_images(args) -> bool`` (whether those model_args name a model that reads images, for
-``--translator_vision`` on ``--llm_model``), ``LOCATION_ARGS``, the ``--model_args`` keys that only say where or how fast, and ``SERVED_AT_ARGS``, those of
-them that say where the model is served (a sweep never shares a backend across them).
+``--translator_vision`` on ``--llm_model``), ``LOCATION_ARGS``, the ``--model_args`` keys that only say where or
+how fast, and ``SERVED_AT_ARGS``, those of them that say where the model is served (a sweep never shares a
+backend across them).
 """
 
 from __future__ import annotations
