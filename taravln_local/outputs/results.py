@@ -190,6 +190,7 @@ class ResultsConfig(JsonBlock):
     translator: str | bool = _run_default("translator")
     principles: str | list[str] = _run_default("principles")
     instruction_field: str | None = None  # A2A-MI: what the model read; absent (None) in runs from before it
+    translator_vision: str | None = None  # written only when set (first_frame): absent means off
     guided: str | bool | None = None
     scenes: str | list[str] | None = None
     episodes: str | list[str] | None = None
