@@ -8,7 +8,9 @@ answer is generated under the grammar of its stage, so it parses by construction
   exactly the fields the subtask-list prompt asks for, steps numbered from 1, the first start condition
   ``"always"`` -- laid out as the prompt's own example;
 - ``decide``: an optional ``<thought>``, exactly one ``<action>`` of the four, and a ``<state>`` line that
-  keeps a state or makes one of the two allowed changes (pending -> doing, doing -> done).
+  keeps a state or makes one of the two allowed changes (pending -> doing, doing -> done);
+- ``repair`` and ``check`` (``--method imac``): ``<mistake>`` holding ``None.`` then ``<decision_summary>``, or
+  a bounded mistake, ``<corrected_instruction>`` and ``<decision_summary>`` -- the two answers the prompt asks for.
 
 One tree of :class:`Lit` / :class:`Text` / :class:`Seq` / :class:`Alt` / :class:`Opt` nodes per stage is
 rendered as EBNF (xgrammar in-process; llama.cpp's GBNF is the same syntax), as a regex (vLLM, SGLang),
@@ -30,7 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Union
 
 from taravln_local.actions import ACTIONS, CHANGES, STATES
-from taravln_local.stages import DECIDE, STL, TRANSLATE
+from taravln_local.stages import CHECK, DECIDE, REPAIR, STL, TRANSLATE
 
 # --- bounds: characters of free text (about 4 characters a token for English BPE) ------------------------
 THOUGHT_CHARS = 200
@@ -38,6 +40,8 @@ AFTER_CHARS = 400
 DECIDE_THOUGHT_CHARS = 120
 STL_MAX_STEPS = 6
 STL_FIELD_CHARS = 80
+MISTAKE_CHARS = 80
+SUMMARY_CHARS = 160
 
 
 # --- the grammar tree ---------------------------------------------------------------------------------
@@ -222,4 +226,25 @@ def decide_format() -> AnswerFormat:
                         lambda a: _tagged(a.get("thought"), ("action", a.get("action", "")), ("state", a.get("state", ""))))
 
 
-ANSWER_FORMATS: dict[str, AnswerFormat] = {f.stage: f for f in (translate_format(), stl_format(), decide_format())}
+def _render_verdict(a: dict[str, Any]) -> str:
+    mistake = a.get("mistake") or "None."
+    parts = [("mistake", mistake)]
+    if mistake != "None.":
+        parts.append(("corrected_instruction", a.get("corrected_instruction", "")))
+    return _tagged(None, *parts, ("decision_summary", a.get("decision_summary", "")))
+
+
+def verdict_format(stage: str) -> AnswerFormat:
+    """IMAC's repair or check answer: no mistake, or the mistake with the whole corrected text."""
+    summary = Seq((Lit("<decision_summary>"), Text(SUMMARY_CHARS), Lit("</decision_summary>")))
+    none = Seq((Lit("None.</mistake>\n"), summary))
+    found = Seq((Text(MISTAKE_CHARS), Lit("</mistake>\n<corrected_instruction>"), Text(AFTER_CHARS),
+                 Lit("</corrected_instruction>\n"), summary))
+    grammar = Seq((Lit("<mistake>"), Alt((none, found))))
+    schema = _schema({"mistake": {"type": "string"}, "corrected_instruction": {"type": "string"},
+                      "decision_summary": {"type": "string"}}, ["mistake", "corrected_instruction", "decision_summary"])
+    return AnswerFormat(stage, grammar, schema, _render_verdict)
+
+
+ANSWER_FORMATS: dict[str, AnswerFormat] = {f.stage: f for f in (translate_format(), stl_format(), decide_format(),
+                                                                 verdict_format(REPAIR), verdict_format(CHECK))}

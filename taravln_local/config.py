@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
 from taravln_local.backends.registry import LANGUAGE_BACKENDS, MODEL_MAPPING
-from taravln_local.config_fields import (LOCATION, ON_OFF, OUTPUT, OnOff, alias_clashes, check_fields,
+from taravln_local.config_fields import (LATER, LOCATION, ON_OFF, OUTPUT, OnOff, alias_clashes, check_fields,
                                          fold_aliases, input_keys, merge_layers, option, spec_of, split_list,
                                          written_config)
 from taravln_local.config_sections import (DatasetOptions, GenerationOptions, OutputOptions, ScoringOptions,
@@ -31,6 +31,8 @@ from taravln_local.data.episode import SCENES as SCENE_NAMES
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import UsageError
 from taravln_local.gen_kwargs import GenKwargs
+from taravln_local.methods import IMAC, METHODS, resolve
+from taravln_local.model_args import POLICIES
 from taravln_local.roles.prompt_set import PRINCIPLES as PRINCIPLE_NAMES
 from taravln_local.sampling_presets import resolve_presets
 from taravln_local.secret_args import refuse_secrets
@@ -50,12 +52,15 @@ class RunConfig:
     llm_model: str | None = option(None, "separate backend for the translator and the subtask list",
                                    LANGUAGE_BACKENDS, role=OUTPUT)
     llm_model_args: str = option("", "options of --llm_model, k=v,k=v", takes="table", role=OUTPUT)
-    translator: bool = option(True, "off gives the AgriVLN baseline (instruction straight to the subtask list)",
-                              role=OUTPUT, form=ON_OFF)
+    translator: bool = option(True, "off gives the AgriVLN baseline (instruction straight to the subtask list); "
+                              "set by --method agrivln / imac", role=OUTPUT, form=ON_OFF)
     principles: str = option(",".join(PRINCIPLE_NAMES), "translation principles, any subset of IR,ER,HL,RR,RM "
                              "(empty string: none)", takes="list", role=OUTPUT)
     protocol: str = ScoringOptions.protocol.field()
-    protocol_variant: str = ScoringOptions.protocol_variant.field()
+    # unset: the method's own revision (imac for --method imac, else tara), resolved before anything reads it
+    protocol_variant: str = ScoringOptions.protocol_variant.field(
+        default=None, help="evaluator revision: tara (T-araVLN), agrivln (AgriVLN 2026), imac (IMAC/MDE-AgriVLN), "
+        "agrivln-2025 (AgriVLN v1) -- its scoring and decide horizon (default: tara; imac with --method imac)")
     instruction_field: str = DatasetOptions.instruction_field.field()
     early_stop: bool = option(True, "stop calling the VLM once an episode's outcome is decided (same metrics)",
                               role=OUTPUT, form=ON_OFF)
@@ -82,6 +87,10 @@ class RunConfig:
     label: str | None = OutputOptions.label.field()
     fail_fast: bool = OutputOptions.fail_fast.field()
     follow_links: bool = DatasetOptions.follow_links.field()
+    # added after runs existed: last, so the config blocks written before keep their key order
+    method: str = option("tara", "pipeline: tara (translator, subtask list, navigator), agrivln (no translator; "
+                         "= --translator off), imac (IMAC-AgriVLN: the VLM repairs the instruction on frame 0'0 and "
+                         "checks the current subtask on every frame; no translator)", METHODS, role=LATER)
     # the budgets' keywords from before --gen_kwargs, for Python callers: folded into the two fields above
     max_new_tokens: InitVar[int | None] = None
     llm_max_new_tokens: InitVar[int | None] = None
@@ -92,6 +101,11 @@ class RunConfig:
                                           **{k: v for k, v in legacy.items() if v is not None}})
         self.gen_kwargs, self.llm_gen_kwargs = folded["gen_kwargs"], folded["llm_gen_kwargs"]
         check_fields(self, ("dataset", "output_path", "model"))
+        self.method, self.translator, self.protocol_variant = resolve(self.method, self.translator,
+                                                                      self.protocol_variant)
+        if self.method == IMAC and self.model in POLICIES:
+            raise UsageError(f"--method imac needs a VLM for its repair and check calls; --model {self.model} is "
+                             "an action policy")
         if self.batch_size < 1:
             raise UsageError(f"--batch_size must be >= 1; got {self.batch_size}")
         if self.limit is not None and self.limit < 1:

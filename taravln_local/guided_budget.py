@@ -17,11 +17,12 @@ that sets it up, naming both numbers, and the printed table says it under the re
 from __future__ import annotations
 
 from taravln_local.answer_grammar import ANSWER_FORMATS, longest_chars
-from taravln_local.stages import DECIDE, STL, TRANSLATE
+from taravln_local.stages import CHECK, DECIDE, REPAIR, STL, TRANSLATE
 
 #: tokens per character of the grammar's longest answer that a budget must allow (the worst case for ASCII)
 TOKENS_PER_CHAR = 1
-_FLAG = {TRANSLATE: "--llm_gen_kwargs", STL: "--llm_gen_kwargs", DECIDE: "--gen_kwargs"}
+_FLAG = {TRANSLATE: "--llm_gen_kwargs", STL: "--llm_gen_kwargs", DECIDE: "--gen_kwargs", REPAIR: "--gen_kwargs",
+         CHECK: "--gen_kwargs"}
 
 
 def grammar_tokens(stage: str) -> int:

@@ -25,6 +25,7 @@ from taravln_local.backends.base import parse_model_args
 from taravln_local.backends.registry import location_args
 from taravln_local.config import RunConfig
 from taravln_local.config_fields import LATER, LOCATION, identity_roles, written_defaults
+from taravln_local.methods import hashed_method
 
 # Each RunConfig field declares its role where it is declared (config_fields.OUTPUT / LOCATION / LATER);
 # the two lists below follow from those declarations, in field order.
@@ -45,6 +46,8 @@ def output_config(config: dict[str, Any]) -> dict[str, Any]:
     """The output-determining part of a ``RunConfig.to_dict()``: model_args parsed, location keys out."""
     keyed = {k: v for k, v in config.items()
              if k not in NON_OUTPUT_FIELDS and not (k in LATER_FIELDS and v == LATER_FIELDS[k])}
+    if "method" in keyed and not hashed_method(config):  # agrivln is --translator off by name: hashed as before
+        del keyed["method"]
     for backend_key, args_key in _MODEL_ARGS:
         if args_key in keyed:
             keyed[args_key] = output_model_args(config.get(backend_key), parse_model_args(keyed[args_key]))

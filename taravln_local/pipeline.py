@@ -49,6 +49,7 @@ from taravln_local.data.load import discover_episodes
 from taravln_local.data_parallel import World, ranks
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.identity import config_hash
+from taravln_local.methods import IMAC
 from taravln_local.outputs.results import RunResults, build_results
 from taravln_local.outputs.run_folder import RunFolder
 from taravln_local.outputs.samples import RecordQueries
@@ -59,6 +60,7 @@ from taravln_local.roles.prompt_set import PromptSet
 from taravln_local.runner.backend_pair import BackendPair, build_backends
 from taravln_local.runner.loop import Runner
 from taravln_local.runner.wiring import wire_loop
+from taravln_local.stages import ALL_STAGES, STAGES
 
 log = logging.getLogger(__name__)
 
@@ -96,13 +98,18 @@ class RunPlan:
     folder_config: dict[str, Any]  # what run_config.json holds
 
 
+def run_stages(cfg: RunConfig) -> tuple[str, ...]:
+    """The stages this run's profile lists: the three of every run, and IMAC's two for ``--method imac``."""
+    return ALL_STAGES if cfg.method == IMAC else STAGES
+
+
 def plan_run(cfg: RunConfig) -> RunPlan:
     """Step 1: the dataset read, the episodes selected, the prompts and the config hash fixed."""
     root = resolve_dataset_root(cfg.dataset)
     all_ids = discover_episodes(root)
     selected = select_episodes(all_ids, cfg)
     prompts = PromptSet()
-    prompt_hashes = prompts.hashes(cfg.principle_list)
+    prompt_hashes = prompts.hashes(cfg.principle_list, imac=cfg.method == IMAC)
     located = {"dataset_path": str(root), "prompt_hashes": prompt_hashes}
     return RunPlan(root, all_ids, selected, prompts, prompt_hashes, config_hash(cfg.to_dict(), located),
                    resume=cfg.resume, folder_config=config_block(cfg, root, prompt_hashes=prompt_hashes))
@@ -171,7 +178,7 @@ class Run:
         progress = ProgressBar(total=share.total, already=share.already,
                                mode=cfg.progress if self.world.is_main else "off")
         writer = self.folder.writer(self.world.rank, self.world.world, plan.run_hash)
-        profiler = Profiler()
+        profiler = Profiler(run_stages(cfg))
         try:
             Runner(parts.stages, cfg.batch_size, writer.append, profiler, progress.update,
                    fail_fast=cfg.fail_fast).run(share.mine, load=parts.load)

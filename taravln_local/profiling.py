@@ -1,4 +1,5 @@
-"""Latency and token accounting per pipeline stage (``translate``, ``stl``, ``decide``).
+"""Latency and token accounting per pipeline stage (``translate``, ``stl``, ``decide``; ``repair`` and
+``check`` for a run that makes them: ``Profiler(ALL_STAGES)``, so no other run's profile gains a row).
 
 The runner records one entry per backend batch; :meth:`Profiler.summary` turns them into the
 ``profile`` block of results.json (docs/outputs.md, "profile"): calls, batches, tokens, latency percentiles and
@@ -24,7 +25,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Iterator
 
-from taravln_local.stages import STAGES
+from taravln_local.stages import ALL_STAGES, STAGES
 
 
 def _percentile(values: list[float], q: float) -> float | None:
@@ -125,13 +126,15 @@ class _BatchRecord:
 
 
 class Profiler:
-    def __init__(self) -> None:
-        self.stages = {s: StageStats() for s in STAGES}
+    def __init__(self, stages: tuple[str, ...] = STAGES) -> None:
+        self.stages = {s: StageStats() for s in stages}
         self.started = time.perf_counter()
 
     @contextmanager
     def batch(self, stage: str) -> Iterator[_BatchRecord]:
-        stats = self.stages[stage]
+        if stage not in ALL_STAGES:
+            raise KeyError(stage)
+        stats = self.stages.setdefault(stage, StageStats())  # a stage not listed at the start gets its row on use
         rec = _BatchRecord(stats)
         try:
             yield rec
@@ -181,10 +184,11 @@ def ranked_summary(ranks: list[tuple[dict[str, StageStats], dict[str, Any]]]) ->
     slowest rank's; ``peak_memory_bytes`` is summed (the ranks run side by side); ``device`` is rank 0's.
     ``world_size`` and ``ranks`` (each rank's own summary, with its ``rank``) say who did what.
     """
-    pooled = {s: StageStats() for s in STAGES}
+    names = [s for s in ALL_STAGES if any(s in stages for stages, _ in ranks)]
+    pooled = {s: StageStats() for s in names}
     for stages, _ in ranks:
-        for s in STAGES:
-            pooled[s] = add_stats(pooled[s], stages[s])
+        for s in names:
+            pooled[s] = add_stats(pooled[s], stages.get(s, StageStats()))
     summaries = [summary for _, summary in ranks]
     out: dict[str, Any] = {s: st.to_dict() for s, st in pooled.items()}
     out["wall_s"] = max(x["wall_s"] for x in summaries)

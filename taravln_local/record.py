@@ -45,6 +45,10 @@ GENERATION_FACTS = ("finish_reason", "visual_tokens", "tries", "retry_reasons", 
                     "cached", "refused_facts", "sample_seed")
 
 
+#: record fields a run writes only when it uses them (--method imac): every other run's lines stay as they were
+WRITTEN_WHEN_SET = ("repair", "checks", "subtask_rewrites")
+
+
 def generation_facts(gen: Generation) -> dict[str, Any]:
     """Token counts and the :data:`GENERATION_FACTS` of one ``Generation``."""
     facts = {"prompt_tokens": gen.prompt_tokens, "completion_tokens": gen.completion_tokens}
@@ -124,6 +128,11 @@ class EpisodeRecord:
     subtask_count_stl: int | None = None
     state_log: list[dict[str, Any]] | None = None
     state_rejections: list[dict[str, Any]] = field(default_factory=list)
+    # --- IMAC-AgriVLN (--method imac; written only when set, docs/outputs.md): the repair answer, every check
+    # answer, every rewrite of a subtask's text in the list
+    repair: dict[str, Any] | None = None
+    checks: list[dict[str, Any]] | None = None
+    subtask_rewrites: list[dict[str, Any]] | None = None
     steps: list[StepRecord] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)  # non-fatal dataset findings for this episode
     config_hash: str | None = None
@@ -195,7 +204,7 @@ class EpisodeRecord:
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
         for f in fields(self):
-            if f.name == "unknown":
+            if f.name == "unknown" or (f.name in WRITTEN_WHEN_SET and getattr(self, f.name) is None):
                 continue
             value = getattr(self, f.name)
             out[f.name] = [s.to_json() for s in value] if f.name == "steps" else value

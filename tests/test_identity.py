@@ -76,7 +76,7 @@ def test_the_hash_lists_follow_from_each_fields_identity_role():
     # the hand lists they replaced (main before issue 18), less "config", which RunConfig never had
     assert set(NON_OUTPUT_FIELDS) == {"output_path", "batch_size", "scenes", "episodes", "limit", "resume",
                                       "export_upstream", "progress", "offline", "fail_fast", "label"}
-    assert LATER_FIELDS == {"follow_links": False, "instruction_field": "instruction"}
+    assert LATER_FIELDS == {"follow_links": False, "instruction_field": "instruction", "method": "tara"}
 
 
 def test_a_new_field_without_an_identity_role_is_refused():
@@ -122,13 +122,15 @@ WRITTEN_KEYS = ["dataset", "output_path", "model", "model_args", "llm_model", "l
                 "scenes", "episodes", "limit", "seed", "resume", "bertscore_model", "bertscore_layers", "bertscore",
                 "complexity", "stl_fallback", "guided", "max_new_tokens", "llm_max_new_tokens", "export_upstream",
                 "progress", "offline", "label", "fail_fast", "follow_links"]
+#: keys added since, each after the ones before it (so an old block's keys keep their order)
+ADDED_KEYS = ["method"]
 
 
 def test_configs_of_existing_runs_keep_their_hashes_and_written_blocks():
     for expected, kw in PINNED.items():
         written = RunConfig(**kw).to_dict()
         assert config_hash(written, EXTRA) == expected, kw
-        assert list(written) == WRITTEN_KEYS
+        assert list(written) == WRITTEN_KEYS + ADDED_KEYS
     written = RunConfig(**PINNED["cbb32d1ce632f12f"]).to_dict()
     assert (written["guided"], written["early_stop"], written["translator"], written["resume"]) == \
         ("on", "off", "on", "off")

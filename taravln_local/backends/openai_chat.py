@@ -96,7 +96,7 @@ from taravln_local.backends.openai_guidance import (
 from taravln_local.backends.server_facts import ServerFacts
 from taravln_local.messages import Conversation
 from taravln_local.reasoning import strip_think
-from taravln_local.stages import LANGUAGE_STAGES, STAGES
+from taravln_local.stages import ALL_STAGES, LANGUAGE_STAGES
 from taravln_local.text_safety import cap
 
 NAME = "openai"
@@ -157,9 +157,9 @@ class OpenAISettings:
         unknown = sorted(set(args) - set(KNOWN_ARGS))
         if unknown:
             raise BackendError(f"openai: unknown model_args {unknown}; known: {', '.join(KNOWN_ARGS)}")
-        bad = sorted(set(stages) - set(STAGES))
+        bad = sorted(set(stages) - set(ALL_STAGES))
         if bad:
-            raise BackendError(f"openai: unknown stages {bad}; known: {', '.join(STAGES)}")
+            raise BackendError(f"openai: unknown stages {bad}; known: {', '.join(ALL_STAGES)}")
 
         base_url = args.get("base_url", DEFAULT_BASE_URL).rstrip("/")
         parsed = urllib.parse.urlsplit(base_url)

@@ -1,6 +1,7 @@
 """``replay`` backend: answers from a recorded responses file (docs/models.md, "Replay responses").
 
     {"farm_1": {"translator": "<raw>", "stl": "<raw>", "decide": {"0'0": "<raw>", "0'2": "..."}}}
+    {"farm_1": {"repair": "<raw>", "stl": "<raw>", "check": {"0'0": "<raw>", ...}, "decide": {...}}}   # --method imac
 
 The raw texts go through the same parsers as live model output, so a replay run reproduces step
 by step what the authors' loop would have done with those responses. A missing entry is an error
@@ -20,9 +21,11 @@ from typing import Any
 
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.messages import Conversation
-from taravln_local.stages import DECIDE, STL, TRANSLATE
+from taravln_local.stages import CHECK, DECIDE, REPAIR, STL, TRANSLATE
 
-FILE_KEYS = {TRANSLATE: "translator", STL: "stl", DECIDE: "decide"}  # stage -> key in the responses file
+# stage -> key in the responses file
+FILE_KEYS = {TRANSLATE: "translator", STL: "stl", DECIDE: "decide", REPAIR: "repair", CHECK: "check"}
+PER_FRAME = (DECIDE, CHECK)  # stages answered once per decided frame: {time: raw}
 
 
 def load_responses(path: Path) -> dict[str, Any]:
@@ -54,13 +57,13 @@ class ReplayBackend:
         where = f"{self.path.name}[{episode_id!r}]"
         if not isinstance(entry, dict):
             raise KeyError(f"replay: {where}: no recorded responses for this episode")
-        if stage == DECIDE:
+        if stage in PER_FRAME:
             steps = entry.get(key)
             time = conv.meta.get("time")
             if not isinstance(steps, dict):
-                raise KeyError(f"replay: {where}['decide']: missing or not an object")
+                raise KeyError(f"replay: {where}[{key!r}]: missing or not an object")
             if time not in steps:
-                raise KeyError(f"replay: {where}['decide']: no response recorded for time {time}")
+                raise KeyError(f"replay: {where}[{key!r}]: no response recorded for time {time}")
             text = steps[time]
         else:
             if key not in entry:

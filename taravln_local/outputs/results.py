@@ -36,7 +36,7 @@ from taravln_local.protocol.aggregate import aggregate
 from taravln_local.protocol.bootstrap import BOOTSTRAP, DEFAULT_RESAMPLES, DEFAULT_SEED, LEVEL
 from taravln_local.protocol.intervals import SR_INTERVAL, NonFiniteValue, intervals_by_group
 from taravln_local.record import EpisodeRecord
-from taravln_local.stages import DECIDE, STL, STAGES, TRANSLATE
+from taravln_local.stages import ALL_STAGES, CHECK, DECIDE, REPAIR, STL, TRANSLATE
 from taravln_local.text_safety import dumps
 
 OVERALL = "all"  # the group of every episode
@@ -155,6 +155,13 @@ class CallTotals(JsonBlock):
     parse_failures: dict[str, int] = field(default_factory=dict)  # per stage
     n_translator_parse_failures: int = 0
     n_stl_fallbacks: int = 0
+    # --method imac only (absent from every other run's file): IMAC's calls, and the list rewrites they made
+    n_repair_calls: int | None = None
+    n_check_calls: int | None = None
+    n_check_calls_upstream: int | None = None  # one per decided frame in the authors' loop
+    n_check_calls_upstream_range: list[int] | None = None
+    n_instructions_repaired: int | None = None
+    n_subtask_rewrites: int | None = None
 
 
 @dataclass
@@ -241,6 +248,8 @@ class StageProfile(JsonBlock):
     prompt_tokens_per_s: float | None = None
     n_decision_calls_upstream: int | None = None
     n_decision_calls_upstream_range: list[int] | None = None
+    n_calls_upstream: int | None = None  # ``check``: the authors' loop's check calls (one per decided frame)
+    n_calls_upstream_range: list[int] | None = None
 
 
 @dataclass
@@ -252,6 +261,8 @@ class Profile(JsonBlock):
     translate: StageProfile | None = None
     stl: StageProfile | None = None
     decide: StageProfile | None = None
+    repair: StageProfile | None = None  # --method imac only
+    check: StageProfile | None = None  # --method imac only
     wall_s: float | None = None
     peak_memory_bytes: dict[str, int | None] | None = None
     device: str | None = None
@@ -259,9 +270,9 @@ class Profile(JsonBlock):
     ranks: list[Profile] | None = None
 
     def stage(self, name: str) -> StageProfile | None:
-        """``translate``, ``stl`` or ``decide``."""
-        if name not in STAGES:
-            raise ValueError(f"unknown stage {name!r}; expected one of {STAGES}")
+        """``translate``, ``stl``, ``decide``, ``repair`` or ``check`` (None where the run made no such row)."""
+        if name not in ALL_STAGES:
+            raise ValueError(f"unknown stage {name!r}; expected one of {ALL_STAGES}")
         return getattr(self, name)
 
 
@@ -384,6 +395,28 @@ def call_totals(records: list[EpisodeRecord]) -> dict[str, Any]:
         "parse_failures": parse_failures(records),
         "n_translator_parse_failures": sum(1 for r in records if r.translator_parsed is False),
         "n_stl_fallbacks": sum(1 for r in records if r.stl_fallback_used),
+        **imac_totals(records, ranges),
+    }
+
+
+def uses_imac(records: list[EpisodeRecord]) -> bool:
+    """Whether any record holds IMAC's calls (a ``--method imac`` run, or its re-score)."""
+    return any(r.repair is not None or r.checks is not None for r in records)
+
+
+def imac_totals(records: list[EpisodeRecord], ranges: list[list[int]]) -> dict[str, Any]:
+    """IMAC's call counts, only for a run that made them. The authors' loop checks every frame it decides, so
+    its check calls are its decision calls (``ranges``, over the scored records)."""
+    if not uses_imac(records):
+        return {}
+    lo, hi = sum(x[0] for x in ranges), sum(x[1] for x in ranges)
+    return {
+        "n_repair_calls": sum(1 for r in records if r.repair is not None and r.repair.get("raw") is not None),
+        "n_check_calls": sum(len(r.checks or []) for r in records),
+        "n_check_calls_upstream": lo if lo == hi else None,
+        "n_check_calls_upstream_range": [lo, hi],
+        "n_instructions_repaired": sum(1 for r in records if r.repair is not None and r.repair.get("changed")),
+        "n_subtask_rewrites": sum(len(r.subtask_rewrites or []) for r in records),
     }
 
 
@@ -392,17 +425,25 @@ def answers_cut(records: list[EpisodeRecord]) -> dict[str, int]:
     def cut(facts: dict[str, Any] | None) -> bool:
         return bool(facts) and facts.get("finish_reason") == "length"
 
-    return {TRANSLATE: sum(cut(r.translator_generation) for r in records),
-            STL: sum(cut(r.stl_generation) for r in records),
-            DECIDE: sum(cut(s.generation) for r in records for s in r.steps)}
+    out = {TRANSLATE: sum(cut(r.translator_generation) for r in records),
+           STL: sum(cut(r.stl_generation) for r in records),
+           DECIDE: sum(cut(s.generation) for r in records for s in r.steps)}
+    if uses_imac(records):
+        out[REPAIR] = sum(cut((r.repair or {}).get("generation")) for r in records)
+        out[CHECK] = sum(cut(c.get("generation")) for r in records for c in r.checks or [])
+    return out
 
 
 def parse_failures(records: list[EpisodeRecord]) -> dict[str, int]:
     """Answers the parsers could not use, per stage: a translation without <after_instruction>, a
     subtask list without a usable list, a decision without one of the four actions or without a state."""
-    return {TRANSLATE: sum(1 for r in records if r.translator_parsed is False),
-            STL: sum(1 for r in records if r.stl_parsed is False),
-            DECIDE: sum(1 for r in records for s in r.steps if s.action not in ACTIONS or s.state is None)}
+    out = {TRANSLATE: sum(1 for r in records if r.translator_parsed is False),
+           STL: sum(1 for r in records if r.stl_parsed is False),
+           DECIDE: sum(1 for r in records for s in r.steps if s.action not in ACTIONS or s.state is None)}
+    if uses_imac(records):  # IMAC's: an answer without <mistake>, or a mistake without its corrected text
+        out[REPAIR] = sum(1 for r in records if r.repair is not None and r.repair.get("parsed") is False)
+        out[CHECK] = sum(1 for r in records for c in r.checks or [] if c.get("parsed") is False)
+    return out
 
 
 def interval_blocks(records: list[EpisodeRecord], complexity: str, seed: int = DEFAULT_SEED,
@@ -434,6 +475,9 @@ def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], promp
         profile = {**profile, "decide": {**profile["decide"],
                                          "n_decision_calls_upstream": totals["n_decision_calls_upstream"],
                                          "n_decision_calls_upstream_range": totals["n_decision_calls_upstream_range"]}}
+        if CHECK in profile and "n_check_calls_upstream_range" in totals:
+            profile[CHECK] = {**profile[CHECK], "n_calls_upstream": totals["n_check_calls_upstream"],
+                              "n_calls_upstream_range": totals["n_check_calls_upstream_range"]}
     data = {
         "results": agg["results"],
         "complexity_source": agg["complexity_source"],

@@ -15,7 +15,7 @@ from __future__ import annotations
 from taravln_local.outputs.results import (OVERALL, SPLITS, CallTotals, GroupMetrics, GroupSpans, IntervalMethod,
                                            MetricSpan, Profile, RunResults)
 from taravln_local.guided_budget import budget_line, over_budget, stage_budgets
-from taravln_local.stages import STAGES
+from taravln_local.stages import ALL_STAGES
 
 MAX_ABORTS_LISTED = 10
 
@@ -148,7 +148,7 @@ def profile_lines(profile: Profile | None) -> list[str]:
         return []
     out = [f"{'stage':<10} {'calls':>5} {'batches':>7} {'wall_s':>8} {'per_call_s':>10} {'batch_p50':>9} "
            f"{'prefill_s':>9} {'decode_s':>8} {'tok/s':>7} {'cached_tok':>10}"]
-    for stage in STAGES:
+    for stage in ALL_STAGES:  # repair and check only where the run made them
         st = profile.stage(stage)
         if st is None or not st.calls:
             continue

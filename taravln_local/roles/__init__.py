@@ -1,4 +1,4 @@
-"""The three model roles -- translator, subtask-list builder, navigator -- and the subtask states.
+"""The model roles -- translator, subtask-list builder, navigator, and IMAC's verifier -- and the subtask states.
 
 Each role is a thin object: prompt files in (:class:`PromptSet`), a :class:`~taravln_local.messages.Conversation`
 out, and a parser from the model's raw text to a small result. No role calls a model or imports
@@ -19,6 +19,7 @@ from taravln_local.roles.subtask_state import SubtaskTracker
 from taravln_local.roles.subtasks import SubtaskListBuilder
 from taravln_local.roles.tags import MODES
 from taravln_local.roles.translator import Translation, Translator
+from taravln_local.roles.verifier import Verdict, Verifier
 
 __all__ = [
     "ACTIONS",
@@ -32,4 +33,6 @@ __all__ = [
     "SubtaskTracker",
     "Translation",
     "Translator",
+    "Verdict",
+    "Verifier",
 ]

@@ -11,6 +11,11 @@ result always says which prompt texts produced it. See ``prompts/README.md`` for
     prompts.translator_system([])                   # base + format (no principles)
     prompts.navigator_system, prompts.stl_system
     prompts.hashes(["IR", "RM"])                    # {"translator/base.md": "ab12...", ..., "translator_system[IR,RM]": ...}
+    prompts.verifier_system                         # IMAC's repair / check prompt (--method imac)
+    prompts.hashes(["IR", "RM"], imac=True)         # ... plus "imac/system.md" and "verifier_system"
+
+The IMAC prompt is hashed only for a run that uses it (``imac=True``), so adding it left every other run's
+``prompt_hashes`` -- and with them its config hash -- as they were.
 """
 
 from __future__ import annotations
@@ -29,7 +34,9 @@ _INTRO = "translator/principles_intro.md"
 _FORMAT = "translator/format.md"
 _STL = "stl/system.md"
 _NAVIGATOR = "navigator/system.md"
+_VERIFIER = "imac/system.md"
 FILES = (_BASE, _INTRO, *(f"translator/principles/{p}.md" for p in PRINCIPLES), _FORMAT, _STL, _NAVIGATOR)
+IMAC_FILES = (_VERIFIER,)  # read always, hashed only for --method imac
 
 
 def _sha256(data: bytes) -> str:
@@ -59,13 +66,14 @@ class PromptSet:
     def __init__(self, root: str | Path | None = None):
         self.root = Path(root) if root is not None else resource_dir("prompts")
         self._raw: dict[str, bytes] = {}
-        for rel in FILES:
+        for rel in FILES + IMAC_FILES:
             path = self.root / rel
             if not path.is_file():
                 raise FileNotFoundError(f"prompt file missing: {path}")
             self._raw[rel] = path.read_bytes()
         self.stl_system: str = self._text(_STL)
         self.navigator_system: str = self._text(_NAVIGATOR)
+        self.verifier_system: str = self._text(_VERIFIER)
 
     def _text(self, rel: str) -> str:
         return self._raw[rel].decode("utf-8").strip()
@@ -87,15 +95,19 @@ class PromptSet:
         blocks.append(self._text(_FORMAT))
         return "\n\n".join(blocks)
 
-    def hashes(self, principles: Sequence[str] | None = None) -> dict[str, str]:
+    def hashes(self, principles: Sequence[str] | None = None, *, imac: bool = False) -> dict[str, str]:
         """SHA-256 of every prompt file (raw bytes) and of the assembled system prompts.
 
         ``principles`` picks the translator subset whose assembled prompt is hashed (default: all
         five); its key is ``translator_system[IR,ER,...]`` (``translator_system[]`` for none).
+        ``imac`` adds the IMAC verifier's file and prompt (``verifier_system``), last.
         """
         enabled = normalize_principles(PRINCIPLES if principles is None else principles)
-        out = {rel: _sha256(data) for rel, data in self._raw.items()}
+        out = {rel: _sha256(self._raw[rel]) for rel in FILES}
         out[f"translator_system[{','.join(enabled)}]"] = _sha256(self.translator_system(enabled).encode("utf-8"))
         out["stl_system"] = _sha256(self.stl_system.encode("utf-8"))
         out["navigator_system"] = _sha256(self.navigator_system.encode("utf-8"))
+        if imac:
+            out.update({rel: _sha256(self._raw[rel]) for rel in IMAC_FILES})
+            out["verifier_system"] = _sha256(self.verifier_system.encode("utf-8"))
         return out

@@ -34,6 +34,10 @@ which reads both files back from JSON at each step and so compares two distinct 
     merged = tracker.merged("0'0")                    # -> Navigator.conversation(...)
     tracker.apply("Subtask NO.1 changes from pending to doing", "0'0", "0'2")
     tracker.log[-1]   # {"time": "0'2", "subtask_list": [{"step": 1, "state": "doing"}, ...]}
+    tracker.rewrite_subtask(1, "walk to the red barrel")   # IMAC's check: (True, the old text)
+
+``rewrite_subtask`` changes a subtask's text (IMAC-AgriVLN rewrites STL.json in place); the list given to the
+tracker is copied on the first rewrite, so the record's ``subtask_list`` keeps the list as it was built.
 """
 
 from __future__ import annotations
@@ -124,6 +128,7 @@ class SubtaskTracker:
             else [{"time": "0'0", "subtask_list": [{"step": s["step"], "state": "pending"} for s in stl]}]
         )
         self.rejections: list[dict[str, Any]] = []
+        self._own_stl = False  # the STL items are the caller's until the first rewrite copies them
         self._previous: list[dict[str, Any]] | None = None  # the authors' ``new_STL`` of the last step
 
     # ------------------------------------------------------------------------- reading
@@ -148,6 +153,19 @@ class SubtaskTracker:
         return out
 
     # ------------------------------------------------------------------------- updating
+
+    def rewrite_subtask(self, step: Any, text: Any) -> tuple[bool, Any]:
+        """IMAC's list update: the first subtask whose ``step`` equals ``step`` gets ``text`` as its ``subtask``
+        (any value, None included, as the authors write it); ``(False, None)`` when no step matches, else
+        ``(True, the text it had)``. Later ``merged`` lists carry the new text; states are untouched."""
+        for i, item in enumerate(self.stl):
+            if item.get("step") == step:
+                if not self._own_stl:
+                    self.stl, self._own_stl = [dict(x) for x in self.stl], True
+                before = item.get("subtask")
+                self.stl[i]["subtask"] = text
+                return True, before
+        return False, None
 
     def apply(self, state_text: str | None, time_str: str, next_time_str: str) -> None:
         """Update the states from one ``<state>`` answer given at ``time_str``; log them at ``next_time_str``."""

@@ -20,7 +20,8 @@ from typing import Any, Callable, NamedTuple
 from taravln_local.backends.base import Backend, parse_model_args
 from taravln_local.backends.registry import create_backend
 from taravln_local.config import RunConfig
-from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STL, TRANSLATE
+from taravln_local.methods import IMAC
+from taravln_local.stages import CHECK, DECIDE, LANGUAGE_STAGES, REPAIR, STL, TRANSLATE
 
 
 @dataclass(frozen=True)
@@ -58,10 +59,11 @@ def backend_requests(cfg: RunConfig) -> tuple[BackendRequest, BackendRequest | N
     nav_args = parse_model_args(cfg.model_args)
     if cfg.model == "random":
         nav_args.setdefault("seed", str(cfg.seed))
+    vlm = frozenset({DECIDE} | ({REPAIR, CHECK} if cfg.method == IMAC else set()))  # IMAC's checks see frames
     if cfg.llm_model:
-        return (BackendRequest(cfg.model, nav_args, frozenset({DECIDE})),
+        return (BackendRequest(cfg.model, nav_args, vlm),
                 BackendRequest(cfg.llm_model, parse_model_args(cfg.llm_model_args), LANGUAGE_STAGES))
-    stages = frozenset({DECIDE, STL} | ({TRANSLATE} if cfg.translator else set()))
+    stages = frozenset(vlm | {STL} | ({TRANSLATE} if cfg.translator else set()))
     return BackendRequest(cfg.model, nav_args, stages), None
 
 

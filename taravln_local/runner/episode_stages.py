@@ -19,6 +19,7 @@ from taravln_local.roles.navigator import Navigator
 from taravln_local.roles.subtask_state import SubtaskTracker
 from taravln_local.roles.subtasks import SubtaskListBuilder
 from taravln_local.roles.translator import Translator
+from taravln_local.roles.verifier import Verifier
 
 
 @dataclass
@@ -39,3 +40,4 @@ class Stages:
     bertscorer: BertScorer | None = None
     complexity: str = "auto"
     stl_fallback: str = "abort"  # "single": an unparsable subtask list becomes one subtask
+    verifier: Verifier | None = None  # --method imac: the repair before the subtask list, the check per frame

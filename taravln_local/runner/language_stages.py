@@ -1,11 +1,12 @@
-"""Before an episode's first frame: translate its instruction and build its subtask list, one backend
-batch per stage for a whole group of episodes (the runner prepares ``batch_size`` at a time).
+"""Before an episode's first frame: translate its instruction (or, with ``--method imac``, repair it on frame
+0'0) and build its subtask list, one backend batch per stage for a whole group of episodes (the runner
+prepares ``batch_size`` at a time).
 
 Each stage returns ``(live, failures)``: the episodes that go on to the next stage, and the ones that
 failed this stage with the abort to record. What a stage measured stays in the episode's record
 either way (a translation keeps its BERTScore when the subtask list then fails).
 
-    live, failures = translate(stages, preps, run_batch)
+    live, failures = translate(stages, preps, run_batch)       # or repair(...) for --method imac
     live, more = build_subtask_lists(stages, live, run_batch)
 """
 
@@ -22,8 +23,10 @@ from taravln_local.data.episode import Episode
 from taravln_local.errors import EpisodeAborted
 from taravln_local.messages import Conversation
 from taravln_local.record import EpisodeRecord, generation_facts
+from taravln_local.roles.verifier import Verdict
 from taravln_local.runner.episode_stages import Stages
-from taravln_local.stages import STL, TRANSLATE
+from taravln_local.stages import REPAIR, STL, TRANSLATE
+from taravln_local.timecode import Timecode
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +88,53 @@ def translate(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> 
         tr = stages.translator.parse(gen.text)
         rec.after_instruction, rec.translator_thought = tr.after_instruction, tr.thought
         rec.translator_parsed, rec.translator_raw = tr.parsed, gen.text
+        live.append(p)
+    if stages.bertscorer is not None and live:
+        score_translations(stages.bertscorer, [p.record for p in live])
+    return live, failures
+
+
+FIRST_FRAME = str(Timecode(0, 0))  # the frame IMAC's repair sees: 0'0
+
+
+def repaired_text(verdict: Verdict, instruction: str, protocol: str) -> str:
+    """The instruction the subtask list is built from after the repair.
+
+    Faithful, as the authors' ``STL()`` reads ``IMAC_instruction.json``: the corrected text whenever the answer
+    did not say ``None``/``None.`` -- formatted into the prompt, so a missing corrected text is the word
+    ``None`` (Q34, Q35). Corrected: the corrected text only when the verdict changes something.
+    """
+    if not verdict.changes:
+        return instruction
+    return str(verdict.new_text) if protocol == "faithful" else verdict.new_text or instruction
+
+
+def repair(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> tuple[list[Preparation], list[Failure]]:
+    """IMAC's first call: the instruction and frame 0'0 to the VLM; its verdict gives ``after_instruction``
+    (scored with BERTScore like a translation) and the record's ``repair``."""
+    ready, convs, failures = [], [], []
+    for p in preps:
+        try:
+            frame = p.episode.frame_path(FIRST_FRAME)
+            stages.check_frame(frame)
+        except EpisodeAborted as exc:
+            failures.append(Failure(p, exc, REPAIR))
+            continue
+        convs.append(stages.verifier.conversation(REPAIR, p.episode.episode_id, FIRST_FRAME, p.episode.instruction,
+                                                  frame))
+        ready.append(p)
+    live = []
+    for p, gen in zip(ready, run_batch(REPAIR, convs)):
+        rec = p.record
+        if gen.error:
+            rec.repair = {"raw": None, "generation": generation_facts(gen)}
+            failures.append(Failure(p, EpisodeAborted(f"repair: {gen.error}", transient=gen.error_transient), REPAIR))
+            continue
+        verdict = stages.verifier.parse(gen.text)
+        rec.repair = {"mistake": verdict.mistake, "corrected_instruction": verdict.corrected,
+                      "decision_summary": verdict.summary, "parsed": verdict.parsed, "changed": verdict.changes,
+                      "raw": gen.text, "generation": generation_facts(gen)}
+        rec.after_instruction = repaired_text(verdict, p.episode.instruction, stages.protocol)
         live.append(p)
     if stages.bertscorer is not None and live:
         score_translations(stages.bertscorer, [p.record for p in live])

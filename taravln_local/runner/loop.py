@@ -5,6 +5,12 @@ episode to the navigator backend as one batch (one ``generate`` for ``hf``, conc
 ``openai``), applies the answers, and retires finished episodes; freed slots are refilled before the
 next batch. Translation and subtask lists are made ahead, also one batch per ``batch_size`` episodes.
 
+With ``--method imac`` (``Stages.verifier``) the repair call replaces the translation, and each iteration
+first sends one ``check`` batch -- the current subtask of every active episode with its frame -- whose
+rewrites change the subtask list. Faithful, the iteration's decide prompts were built from the list as it was
+before that check (the authors' loop merges the list, then checks, then decides on the merged copy: Q37), so a
+rewrite shows from the next frame on; corrected, it shows at once.
+
 Every episode given to :meth:`Runner.run` comes out as exactly one :class:`~taravln_local.record.EpisodeRecord`
 through ``on_record``: scored, or aborted with the stage and the reason (and whatever was measured
 before). Nothing here imports torch: models sit behind the backend protocol.
@@ -24,6 +30,7 @@ from __future__ import annotations
 
 import logging
 from collections import deque
+from pathlib import Path
 from typing import Callable, Iterable
 
 from taravln_local.backends.base import Backend, Generation
@@ -34,10 +41,11 @@ from taravln_local.profiling import Profiler
 from taravln_local.protocol.revisions import revision
 from taravln_local.protocol.scoring import outcome_decided, score_record
 from taravln_local.record import EpisodeRecord, StepRecord, generation_facts
+from taravln_local.roles.verifier import NO_CURRENT, Verdict, current_subtask
 from taravln_local.runner.active import ActiveEpisode
 from taravln_local.runner.episode_stages import Stages
-from taravln_local.runner.language_stages import Failure, Preparation, build_subtask_lists, translate
-from taravln_local.stages import DECIDE, LOAD, SCORE, STL, TRANSLATE
+from taravln_local.runner.language_stages import Failure, Preparation, build_subtask_lists, repair, translate
+from taravln_local.stages import CHECK, DECIDE, LOAD, REPAIR, SCORE, STL, TRANSLATE, VLM_STAGES
 from taravln_local.text_safety import cap, sanitize
 
 log = logging.getLogger(__name__)
@@ -57,6 +65,29 @@ def _safe(gens: list[Generation]) -> list[Generation]:
             g.extra["truncated_chars"] = cut
             log.warning("an answer of %d characters was cut to %d", len(g.text) + cut, len(g.text))
     return gens
+
+
+def current_of(merged: list, mode: str) -> tuple | None:
+    """The ``(step, text)`` a check reads, or None when there is none (corrected, every subtask done)."""
+    current = current_subtask(merged, mode)
+    return None if current is NO_CURRENT else current
+
+
+def apply_check(a: ActiveEpisode, step: object, text: object, verdict: Verdict, gen: Generation) -> None:
+    """Record one check answer and, when it changes the subtask, rewrite it in the list (and record that)."""
+    t = str(a.current)
+    rec = a.record
+    rec.checks = rec.checks if rec.checks is not None else []
+    rec.checks.append({"time": t, "step": step, "subtask": text, "mistake": verdict.mistake,
+                       "corrected_subtask": verdict.corrected, "decision_summary": verdict.summary,
+                       "parsed": verdict.parsed, "changed": verdict.changes, "raw": gen.text,
+                       "latency_s": gen.latency_s, "generation": generation_facts(gen)})
+    if not verdict.changes or (a.tracker.mode != "faithful" and verdict.new_text == text):
+        return
+    matched, before = a.tracker.rewrite_subtask(step, verdict.new_text)
+    if matched:
+        rec.subtask_rewrites = rec.subtask_rewrites if rec.subtask_rewrites is not None else []
+        rec.subtask_rewrites.append({"time": t, "step": step, "before": before, "after": verdict.new_text})
 
 
 class Runner:
@@ -101,11 +132,12 @@ class Runner:
 
     # ------------------------------------------------------------- preparation
     def _run_batch(self, stage: str, conversations: list[Conversation]) -> list[Generation]:
-        """One profiled backend call for the translator or the subtask-list builder."""
+        """One profiled backend call for a stage before the first frame (the repair goes to the VLM)."""
         if not conversations:
             return []
+        backend = self.s.navigator_backend if stage in VLM_STAGES else self.s.llm_backend
         with self.profiler.batch(stage) as rec:
-            gens = self.s.llm_backend.chat(conversations, self.s.generation[stage])
+            gens = backend.chat(conversations, self.s.generation[stage])
             rec.add(gens)
         return _safe(gens)
 
@@ -115,7 +147,8 @@ class Runner:
         live = [Preparation.start(ep) for ep in episodes]
         failures: list[Failure] = []
         if s.llm_backend is not None:  # action policies need neither stage
-            stage_fns = ([(TRANSLATE, translate)] if s.translator is not None else []) + [(STL, build_subtask_lists)]
+            stage_fns = (([(REPAIR, repair)] if s.verifier is not None else [])
+                         + ([(TRANSLATE, translate)] if s.translator is not None else []) + [(STL, build_subtask_lists)])
             for stage, fn in stage_fns:
                 try:
                     live, failed = fn(s, live, self._run_batch)
@@ -141,15 +174,23 @@ class Runner:
 
     # ---------------------------------------------------------------- decisions
     def _decide(self, active: list[ActiveEpisode]) -> None:
-        """One navigator batch: the current frame of every active episode."""
+        """One navigator batch: the current frame of every active episode (after its check batch, for IMAC)."""
         s = self.s
-        ready, convs = [], []
+        framed: list[tuple[ActiveEpisode, Path, list]] = []
         for a in active:
             t = str(a.current)
             try:
                 frame = a.prep.episode.frame_path(t)
                 s.check_frame(frame)
-                convs.append(s.navigator.conversation(a.record.episode_id, t, a.tracker.merged(t), frame))
+                framed.append((a, frame, a.tracker.merged(t)))
+            except Exception as exc:
+                self._fail_active(a, exc)
+        if s.verifier is not None:
+            framed = self._check(framed)
+        ready, convs = [], []
+        for a, frame, merged in framed:
+            try:
+                convs.append(s.navigator.conversation(a.record.episode_id, str(a.current), merged, frame))
                 ready.append(a)
             except Exception as exc:
                 self._fail_active(a, exc)
@@ -177,6 +218,45 @@ class Runner:
                     a.record.end_reason = "decided"
             except Exception as exc:
                 self._fail_active(a, exc)
+
+    def _check(self, framed: list[tuple[ActiveEpisode, Path, list]]) -> list[tuple[ActiveEpisode, Path, list]]:
+        """IMAC's check: one VLM batch, the current subtask of every episode with the frame about to be decided.
+
+        A reported mistake rewrites that subtask's text in the list (``subtask_rewrites``). Returns the
+        episodes still running, each with the list its decide prompt shows: the one merged before the check
+        (faithful, Q37) or merged again after it (corrected).
+        """
+        s = self.s
+        asked, convs = [], []
+        for a, frame, merged in framed:
+            current = current_of(merged, s.verifier.mode)
+            if current is None:  # corrected: no subtask left to check, so no call
+                continue
+            t = str(a.current)
+            convs.append(s.verifier.conversation(CHECK, a.record.episode_id, t, current[1], frame))
+            asked.append((a, current))
+        if convs:
+            try:
+                with self.profiler.batch(CHECK) as rec:
+                    gens = s.navigator_backend.chat(convs, s.generation[CHECK])
+                    rec.add(gens)
+            except Exception as exc:  # the backend itself failed: every episode of the batch
+                self._abort_internal([a.close("aborted") for a, _ in asked], exc, CHECK)
+                lost = {id(a) for a, _ in asked}
+                return [f for f in framed if id(f[0]) not in lost]
+            failed = set()
+            for (a, (step, text)), gen in zip(asked, _safe(gens)):
+                try:
+                    if gen.error:
+                        raise EpisodeAborted(f"check at {a.current}: {gen.error}", transient=gen.error_transient)
+                    apply_check(a, step, text, s.verifier.parse(gen.text), gen)
+                except Exception as exc:
+                    self._abort(a.close("aborted"), exc, CHECK)
+                    failed.add(id(a))
+            framed = [f for f in framed if id(f[0]) not in failed]
+        if s.verifier.mode == "faithful":
+            return framed
+        return [(a, frame, a.tracker.merged(str(a.current))) for a, frame, _ in framed]
 
     def _decided(self, a: ActiveEpisode, upto: float) -> bool:
         ep = a.prep.episode

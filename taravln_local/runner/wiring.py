@@ -31,8 +31,10 @@ from taravln_local.roles.subtask_state import SubtaskTracker
 from taravln_local.roles.subtasks import SubtaskListBuilder
 from taravln_local.roles.translator import Translator
 from taravln_local.runner.backend_pair import BackendPair
+from taravln_local.methods import IMAC
+from taravln_local.roles.verifier import Verifier
 from taravln_local.runner.episode_stages import Stages
-from taravln_local.stages import DECIDE, STL, TRANSLATE
+from taravln_local.stages import CHECK, DECIDE, REPAIR, STL, TRANSLATE
 
 log = logging.getLogger(__name__)
 
@@ -48,8 +50,11 @@ class LoopParts:
 
 def generation_configs(cfg: RunConfig) -> dict[str, GenerationConfig]:
     """Per stage: its role's ``--gen_kwargs`` (token budget, sampling), the seed (the role's, else the run's),
-    and with ``--guided`` the stage's answer grammar."""
+    and with ``--guided`` the stage's answer grammar. IMAC's repair and check are the VLM's calls: they take
+    the navigator's ``--gen_kwargs``, budget included (docs/evaluator.md §5.4)."""
     settings = {TRANSLATE: cfg.llm_gen_kwargs, STL: cfg.llm_gen_kwargs, DECIDE: cfg.gen_kwargs}
+    if cfg.method == IMAC:
+        settings.update({REPAIR: cfg.gen_kwargs, CHECK: cfg.gen_kwargs})
     return {stage: GenerationConfig(**{**gen.settings(), "seed": cfg.seed if gen.seed is None else gen.seed},
                                     answer_format=ANSWER_FORMATS[stage] if cfg.guided else None)
             for stage, gen in settings.items()}
@@ -61,9 +66,11 @@ def wire_loop(cfg: RunConfig, root: Path, prompts: PromptSet, backends: BackendP
     ``bertscore.load_bertscorer``; a sweep passes its shared cache)."""
     mode, rev = cfg.protocol, revision(cfg.protocol_variant)
     translator = Translator(prompts, cfg.principle_list, mode) if cfg.translator else None
+    verifier = Verifier(prompts, mode) if cfg.method == IMAC and backends.llm is not None else None
     uses_translator = backends.llm is not None and translator is not None
-    bertscorer, bertscore_info = scorer_for_run(uses_translator, cfg.bertscore, cfg.bertscore_model,
-                                                cfg.bertscore_layers, bertscorers)
+    # the repaired instruction is scored as a translation is (after_instruction against the one read)
+    bertscorer, bertscore_info = scorer_for_run(uses_translator or verifier is not None, cfg.bertscore,
+                                                cfg.bertscore_model, cfg.bertscore_layers, bertscorers)
     stages = Stages(
         navigator_backend=backends.navigator, llm_backend=backends.llm,
         translator=translator if backends.llm is not None else None,
@@ -72,12 +79,13 @@ def wire_loop(cfg: RunConfig, root: Path, prompts: PromptSet, backends: BackendP
         check_frame=partial(check_frame_readable, root=root, follow_links=cfg.follow_links),
         generation=generation_configs(cfg),
         protocol=cfg.protocol, variant=cfg.protocol_variant, early_stop=cfg.early_stop,
-        bertscorer=bertscorer, complexity=cfg.complexity, stl_fallback=cfg.stl_fallback,
+        bertscorer=bertscorer, complexity=cfg.complexity, stl_fallback=cfg.stl_fallback, verifier=verifier,
     )
     load = partial(load_episode, root, strict=mode == "corrected", follow_links=cfg.follow_links,
                    horizon=rev.horizon, instruction_field=cfg.instruction_field)
     if cfg.guided:
-        used = {DECIDE} | ({STL} if backends.llm is not None else set()) | ({TRANSLATE} if uses_translator else set())
+        used = ({DECIDE} | ({STL} if backends.llm is not None else set()) | ({TRANSLATE} if uses_translator else set())
+                | ({REPAIR, CHECK} if verifier is not None else set()))
         _warn_over_budget(stages.generation, used)
     return LoopParts(stages, load, bertscore_info)
 

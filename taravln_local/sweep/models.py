@@ -42,6 +42,7 @@ from taravln_local.backends.registry import served_at_args
 from taravln_local.bertscore import BertScorer, ScorerCache
 from taravln_local.config import RunConfig
 from taravln_local.identity import output_model_args
+from taravln_local.stages import LANGUAGE_STAGES
 from taravln_local.runner.backend_pair import (BackendPair, BackendRequest, backend_requests, build_backends,
                                                create_requested)
 
@@ -127,7 +128,7 @@ class ModelPool:
             if key[0] != "hf":
                 continue
             args = dict(key[1])
-            loads = ([args["llm"]] if stages - {"decide"} and "llm" in args else []) + \
+            loads = ([args["llm"]] if stages & LANGUAGE_STAGES and "llm" in args else []) + \
                     ([args["vlm"]] if "decide" in stages and "vlm" in args else [])
             for name in set(loads):
                 seen.setdefault((key[0], name), []).append(key)

@@ -38,7 +38,7 @@ from taravln_local.backends.hf.text import HFModel, TextModel
 from taravln_local.backends.hf.vision import VisionModel
 from taravln_local.backends.hf.weights import one_line
 from taravln_local.messages import Conversation
-from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STAGES
+from taravln_local.stages import ALL_STAGES, LANGUAGE_STAGES, VLM_STAGES
 
 # where the model sits, how many answers per generate(), whether (and how much) prefix is prefilled once
 LOCATION_ARGS = ("device_map", "batch_size", "prefix_cache", "prefix_cache_mb")
@@ -138,11 +138,11 @@ def _load(src: ModelSource, opts: LoadOptions, want: str) -> HFModel:
 
 def create(args: dict[str, str], stages: frozenset[str]) -> HFBackend:
     """Build the backend for ``stages`` (a subset of translate / stl / decide) from ``--model_args``."""
-    unknown = set(stages) - set(STAGES)
+    unknown = set(stages) - set(ALL_STAGES)
     if unknown:
-        raise BackendError(f"hf: unknown stages {sorted(unknown)}; stages are {', '.join(STAGES)}")
+        raise BackendError(f"hf: unknown stages {sorted(unknown)}; stages are {', '.join(ALL_STAGES)}")
     opts = LoadOptions.from_args(dict(args))
-    need_llm, need_vlm = bool(stages & LANGUAGE_STAGES), DECIDE in stages
+    need_llm, need_vlm = bool(stages & LANGUAGE_STAGES), bool(stages & VLM_STAGES)
     if need_llm and not args.get("llm"):
         raise BackendError("hf: the translate / stl stages need llm=<model> (it may equal vlm=)")
     if need_vlm and not args.get("vlm"):
@@ -160,5 +160,5 @@ def create(args: dict[str, str], stages: frozenset[str]) -> HFBackend:
     else:
         for slot, src in sources.items():
             models[slot] = _load(src, opts, slot)
-    stage_to_model = {stage: ("vlm" if stage == DECIDE else "llm") for stage in stages}
+    stage_to_model = {stage: ("vlm" if stage in VLM_STAGES else "llm") for stage in stages}
     return HFBackend(models, stage_to_model, opts)
