@@ -50,7 +50,8 @@ def xgrammar_matcher(stage: str):
 def test_golden_prompt_and_grammar_side_by_side():
     """A prompt edit and its grammar change in one golden file, so they cannot drift apart unseen."""
     systems = {"translate": PROMPTS.translator_system(["IR", "ER", "HL", "RR", "RM"]), "stl": PROMPTS.stl_system,
-               "decide": PROMPTS.navigator_system}
+               "decide": PROMPTS.navigator_system, "repair": PROMPTS.verifier_system,
+               "check": PROMPTS.verifier_system}
     for stage, fmt in ANSWER_FORMATS.items():
         text = (f"=== system prompt ===\n{systems[stage]}\n=== ebnf ===\n{fmt.ebnf()}\n=== regex ===\n{fmt.regex()}\n"
                 f"=== json schema ===\n{json.dumps(fmt.json_schema(), indent=1, sort_keys=True)}\n")
@@ -62,7 +63,10 @@ def test_the_prompts_own_examples_are_in_the_grammar():
     nav_example = ("<thought>what you see</thought>\n<action>[FORWARD]</action>\n"
                    "<state>Subtask NO.1 changes from pending to doing</state>")
     tr_example = "<thought>your brief reasoning</thought>\n<after_instruction>the translated instruction</after_instruction>"
-    for stage, example in (("stl", stl_example), ("decide", nav_example), ("translate", tr_example)):
+    verdicts = [("repair", "<mistake>None.</mistake>\n<decision_summary>the barrel is red, as said</decision_summary>"),
+                ("check", "<mistake>blue</mistake>\n<corrected_instruction>walk to the red barrel</corrected_instruction>"
+                          "\n<decision_summary>the barrel is red</decision_summary>")]
+    for stage, example in (("stl", stl_example), ("decide", nav_example), ("translate", tr_example), *verdicts):
         assert re.fullmatch(ANSWER_FORMATS[stage].regex(), example), stage
         matcher = xgrammar_matcher(stage)
         assert matcher.accept_string(example) and matcher.is_completed(), stage

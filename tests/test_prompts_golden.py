@@ -17,8 +17,9 @@ from pathlib import Path
 import pytest
 
 from taravln_local.messages import Conversation, TextPart
-from taravln_local.roles import PRINCIPLES, Navigator, PromptSet, SubtaskListBuilder, Translator
-from taravln_local.roles.prompt_set import FILES
+from taravln_local.roles import PRINCIPLES, Navigator, PromptSet, SubtaskListBuilder, Translator, Verifier
+from taravln_local.roles.prompt_set import FILES, IMAC_FILES
+from taravln_local.stages import CHECK, REPAIR
 
 GOLDEN = Path(__file__).parent / "golden"
 INSTRUCTION = "Good morning! Um, go forward to the shed... no, to the barn, and stop there. Thanks!"
@@ -74,6 +75,30 @@ def test_stl_golden(prompts):
 def test_navigator_golden(prompts):
     conv = Navigator(prompts).conversation("farm_1", "1'4", TWO_SUBTASKS, Path("frames/frame_1'4.jpg"))
     check_golden("navigator_2subtasks.txt", render(conv))
+
+
+def test_verifier_golden(prompts):
+    """IMAC's two calls share one system prompt; the user turn is the text, then the frame."""
+    v = Verifier(prompts)
+    repair = v.conversation(REPAIR, "farm_1", "0'0", "Walk to the blue barrel and stop.", Path("frames/frame_0'0.jpg"))
+    check_golden("verifier_repair.txt", render(repair))
+    check = v.conversation(CHECK, "farm_1", "1'4", TWO_SUBTASKS[0]["subtask"], Path("frames/frame_1'4.jpg"))
+    check_golden("verifier_check.txt", render(check))
+
+
+def test_the_imac_prompt_is_hashed_only_for_imac_runs(prompts):
+    plain, imac = prompts.hashes(), prompts.hashes(imac=True)
+    assert not set(IMAC_FILES) & set(plain) and "verifier_system" not in plain
+    assert list(imac)[:len(plain)] == list(plain) and {k: imac[k] for k in plain} == plain
+    assert set(imac) - set(plain) == {*IMAC_FILES, "verifier_system"}
+
+
+def test_the_verifier_prompt_states_the_interface_facts(prompts):
+    text = prompts.verifier_system
+    for fact in ("<instruction>", "<mistake> None. </mistake>", "<corrected_instruction>", "<decision_summary>",
+                 "Conservative Verification", "Minimal Intervention"):
+        assert fact in text, fact
+    assert "evident mistakes" not in text and "Output format" not in text  # our words, not the authors'
 
 
 # ----------------------------------------------------------------------------- assembly
