@@ -338,3 +338,23 @@ def test_a_rewrite_copies_the_list_so_the_record_keeps_it():
     assert tracker.rewrite_subtask(2, "Stop at the red barrel.") == (True, STL[1]["subtask"])
     assert tracker.rewrite_subtask(9, "x") == (False, None)
     assert stl == STL and tracker.merged("0'0")[1]["subtask"] == "Stop at the red barrel."
+
+
+def test_the_authors_layout_export_has_imacs_files(mi_set, tmp_path):
+    ds, resp = mi_set
+    run_imac(ds, resp, tmp_path / "x", early_stop=False, export_upstream=True)
+    d = tmp_path / "x" / "runs" / "taravln_local"
+    assert json.loads((d / "farm_1" / "IMAC_instruction.json").read_text()) == \
+        {"mistake": "blue", "corrected_instruction": REPAIRED, "decision_summary": "the barrel is red"}
+    assert json.loads((d / "farm_2" / "IMAC_instruction.json").read_text()) == \
+        {"mistake": "None.", "decision_summary": "as the picture shows"}
+    checks = json.loads((d / "farm_1" / "IMAC_STL.json").read_text())
+    assert len(checks) == 17 and checks[2] == {"time_step": "0'4", "mistake": "barrel",
+                                               "original_subtask": STL[0]["subtask"],
+                                               "corrected_subtask": FIXED_SUBTASK,
+                                               "decision_summary": "the barrel is red"}
+    assert checks[0] == {"time_step": "0'0", "mistake": "None.", "subtask": STL[0]["subtask"],
+                         "decision_summary": "as the picture shows"}
+    # STL.json ends as the authors' file does: rewritten
+    assert json.loads((d / "farm_1" / "STL.json").read_text())[0]["subtask"] == FIXED_SUBTASK
+    assert json.loads((d / "farm_2" / "STL.json").read_text())[0]["subtask"] is None

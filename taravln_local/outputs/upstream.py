@@ -6,6 +6,11 @@
     runs/<exp>/<episode>/predict.json             per-step predictions with judges (indent 3)
     runs/<exp>/<episode>/evaluate.json            metrics (indent 3), only for scored episodes
     runs/<exp>/<episode>/taravln_episode.json     ours: what the authors' files cannot say
+    runs/<exp>/<episode>/IMAC_instruction.json    --method imac: the repair answer (indent 2)
+    runs/<exp>/<episode>/IMAC_STL.json            --method imac: one entry per check answer (indent 2)
+
+For ``--method imac`` STL.json holds the list as the authors' file ends: with every rewrite of the checks
+applied (the record keeps the list as built, and the rewrites beside it).
 
 The authors' layout has no way to say that an episode was lost (their pipeline just leaves a partial
 folder) or that a run stopped calling the model early. An export therefore adds
@@ -52,16 +57,56 @@ def _extra_keys(variant: str | None) -> bool:
     return rev is None or rev.evaluate_extra_keys
 
 
+def imac_instruction(repair: dict) -> dict:
+    """IMAC_instruction.json as the authors' ``IMAC()`` writes it: ``None``/``None.`` is written ``None.``,
+    a mistake comes with its corrected instruction."""
+    mistake = repair.get("mistake")
+    if mistake in ("None", "None."):
+        return {"mistake": "None.", "decision_summary": repair.get("decision_summary")}
+    return {"mistake": mistake, "corrected_instruction": repair.get("corrected_instruction"),
+            "decision_summary": repair.get("decision_summary")}
+
+
+def imac_checks(checks: list[dict]) -> list[dict]:
+    """IMAC_STL.json: per check answer the time, the mistake and the subtask (original and corrected when
+    the answer reported a mistake), as the authors' ``IMAC()`` appends them."""
+    out = []
+    for c in checks:
+        if c.get("mistake") in ("None", "None."):
+            out.append({"time_step": c.get("time"), "mistake": c.get("mistake"), "subtask": c.get("subtask"),
+                        "decision_summary": c.get("decision_summary")})
+        else:
+            out.append({"time_step": c.get("time"), "mistake": c.get("mistake"), "original_subtask": c.get("subtask"),
+                        "corrected_subtask": c.get("corrected_subtask"), "decision_summary": c.get("decision_summary")})
+    return out
+
+
+def final_subtask_list(record: EpisodeRecord) -> list | None:
+    """The subtask list with the checks' rewrites applied in order (each to the first subtask of its step)."""
+    if record.subtask_list is None or not record.subtask_rewrites:
+        return record.subtask_list
+    items = [dict(s) if isinstance(s, dict) else s for s in record.subtask_list]
+    for rw in record.subtask_rewrites:
+        item = next((s for s in items if isinstance(s, dict) and s.get("step") == rw.get("step")), None)
+        if item is not None:
+            item["subtask"] = rw.get("after")
+    return items
+
+
 def export_episode(record: EpisodeRecord, dest: Path, exp: str) -> None:
     d = dest / record.episode_id
     d.mkdir(parents=True, exist_ok=True)
+    if record.repair is not None and record.repair.get("raw") is not None:
+        _dump(d / "IMAC_instruction.json", imac_instruction(record.repair), indent=2)
+    if record.checks:
+        _dump(d / "IMAC_STL.json", imac_checks(record.checks), indent=2)
     if record.after_instruction is not None:
         _dump(d / "after_instruction.json", [{
             "episode_id": record.episode_id, "before_instruction": record.before_instruction,
             "after_instruction": record.after_instruction, "translator_thought": record.translator_thought,
         }], indent=2)
     if record.subtask_list is not None:
-        _dump(d / "STL.json", record.subtask_list, indent=3)
+        _dump(d / "STL.json", final_subtask_list(record), indent=3)
     if record.state_log is not None:
         (d / "log.json").write_text(format_log(record.state_log), encoding="utf-8")
     predict = [{"time": s.time, "action": s.action, "thought": s.thought, "state": s.state,
