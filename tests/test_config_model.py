@@ -134,7 +134,10 @@ def test_score_takes_runs_declarations_and_says_where_it_differs():
     for name in SHARED_WITH_SCORE:
         differs = {k for k in ("default", "help", "choices", "takes", "role", "form")
                    if getattr(run[name], k) != getattr(score[name], k)}
-        assert differs == ({"default"} if name == "bertscore" else set()), name
+        # run's protocol_variant defaults to the method's own revision (imac for --method imac), and says so
+        expected = {"bertscore": {"default"}, "protocol_variant": {"default", "help"}}.get(name, set())
+        assert differs == expected, name
+    assert (run["protocol_variant"].default, score["protocol_variant"].default) == (None, "tara")
 
 
 def test_the_config_modules_import_nothing_from_the_runner():

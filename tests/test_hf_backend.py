@@ -199,6 +199,22 @@ def test_one_multimodal_model_serves_every_role(frames):
     assert act.extra["visual_tokens"] == [299]
 
 
+def test_imacs_repair_and_check_go_to_the_vlm(frames):
+    """--method imac: repair and check carry a frame and are answered by vlm=, the subtask list by llm=."""
+    from taravln_local.roles import PromptSet, Verifier
+
+    backend = create({"llm": "tiny:qwen2", "vlm": "tiny:qwen2.5-vl"}, frozenset({"stl", "decide", "repair", "check"}))
+    assert backend.stage_to_model == {"stl": "llm", "decide": "vlm", "repair": "vlm", "check": "vlm"}
+    verifier = Verifier(PromptSet())
+    convs = [verifier.conversation(stage, "farm_0", "0'0", "walk to the barrel", frames[0])
+             for stage in ("repair", "check")]
+    for conv in convs:
+        [gen] = backend.chat([conv], GREEDY)
+        assert gen.error is None and gen.extra["visual_tokens"] == [299]
+    with pytest.raises(BackendError, match="vlm="):
+        create({"llm": "tiny:qwen2"}, frozenset({"stl", "repair"}))
+
+
 def test_only_requested_roles_load_and_describe(frames):
     backend = create({"llm": "tiny:qwen2", "vlm": "tiny:qwen3-vl"}, frozenset({"decide"}))
     assert set(backend.models) == {"vlm"}

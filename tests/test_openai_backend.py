@@ -83,6 +83,26 @@ def test_image_conversation_sends_jpeg_data_url_last(tmp_path):
     assert base64.b64decode(url.split(",", 1)[1]) == frame.read_bytes()
 
 
+def test_imacs_repair_and_check_are_sent_to_the_vlm_with_their_frame(tmp_path):
+    from PIL import Image
+
+    from taravln_local.roles import PromptSet, Verifier
+
+    frame = tmp_path / "frame_0'0.jpg"
+    Image.new("RGB", (64, 36), (40, 120, 30)).save(frame, format="JPEG")
+    verifier = Verifier(PromptSet())
+    with ChatServer() as server, backend_for(server, roles=("stl", "decide", "repair", "check")) as backend:
+        for stage in ("repair", "check"):
+            [gen] = backend.chat([verifier.conversation(stage, "farm_1", "0'0", "walk to the barrel", frame)], GEN)
+            assert gen.error is None
+        bodies = [r.body for r in server.chat_requests]
+    assert [b["model"] for b in bodies] == ["vlm-y", "vlm-y"]
+    for body in bodies:
+        user = body["messages"][-1]["content"]
+        assert [p["type"] for p in user] == ["text", "image_url"]
+        assert user[0]["text"] == "<instruction> walk to the barrel </instruction>"
+
+
 def test_extra_body_is_merged_and_model_fallback(tmp_path):
     extra = tmp_path / "extra.json"
     # server options only: a sampling key (top_k, temperature, ...) is refused, tests/test_hostile_surfaces.py
