@@ -146,3 +146,14 @@ def test_the_new_spellings_give_the_same_hash():
     for gen in ({"gen_kwargs": "max_new_tokens=192", "llm_gen_kwargs": {"max_new_tokens": 512}},
                 {"gen_kwargs": GenKwargs(192), "llm_gen_kwargs": GenKwargs(max_new_tokens=512)}):
         assert config_hash(RunConfig(**new, **gen).to_dict(), EXTRA) == "cbb32d1ce632f12f"
+
+
+def test_the_method_is_hashed_only_where_the_translator_switch_cannot_say_it():
+    base = dict(dataset="/data/A2A", output_path="o", model="replay")
+    off, agrivln = RunConfig(**base, translator="off").to_dict(), RunConfig(**base, method="agrivln").to_dict()
+    assert off == agrivln and off["method"] == "agrivln"
+    assert config_hash(off, EXTRA) == config_hash({k: v for k, v in off.items() if k != "method"}, EXTRA)
+    assert config_diff(off, agrivln) == []
+    imac = RunConfig(**base, method="imac").to_dict()
+    assert config_hash(imac, EXTRA) == "52b3c8e14986aa4d"  # pinned: an imac run's identity
+    assert config_diff(off, imac) == ["method", "protocol_variant"]

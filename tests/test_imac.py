@@ -358,3 +358,33 @@ def test_the_authors_layout_export_has_imacs_files(mi_set, tmp_path):
     # STL.json ends as the authors' file does: rewritten
     assert json.loads((d / "farm_1" / "STL.json").read_text())[0]["subtask"] == FIXED_SUBTASK
     assert json.loads((d / "farm_2" / "STL.json").read_text())[0]["subtask"] is None
+
+
+def test_a_report_names_an_imac_run_by_its_method():
+    from taravln_local.outputs.results import ResultsConfig
+    from taravln_local.report.names import method_name
+
+    assert method_name(ResultsConfig(model="hf", translator="off", method="imac")) == "IMAC-AgriVLN-style"
+    assert method_name(ResultsConfig(model="hf", translator="off", method="agrivln")) == "AgriVLN-style"
+    assert method_name(ResultsConfig(model="hf", translator="off")) == "AgriVLN-style"  # a file from before
+
+
+@pytest.mark.parametrize("mode", ["faithful", "corrected"])
+def test_every_guided_verdict_parses(mode):
+    import random
+
+    from test_guided import sample
+    from taravln_local.answer_grammar import ANSWER_FORMATS
+
+    rng, verifier = random.Random(3), Verifier(PromptSet(), mode)
+    for stage in ("repair", "check"):
+        fmt = ANSWER_FORMATS[stage]
+        for _ in range(200):
+            text = sample(fmt.grammar, rng)
+            assert re.fullmatch(fmt.regex(), text)
+            v = verifier.parse(text)
+            assert v.mistake is not None and v.summary is not None
+            if mode == "faithful":  # the grammar always gives the corrected text with a mistake
+                assert v.parsed and v.changes == (v.mistake not in ("None", "None."))
+            else:
+                assert v.changes == (v.new_text is not None) == (v.parsed and v.corrected is not None)

@@ -193,6 +193,7 @@ class ResultsConfig(JsonBlock):
     llm_model: str | None = None
     llm_model_args: str | None = None
     translator: str | bool = _run_default("translator")
+    method: str | None = None  # tara | agrivln | imac; absent from files written before --method
     principles: str | list[str] = _run_default("principles")
     guided: str | bool | None = None
     scenes: str | list[str] | None = None

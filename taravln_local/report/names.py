@@ -12,6 +12,7 @@ local path by its folder or file name.
                                                                           # 'AgriVLN-style'
     method_name(ResultsConfig(model="hf", model_args="llm=qwen2.5-7b-instruct,vlm=..."))
                                                                           # 'T-araVLN (Qwen2.5-7B-Instruct)'
+    method_name(ResultsConfig(model="hf", translator="off", method="imac"))  # 'IMAC-AgriVLN-style'
     principle_set_name(ResultsConfig(model="hf", principles="RM"))        # '+ Representational Movement'
 
 Two runs that would get the same name are told apart by what differs between them (the navigator,
@@ -134,6 +135,8 @@ def method_name(config: ResultsConfig) -> str:
         return str(config.model).capitalize()
     if not config.model:
         return "unknown method"
+    if config.method == "imac":
+        return "IMAC-AgriVLN-style"
     if not translates(config):
         return "AgriVLN-style"
     ps = principle_list(config)
