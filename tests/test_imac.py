@@ -388,3 +388,22 @@ def test_every_guided_verdict_parses(mode):
                 assert v.parsed and v.changes == (v.mistake not in ("None", "None."))
             else:
                 assert v.changes == (v.new_text is not None) == (v.parsed and v.corrected is not None)
+
+
+def test_the_repaired_instruction_is_scored_like_a_translation(mi_set, scorer, tmp_path):
+    from taravln_local.bertscore import minilm_path
+
+    ds, resp = mi_set
+    out = tmp_path / "bs"
+    run_cli("run", "--dataset", ds, "--output_path", out, "--model", "replay", "--model_args", f"responses={resp}",
+            "--method", "imac", "--instruction_field", "MIa", "--bertscore_model", str(minilm_path()),
+            "--bertscore_layers", "6")
+    recs = samples_by_id(out)
+    for eid, after in (("farm_1", REPAIRED), ("farm_2", MI["farm_2"])):
+        r = recs[eid]
+        assert r["after_instruction"] == after
+        assert r["bertscore_f1"] == pytest.approx(scorer.score([after], [MI[eid]])[0], abs=1e-6)
+        assert r["bertscore_f1_clean"] == pytest.approx(scorer.score([after], [CLEAN])[0], abs=1e-6)
+    # the repair brought farm_1's text closer to the clean instruction than the mistaken one was
+    assert recs["farm_1"]["bertscore_f1_clean"] > scorer.score([MI["farm_1"]], [CLEAN])[0]
+    assert read_results(out)["bertscore"]["enabled"] is True
