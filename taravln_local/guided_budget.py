@@ -31,8 +31,10 @@ def grammar_tokens(stage: str) -> int:
 
 
 def stage_budgets(max_new_tokens: int, llm_max_new_tokens: int) -> dict[str, int]:
-    """Each stage's budget from the two roles' budgets (translate and stl share the language model's)."""
-    return {TRANSLATE: llm_max_new_tokens, STL: llm_max_new_tokens, DECIDE: max_new_tokens}
+    """Each stage's budget from the two roles' budgets (translate and stl share the language model's; IMAC's
+    repair and check, VLM calls, the navigator's)."""
+    return {TRANSLATE: llm_max_new_tokens, STL: llm_max_new_tokens, DECIDE: max_new_tokens,
+            REPAIR: max_new_tokens, CHECK: max_new_tokens}
 
 
 def over_budget(budgets: dict[str, int]) -> dict[str, tuple[int, int]]:

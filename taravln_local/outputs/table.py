@@ -15,7 +15,8 @@ from __future__ import annotations
 from taravln_local.outputs.results import (OVERALL, SPLITS, CallTotals, GroupMetrics, GroupSpans, IntervalMethod,
                                            MetricSpan, Profile, RunResults)
 from taravln_local.guided_budget import budget_line, over_budget, stage_budgets
-from taravln_local.stages import ALL_STAGES
+from taravln_local.methods import IMAC
+from taravln_local.stages import ALL_STAGES, IMAC_STAGES
 
 MAX_ABORTS_LISTED = 10
 
@@ -114,6 +115,8 @@ def _guided_budget_line(results: RunResults) -> str | None:
     if not config.guided_on or not all(isinstance(b, int) and not isinstance(b, bool) for b in budgets):
         return None
     over = over_budget(stage_budgets(*budgets))  # type: ignore[arg-type]  (both checked to be ints)
+    if config.method != IMAC:  # repair and check are --method imac's
+        over = {s: v for s, v in over.items() if s not in IMAC_STAGES}
     profile = results.profile
     if profile is not None:  # only the stages the run asked anything of
         over = {s: v for s, v in over.items() if (st := profile.stage(s)) is not None and (st.calls or st.cached_calls)}
