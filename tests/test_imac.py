@@ -250,7 +250,7 @@ def test_early_termination_counts_the_checks_the_authors_loop_makes(mi_set, tmp_
     run_imac(ds, resp, tmp_path / "early")  # early stop on: farm_2 is decided at 2.0, farm_1 at 3.0
     results = read_results(tmp_path / "early")
     calls = results["calls"]
-    assert calls["n_check_calls"] == calls["n_decision_calls"] == 16 + 11
+    assert calls["n_check_calls"] == calls["n_check_calls_ok"] == calls["n_decision_calls"] == 16 + 11
     assert calls["n_check_calls_upstream"] is None and calls["n_check_calls_upstream_range"] == \
         calls["n_decision_calls_upstream_range"] == [17 + 14, 34]  # at least: to the third STOP or the horizon
     assert results["profile"]["check"]["n_calls_upstream_range"] == [31, 34]

@@ -158,6 +158,7 @@ class CallTotals(JsonBlock):
     # --method imac only (absent from every other run's file): IMAC's calls, and the list rewrites they made
     n_repair_calls: int | None = None
     n_check_calls: int | None = None
+    n_check_calls_ok: int | None = None
     n_check_calls_upstream: int | None = None  # one per decided frame in the authors' loop
     n_check_calls_upstream_range: list[int] | None = None
     n_instructions_repaired: int | None = None
@@ -414,6 +415,7 @@ def imac_totals(records: list[EpisodeRecord], ranges: list[list[int]]) -> dict[s
     return {
         "n_repair_calls": sum(1 for r in records if r.repair is not None and r.repair.get("raw") is not None),
         "n_check_calls": sum(len(r.checks or []) for r in records),
+        "n_check_calls_ok": sum(len(r.checks or []) for r in records if r.ok),
         "n_check_calls_upstream": lo if lo == hi else None,
         "n_check_calls_upstream_range": [lo, hi],
         "n_instructions_repaired": sum(1 for r in records if r.repair is not None and r.repair.get("changed")),

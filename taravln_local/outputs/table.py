@@ -82,6 +82,9 @@ def _notes(results: RunResults) -> list[str]:
     line = savings_line(calls)
     if line:
         lines.append(line)
+    line = check_line(calls)
+    if line:
+        lines.append(line)
     cut = {stage: n for stage, n in calls.n_answers_cut_at_token_limit.items() if n}
     if cut:
         lines.append("answers cut at the token limit (raise the max_new_tokens budget): "
@@ -140,6 +143,16 @@ def savings_line(calls: CallTotals) -> str | None:
         return f"decision calls: {made} made vs {lo} in the authors' loop ({100.0 * saved / lo:.1f}% saved)"
     return (f"decision calls: {made} made vs {lo}-{hi} in the authors' loop (early termination saved "
             f"{lo - made}-{hi - made}, {100.0 * (lo - made) / lo:.1f}-{100.0 * (hi - made) / hi:.1f}%)")
+
+
+def check_line(calls: CallTotals) -> str | None:
+    """``--method imac``: the check calls beside the authors' loop's, which checks every frame it decides."""
+    if calls.n_check_calls_ok is None or not calls.n_check_calls_upstream_range:
+        return None
+    lo, hi = calls.n_check_calls_upstream_range
+    upstream = f"{lo}" if lo == hi else f"{lo}-{hi}"
+    return (f"check calls: {calls.n_check_calls_ok} made vs {upstream} in the authors' loop (one per decided frame); "
+            f"instructions repaired {calls.n_instructions_repaired}, subtasks rewritten {calls.n_subtask_rewrites}")
 
 
 PAPER_TRANSLATION_S = (0.8, 2.5)  # the paper's GPT-4.1 translator, seconds per instruction over the API
