@@ -407,3 +407,30 @@ def test_the_repaired_instruction_is_scored_like_a_translation(mi_set, scorer, t
     # the repair brought farm_1's text closer to the clean instruction than the mistaken one was
     assert recs["farm_1"]["bertscore_f1_clean"] > scorer.score([MI["farm_1"]], [CLEAN])[0]
     assert read_results(out)["bertscore"]["enabled"] is True
+
+
+def test_the_method_and_stage_docstrings_hold():
+    import doctest
+
+    import taravln_local.methods
+    import taravln_local.stages
+
+    for module in (taravln_local.methods, taravln_local.stages):
+        failed, attempted = doctest.testmod(module)
+        assert attempted and not failed, module.__name__
+
+
+def test_an_episode_whose_frame_0_0_cannot_be_sent_is_aborted_at_the_repair(mi_set, tmp_path):
+    import shutil
+
+    ds, resp = mi_set
+    copy = tmp_path / "ds"
+    shutil.copytree(ds, copy)
+    (copy / "farm_2" / "frames" / "frame_0'0.jpg").write_bytes(b"not a jpeg")  # there, but not an image
+    out = tmp_path / "o"
+    run_cli("run", "--dataset", copy, "--output_path", out, "--model", "replay", "--model_args", f"responses={resp}",
+            "--method", "imac", "--instruction_field", "MIa", "--bertscore", "off")
+    recs = samples_by_id(out)
+    assert recs["farm_1"]["status"] == "ok"
+    assert (recs["farm_2"]["status"], recs["farm_2"]["abort_stage"]) == ("aborted", "repair")
+    assert read_results(out)["calls"]["n_repair_calls"] == 1

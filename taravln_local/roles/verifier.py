@@ -59,11 +59,6 @@ class Verdict:
     parsed: bool  # <mistake> found, and <corrected_instruction> too when a mistake was reported
     raw: str
 
-    def facts(self) -> dict[str, Any]:
-        """``mistake``, ``corrected``, ``decision_summary``, ``parsed``: the record's part of this answer."""
-        return {"mistake": self.mistake, "corrected": self.corrected, "decision_summary": self.summary,
-                "parsed": self.parsed}
-
 
 def user_text(text: object) -> str:
     """The user turn's text: the authors' f-string, so a missing subtask text reads ``None`` (Q36)."""

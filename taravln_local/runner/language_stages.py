@@ -127,7 +127,8 @@ def repair(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> tup
     for p, gen in zip(ready, run_batch(REPAIR, convs)):
         rec = p.record
         if gen.error:
-            rec.repair = {"raw": None, "generation": generation_facts(gen)}
+            rec.repair = {"mistake": None, "corrected_instruction": None, "decision_summary": None, "parsed": None,
+                          "changed": None, "raw": None, "generation": generation_facts(gen)}
             failures.append(Failure(p, EpisodeAborted(f"repair: {gen.error}", transient=gen.error_transient), REPAIR))
             continue
         verdict = stages.verifier.parse(gen.text)
