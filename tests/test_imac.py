@@ -434,3 +434,23 @@ def test_an_episode_whose_frame_0_0_cannot_be_sent_is_aborted_at_the_repair(mi_s
     assert recs["farm_1"]["status"] == "ok"
     assert (recs["farm_2"]["status"], recs["farm_2"]["abort_stage"]) == ("aborted", "repair")
     assert read_results(out)["calls"]["n_repair_calls"] == 1
+
+
+def test_a_run_without_imac_writes_none_of_its_fields(mi_set, tmp_path):
+    """Every other run's records, calls and profile are as they were before --method existed."""
+    ds, resp = mi_set
+    data = responses()
+    for eid in data:
+        data[eid]["translator"] = "<thought> t </thought><after_instruction> walk to the barrel </after_instruction>"
+    plain = tmp_path / "plain.json"
+    plain.write_text(json.dumps(data))
+    out = tmp_path / "tara"
+    run_cli("run", "--dataset", ds, "--output_path", out, "--model", "replay", "--model_args", f"responses={plain}",
+            "--instruction_field", "MIa", "--bertscore", "off", "--protocol_variant", "imac")
+    for rec in samples_by_id(out).values():
+        assert rec["status"] == "ok" and not {"repair", "checks", "subtask_rewrites"} & set(rec)
+    results = read_results(out)
+    assert not {"repair", "check"} & set(results["profile"]) and set(results["calls"]["parse_failures"]) == \
+        {"translate", "stl", "decide"}
+    assert not [k for k in results["calls"] if "check" in k or "repair" in k]
+    assert "verifier_system" not in results["prompt_hashes"] and results["config"]["method"] == "tara"
