@@ -77,7 +77,8 @@ def test_the_hash_lists_follow_from_each_fields_identity_role():
     assert set(NON_OUTPUT_FIELDS) == {"output_path", "batch_size", "scenes", "episodes", "limit", "resume",
                                       "export_upstream", "progress", "offline", "fail_fast", "label"}
     # translator_vision (issue 22) is left out of the written block at its default: WRITTEN_KEYS below holds
-    assert LATER_FIELDS == {"follow_links": False, "instruction_field": "instruction", "translator_vision": "off"}
+    assert LATER_FIELDS == {"follow_links": False, "instruction_field": "instruction", "translator_vision": "off",
+                            "method": "tara"}
 
 
 def test_a_new_field_without_an_identity_role_is_refused():
@@ -123,13 +124,15 @@ WRITTEN_KEYS = ["dataset", "output_path", "model", "model_args", "llm_model", "l
                 "scenes", "episodes", "limit", "seed", "resume", "bertscore_model", "bertscore_layers", "bertscore",
                 "complexity", "stl_fallback", "guided", "max_new_tokens", "llm_max_new_tokens", "export_upstream",
                 "progress", "offline", "label", "fail_fast", "follow_links"]
+#: keys added since, each after the ones before it (so an old block's keys keep their order)
+ADDED_KEYS = ["method"]
 
 
 def test_configs_of_existing_runs_keep_their_hashes_and_written_blocks():
     for expected, kw in PINNED.items():
         written = RunConfig(**kw).to_dict()
         assert config_hash(written, EXTRA) == expected, kw
-        assert list(written) == WRITTEN_KEYS
+        assert list(written) == WRITTEN_KEYS + ADDED_KEYS
     written = RunConfig(**PINNED["cbb32d1ce632f12f"]).to_dict()
     assert (written["guided"], written["early_stop"], written["translator"], written["resume"]) == \
         ("on", "off", "on", "off")
@@ -145,3 +148,14 @@ def test_the_new_spellings_give_the_same_hash():
     for gen in ({"gen_kwargs": "max_new_tokens=192", "llm_gen_kwargs": {"max_new_tokens": 512}},
                 {"gen_kwargs": GenKwargs(192), "llm_gen_kwargs": GenKwargs(max_new_tokens=512)}):
         assert config_hash(RunConfig(**new, **gen).to_dict(), EXTRA) == "cbb32d1ce632f12f"
+
+
+def test_the_method_is_hashed_only_where_the_translator_switch_cannot_say_it():
+    base = dict(dataset="/data/A2A", output_path="o", model="replay")
+    off, agrivln = RunConfig(**base, translator="off").to_dict(), RunConfig(**base, method="agrivln").to_dict()
+    assert off == agrivln and off["method"] == "agrivln"
+    assert config_hash(off, EXTRA) == config_hash({k: v for k, v in off.items() if k != "method"}, EXTRA)
+    assert config_diff(off, agrivln) == []
+    imac = RunConfig(**base, method="imac").to_dict()
+    assert config_hash(imac, EXTRA) == "52b3c8e14986aa4d"  # pinned: an imac run's identity
+    assert config_diff(off, imac) == ["method", "protocol_variant"]

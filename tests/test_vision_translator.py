@@ -21,6 +21,7 @@ from taravln_local.data.load import load_episode
 from taravln_local.identity import config_hash
 from taravln_local.outputs.layout import FIRST_REQUESTS_NAME
 from taravln_local.roles.prompt_set import PromptSet
+from taravln_local.stages import VLM_STAGES
 from test_resume_after_kill import scripted_models
 
 EPISODES = ["farm_1", "garden_1"]
@@ -161,9 +162,10 @@ def test_a_vlm_named_by_llm_model_is_accepted_before_loading():
                         llm_model="hf", llm_model_args=args, translator_vision="first_frame")
         refuse_blind_translator(cfg)
         nav, llm = backend_requests(cfg)
-        assert nav.vision_stages == frozenset({"decide"}) and llm.vision_stages == frozenset({"decide", "translate"})
+        # the stages that always see a frame (decide; IMAC's repair and check), and here the translator too
+        assert nav.vision_stages == VLM_STAGES and llm.vision_stages == VLM_STAGES | {"translate"}
     plain = RunConfig(dataset="demo", output_path="o", model="hf", model_args="llm=a,vlm=b")
-    assert backend_requests(plain)[0].vision_stages == frozenset({"decide"})
+    assert backend_requests(plain)[0].vision_stages == VLM_STAGES
 
 
 # --------------------------------------------------------------------------------------- replay
@@ -278,7 +280,7 @@ def test_a_sweep_builds_one_backend_seeing_for_every_variant_that_needs_it(monke
     second = pool.backends_for(RunConfig(**base, translator_vision="first_frame"))
     assert first.navigator is second.navigator and len(made) == 1
     assert made[0].stages == frozenset({"translate", "stl", "decide"})
-    assert made[0].vision_stages == frozenset({"decide", "translate"})
+    assert made[0].vision_stages == VLM_STAGES | {"translate"}
 
 
 class _Stub:

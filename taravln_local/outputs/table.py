@@ -15,7 +15,8 @@ from __future__ import annotations
 from taravln_local.outputs.results import (OVERALL, SPLITS, CallTotals, GroupMetrics, GroupSpans, IntervalMethod,
                                            MetricSpan, Profile, RunResults)
 from taravln_local.guided_budget import budget_line, over_budget, stage_budgets
-from taravln_local.stages import STAGES
+from taravln_local.methods import IMAC
+from taravln_local.stages import ALL_STAGES, IMAC_STAGES
 
 MAX_ABORTS_LISTED = 10
 
@@ -81,6 +82,9 @@ def _notes(results: RunResults) -> list[str]:
     line = savings_line(calls)
     if line:
         lines.append(line)
+    line = check_line(calls)
+    if line:
+        lines.append(line)
     cut = {stage: n for stage, n in calls.n_answers_cut_at_token_limit.items() if n}
     if cut:
         lines.append("answers cut at the token limit (raise the max_new_tokens budget): "
@@ -114,6 +118,8 @@ def _guided_budget_line(results: RunResults) -> str | None:
     if not config.guided_on or not all(isinstance(b, int) and not isinstance(b, bool) for b in budgets):
         return None
     over = over_budget(stage_budgets(*budgets))  # type: ignore[arg-type]  (both checked to be ints)
+    if config.method != IMAC:  # repair and check are --method imac's
+        over = {s: v for s, v in over.items() if s not in IMAC_STAGES}
     profile = results.profile
     if profile is not None:  # only the stages the run asked anything of
         over = {s: v for s, v in over.items() if (st := profile.stage(s)) is not None and (st.calls or st.cached_calls)}
@@ -139,6 +145,16 @@ def savings_line(calls: CallTotals) -> str | None:
             f"{lo - made}-{hi - made}, {100.0 * (lo - made) / lo:.1f}-{100.0 * (hi - made) / hi:.1f}%)")
 
 
+def check_line(calls: CallTotals) -> str | None:
+    """``--method imac``: the check calls beside the authors' loop's, which checks every frame it decides."""
+    if calls.n_check_calls_ok is None or not calls.n_check_calls_upstream_range:
+        return None
+    lo, hi = calls.n_check_calls_upstream_range
+    upstream = f"{lo}" if lo == hi else f"{lo}-{hi}"
+    return (f"check calls: {calls.n_check_calls_ok} made vs {upstream} in the authors' loop (one per decided frame); "
+            f"instructions repaired {calls.n_instructions_repaired}, subtasks rewritten {calls.n_subtask_rewrites}")
+
+
 PAPER_TRANSLATION_S = (0.8, 2.5)  # the paper's GPT-4.1 translator, seconds per instruction over the API
 
 
@@ -148,7 +164,7 @@ def profile_lines(profile: Profile | None) -> list[str]:
         return []
     out = [f"{'stage':<10} {'calls':>5} {'batches':>7} {'wall_s':>8} {'per_call_s':>10} {'batch_p50':>9} "
            f"{'prefill_s':>9} {'decode_s':>8} {'tok/s':>7} {'cached_tok':>10}"]
-    for stage in STAGES:
+    for stage in ALL_STAGES:  # repair and check only where the run made them
         st = profile.stage(stage)
         if st is None or not st.calls:
             continue

@@ -12,6 +12,11 @@ result always says which prompt texts produced it. See ``prompts/README.md`` for
     prompts.navigator_system, prompts.stl_system
     prompts.hashes(["IR", "RM"])                    # {"translator/base.md": "ab12...", ..., "translator_system[IR,RM]": ...}
     prompts.translator_system(["RM"], vision=True)  # ... + the grounding rules (translator sees frame 0'0) + format
+    prompts.verifier_system                         # IMAC's repair / check prompt (--method imac)
+    prompts.hashes(["IR", "RM"], imac=True)         # ... plus "imac/system.md" and "verifier_system"
+
+The IMAC prompt is hashed only for a run that uses it (``imac=True``), so adding it left every other run's
+``prompt_hashes`` -- and with them its config hash -- as they were.
 """
 
 from __future__ import annotations
@@ -31,9 +36,11 @@ _FORMAT = "translator/format.md"
 _GROUNDING = "translator/grounding.md"
 _STL = "stl/system.md"
 _NAVIGATOR = "navigator/system.md"
+_VERIFIER = "imac/system.md"
 FILES = (_BASE, _INTRO, *(f"translator/principles/{p}.md" for p in PRINCIPLES), _FORMAT, _STL, _NAVIGATOR)
 #: read like FILES, hashed only for a run whose translator sees frame 0'0 (so every other run keeps its hash)
 VISION_FILES = (_GROUNDING,)
+IMAC_FILES = (_VERIFIER,)  # read always, hashed only for --method imac
 
 
 def _sha256(data: bytes) -> str:
@@ -63,13 +70,14 @@ class PromptSet:
     def __init__(self, root: str | Path | None = None):
         self.root = Path(root) if root is not None else resource_dir("prompts")
         self._raw: dict[str, bytes] = {}
-        for rel in FILES + VISION_FILES:
+        for rel in FILES + VISION_FILES + IMAC_FILES:
             path = self.root / rel
             if not path.is_file():
                 raise FileNotFoundError(f"prompt file missing: {path}")
             self._raw[rel] = path.read_bytes()
         self.stl_system: str = self._text(_STL)
         self.navigator_system: str = self._text(_NAVIGATOR)
+        self.verifier_system: str = self._text(_VERIFIER)
 
     def _text(self, rel: str) -> str:
         return self._raw[rel].decode("utf-8").strip()
@@ -94,7 +102,8 @@ class PromptSet:
         blocks.append(self._text(_FORMAT))
         return "\n\n".join(blocks)
 
-    def hashes(self, principles: Sequence[str] | None = None, vision: bool = False) -> dict[str, str]:
+    def hashes(self, principles: Sequence[str] | None = None, vision: bool = False, *,
+               imac: bool = False) -> dict[str, str]:
         """SHA-256 of every prompt file (raw bytes) and of the assembled system prompts.
 
         ``principles`` picks the translator subset whose assembled prompt is hashed (default: all
@@ -102,13 +111,17 @@ class PromptSet:
         (``--translator_vision first_frame``) adds the grounding file and the assembled prompt the translator
         then reads, ``translator_vision_system[IR,...]``; without it neither is hashed, so a run whose
         translator reads text only keeps the hash it had before the vision translator existed.
+        ``imac`` adds the IMAC verifier's file and prompt (``verifier_system``), last.
         """
         enabled = normalize_principles(PRINCIPLES if principles is None else principles)
-        out = {rel: _sha256(data) for rel, data in self._raw.items() if vision or rel not in VISION_FILES}
+        out = {rel: _sha256(self._raw[rel]) for rel in FILES + (VISION_FILES if vision else ())}
         out[f"translator_system[{','.join(enabled)}]"] = _sha256(self.translator_system(enabled).encode("utf-8"))
         if vision:
             out[f"translator_vision_system[{','.join(enabled)}]"] = _sha256(
                 self.translator_system(enabled, vision=True).encode("utf-8"))
         out["stl_system"] = _sha256(self.stl_system.encode("utf-8"))
         out["navigator_system"] = _sha256(self.navigator_system.encode("utf-8"))
+        if imac:
+            out.update({rel: _sha256(self._raw[rel]) for rel in IMAC_FILES})
+            out["verifier_system"] = _sha256(self.verifier_system.encode("utf-8"))
         return out

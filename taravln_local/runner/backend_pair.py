@@ -25,8 +25,9 @@ from taravln_local.backends.base import Backend, parse_model_args
 from taravln_local.backends.registry import create_backend, sees_images
 from taravln_local.config import RunConfig
 from taravln_local.errors import UsageError
+from taravln_local.methods import IMAC
 from taravln_local.roles.translator import FIRST_FRAME
-from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STL, TRANSLATE, VLM_STAGES
+from taravln_local.stages import CHECK, DECIDE, LANGUAGE_STAGES, REPAIR, STL, TRANSLATE, VLM_STAGES
 
 
 @dataclass(frozen=True)
@@ -82,11 +83,12 @@ def backend_requests(cfg: RunConfig) -> tuple[BackendRequest, BackendRequest | N
     if cfg.model == "random":
         nav_args.setdefault("seed", str(cfg.seed))
     seeing = VLM_STAGES | (frozenset({TRANSLATE}) if translator_sees(cfg) else frozenset())
+    vlm = frozenset({DECIDE} | ({REPAIR, CHECK} if cfg.method == IMAC else set()))  # IMAC's checks see frames
     if cfg.llm_model:
         refuse_blind_translator(cfg)
-        return (BackendRequest(cfg.model, nav_args, frozenset({DECIDE})),
+        return (BackendRequest(cfg.model, nav_args, vlm),
                 BackendRequest(cfg.llm_model, parse_model_args(cfg.llm_model_args), LANGUAGE_STAGES, seeing))
-    stages = frozenset({DECIDE, STL} | ({TRANSLATE} if cfg.translator else set()))
+    stages = frozenset(vlm | {STL} | ({TRANSLATE} if cfg.translator else set()))
     return BackendRequest(cfg.model, nav_args, stages, seeing), None
 
 

@@ -42,6 +42,7 @@ from taravln_local.backends.registry import served_at_args
 from taravln_local.bertscore import BertScorer, ScorerCache
 from taravln_local.config import RunConfig
 from taravln_local.identity import output_model_args
+from taravln_local.stages import LANGUAGE_STAGES, VLM_STAGES
 from taravln_local.runner.backend_pair import (BackendPair, BackendRequest, backend_requests, build_backends,
                                                create_requested)
 
@@ -130,8 +131,8 @@ class ModelPool:
             if key[0] != "hf":
                 continue
             args = dict(key[1])
-            sees = "decide" in stages or bool(stages & self._vision.get(key, set()) - {"decide"})  # a VLM is loaded
-            loads = ([args["llm"]] if stages - {"decide"} and "llm" in args else []) + \
+            sees = bool(stages & (VLM_STAGES | self._vision.get(key, set())))  # a VLM is loaded
+            loads = ([args["llm"]] if stages & LANGUAGE_STAGES and "llm" in args else []) + \
                     ([args["vlm"]] if sees and "vlm" in args else [])
             for name in set(loads):
                 seen.setdefault((key[0], name), []).append(key)

@@ -42,7 +42,7 @@ from taravln_local.backends.hf.weights import one_line
 from taravln_local.backends.image_models import names_a_vlm
 from taravln_local.backends.routing import VLM, seeing_stages, slot_for
 from taravln_local.messages import Conversation
-from taravln_local.stages import LANGUAGE_STAGES, STAGES, VLM_STAGES
+from taravln_local.stages import ALL_STAGES, LANGUAGE_STAGES, VLM_STAGES
 
 # where the model sits, how many answers per generate(), whether (and how much) prefix is prefilled once
 LOCATION_ARGS = ("device_map", "batch_size", "prefix_cache", "prefix_cache_mb")
@@ -158,11 +158,11 @@ def _load(src: ModelSource, opts: LoadOptions, want: str) -> HFModel:
 
 
 def create(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str] = VLM_STAGES) -> HFBackend:
-    """Build the backend for ``stages`` (a subset of translate / stl / decide) from ``--model_args``;
-    ``vision_stages``: the stages whose conversations carry an image (``routing.py``)."""
-    unknown = set(stages) - set(STAGES)
+    """Build the backend for ``stages`` (a subset of translate / stl / decide / repair / check) from
+    ``--model_args``; ``vision_stages``: the stages whose conversations carry an image (``routing.py``)."""
+    unknown = set(stages) - set(ALL_STAGES)
     if unknown:
-        raise BackendError(f"hf: unknown stages {sorted(unknown)}; stages are {', '.join(STAGES)}")
+        raise BackendError(f"hf: unknown stages {sorted(unknown)}; stages are {', '.join(ALL_STAGES)}")
     opts = LoadOptions.from_args(dict(args))
     seeing = seeing_stages(stages, vision_stages)
     image_slots = {stage: slot_for(stage, True, bool(args.get("vlm"))) for stage in seeing}
