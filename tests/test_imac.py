@@ -238,7 +238,7 @@ def test_faithful_writes_an_unparsable_check_into_the_list_and_corrected_does_no
     c2 = {(c[0], c[1]): c[2] for c in calls_of(corrected, "farm_2")}
     assert all(c2[("decide", t)][0]["subtask"] == STL[0]["subtask"] for t in TIMES[:17])
     recs = samples_by_id(tmp_path / "c")
-    assert "subtask_rewrites" not in recs["farm_2"] and recs["farm_2"]["checks"][3]["parsed"] is False
+    assert recs["farm_2"]["subtask_rewrites"] == [] and recs["farm_2"]["checks"][3]["parsed"] is False
     c1 = {(c[0], c[1]): c[2] for c in calls_of(corrected, "farm_1")}
     assert c1[("decide", "0'4")][0]["subtask"] == FIXED_SUBTASK  # corrected: the rewrite shows at once
     assert ("check", "3'2") not in c1  # corrected: every subtask done, nothing to check

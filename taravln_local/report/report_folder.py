@@ -16,13 +16,18 @@ from __future__ import annotations
 import stat
 from pathlib import Path
 
+from taravln_local.data.load import INSTRUCTION_FIELDS
 from taravln_local.errors import UsageError
 
-_TABLES = {"table_comparison": ("md", "csv", "tex"), "table_paired": ("md", "csv", "tex"),
-           "table_ablation": ("md", "csv", "tex"), "per_scene": ("md", "csv"), "latency": ("md", "png")}
+# the method tables, written once per instruction field when a report is split by field (``table_comparison_MIa``)
+_PER_FIELD = {"table_comparison": ("md", "csv", "tex"), "table_paired": ("md", "csv", "tex"),
+              "table_ablation": ("md", "csv", "tex"), "per_scene": ("md", "csv"), "ablation": ("png",)}
+_TABLES = {**_PER_FIELD, "table_repair": ("md", "csv", "tex"), "latency": ("md", "png")}
 #: every file a report writes at the top of its folder
-REPORT_FILES = frozenset({"index.html", "ablation.png"}
-                         | {f"{name}.{ext}" for name, exts in _TABLES.items() for ext in exts})
+REPORT_FILES = frozenset({"index.html"}
+                         | {f"{name}.{ext}" for name, exts in _TABLES.items() for ext in exts}
+                         | {f"{name}_{field}.{ext}" for name, exts in _PER_FIELD.items() for ext in exts
+                            for field in INSTRUCTION_FIELDS})
 EPISODES = "episodes"  # episodes/<id>.png, one per timeline
 
 

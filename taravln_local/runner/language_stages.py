@@ -159,6 +159,7 @@ def repair(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> tup
     live = []
     for p, gen in zip(ready, run_batch(REPAIR, convs)):
         rec = p.record
+        rec.checks, rec.subtask_rewrites = [], []  # an imac record has both lists, empty until a check is made
         if gen.error:
             rec.repair = {"mistake": None, "corrected_instruction": None, "decision_summary": None, "parsed": None,
                           "changed": None, "raw": None, "generation": generation_facts(gen)}

@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from taravln_local.backends.base import Backend, Generation
+from taravln_local.bertscore import score_translations
 from taravln_local.data.episode import Episode, scene_of
 from taravln_local.errors import EpisodeAborted
 from taravln_local.messages import Conversation
@@ -77,7 +78,6 @@ def apply_check(a: ActiveEpisode, step: object, text: object, verdict: Verdict, 
     """Record one check answer and, when it changes the subtask, rewrite it in the list (and record that)."""
     t = str(a.current)
     rec = a.record
-    rec.checks = rec.checks if rec.checks is not None else []
     rec.checks.append({"time": t, "step": step, "subtask": text, "mistake": verdict.mistake,
                        "corrected_subtask": verdict.corrected, "decision_summary": verdict.summary,
                        "parsed": verdict.parsed, "changed": verdict.changes, "raw": gen.text,
@@ -86,7 +86,6 @@ def apply_check(a: ActiveEpisode, step: object, text: object, verdict: Verdict, 
         return
     matched, before = a.tracker.rewrite_subtask(step, verdict.new_text)
     if matched:
-        rec.subtask_rewrites = rec.subtask_rewrites if rec.subtask_rewrites is not None else []
         rec.subtask_rewrites.append({"time": t, "step": step, "before": before, "after": verdict.new_text})
 
 
@@ -156,6 +155,8 @@ class Runner:
                     self._abort_internal([p.record for p in live], exc, stage)
                     live, failed = [], []
                 failures += failed
+            if s.bertscorer is not None and s.translator is None and s.verifier is None and live:
+                score_translations(s.bertscorer, [p.record for p in live])  # A2A-MI: the mistake's own cost
         for f in failures:
             self._abort(f.prep.record, f.error, f.stage)
         active = []

@@ -69,9 +69,12 @@ def wire_loop(cfg: RunConfig, root: Path, prompts: PromptSet, backends: BackendP
         if cfg.translator else None
     verifier = Verifier(prompts, mode) if cfg.method == IMAC and backends.llm is not None else None
     uses_translator = backends.llm is not None and translator is not None
-    # the repaired instruction is scored as a translation is (after_instruction against the one read)
-    bertscorer, bertscore_info = scorer_for_run(uses_translator or verifier is not None, cfg.bertscore,
-                                                cfg.bertscore_model, cfg.bertscore_layers, bertscorers)
+    # the repaired instruction is scored as a translation is (after_instruction against the one read); an A2A-MI
+    # run with neither still scores the mistaken instruction against the clean one (bertscore_f1_mistaken)
+    scores_text = uses_translator or verifier is not None or (
+        backends.llm is not None and cfg.instruction_field != "instruction")
+    bertscorer, bertscore_info = scorer_for_run(scores_text, cfg.bertscore, cfg.bertscore_model,
+                                                cfg.bertscore_layers, bertscorers)
     stages = Stages(
         navigator_backend=backends.navigator, llm_backend=backends.llm,
         translator=translator if backends.llm is not None else None,
