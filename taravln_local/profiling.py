@@ -56,6 +56,8 @@ class StageStats:
     decode_s: float = 0.0  # hf: the rest of generate()
     ttft: list[float] = field(default_factory=list)  # hf: time to the first new token, per batch
     cached_calls: int = 0  # answers reused from an earlier variant of a sweep: no model was asked
+    # vllm: the engine's own per-request timings (extra["engine_metrics"]), one dict per request
+    engine_metrics: list[dict[str, float | None]] = field(default_factory=list)
 
     @property
     def batch_seconds(self) -> float:
@@ -63,7 +65,7 @@ class StageStats:
 
     def to_dict(self) -> dict[str, Any]:
         wall = self.batch_seconds
-        return {
+        out = {
             "calls": self.calls,
             "cached_calls": self.cached_calls,
             "batches": self.batches,
@@ -84,6 +86,17 @@ class StageStats:
             "tokens_per_s": (self.completion_tokens / wall) if wall > 0 else None,
             "prompt_tokens_per_s": (self.prompt_tokens / wall) if wall > 0 else None,
         }
+        if self.engine_metrics:  # only a backend that reports them (vllm) adds the block
+            out["engine_metrics"] = engine_summary(self.engine_metrics)
+        return out
+
+
+def engine_summary(requests: list[dict[str, float | None]]) -> dict[str, Any]:
+    """The engine's per-request timings pooled: how many requests, then each timing's spread (``ttft_s`` time to
+    first token, ``tpot_s`` time per output token, ``queue_s`` waiting for a slot, ``e2e_s`` arrival to last token)."""
+    keys = [k for k in ("ttft_s", "tpot_s", "queue_s", "e2e_s") if any(k in r for r in requests)]
+    return {"requests": len(requests),
+            **{k: _spread([r[k] for r in requests if r.get(k) is not None]) for k in keys}}
 
 
 class _BatchRecord:
@@ -115,6 +128,8 @@ class _BatchRecord:
             else:
                 g.latency_s = g.latency_s or share
             self.stats.call_latencies.append(g.latency_s)
+            if g.extra.get("engine_metrics"):
+                self.stats.engine_metrics.append(dict(g.extra["engine_metrics"]))
             timing = g.extra.get("timing")
             if timing is not None and id(timing) not in seen:
                 seen.add(id(timing))

@@ -49,7 +49,7 @@ from taravln_local.messages import Conversation, ImagePart
 from taravln_local.stages import LANGUAGE_STAGES
 
 #: extra keys that describe how the first answer was *computed*, not the answer: not copied
-_COMPUTATION_ONLY = ("timing", "latency_amortized")
+_COMPUTATION_ONLY = ("timing", "latency_amortized", "engine_metrics")
 
 
 class AnswerCache:

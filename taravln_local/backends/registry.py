@@ -23,6 +23,7 @@ from taravln_local.model_args import POLICIES
 MODEL_MAPPING: dict[str, str] = {
     "hf": "taravln_local.backends.hf.backend:create",
     "openai": "taravln_local.backends.openai_chat:create",
+    "vllm": "taravln_local.backends.vllm_engine.inprocess:create",
     "replay": "taravln_local.backends.replay:create",
     "random": "taravln_local.backends.baselines:create_random",
     "fixed": "taravln_local.backends.baselines:create_fixed",

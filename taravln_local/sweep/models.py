@@ -124,7 +124,7 @@ class ModelPool:
     def _warn_shared_models(self) -> None:
         seen: dict[tuple[str, str], list[PoolKey]] = {}
         for key, stages in self._stages.items():
-            if key[0] != "hf":
+            if key[0] not in ("hf", "vllm"):  # the in-process backends, which load models by name
                 continue
             args = dict(key[1])
             loads = ([args["llm"]] if stages - {"decide"} and "llm" in args else []) + \
