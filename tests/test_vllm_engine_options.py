@@ -1,0 +1,159 @@
+"""``--model vllm`` without vLLM: its model_args, its hash, its sampling settings and its timings, all readable in
+``.venv`` (vLLM itself is in ``.venv-vllm``; the engine runs are tests/test_vllm_inprocess.py).
+
+Why these matter: a typo in a model_arg must cost no 30 s engine start; a bigger GPU share or a longer context
+must resume the same run (location args out of the hash); greedy must stay greedy and a sampled request must
+carry its own seed; the profile's engine timings must be the engine's per request, and absent for backends that
+have none (the hf and openai profiles stay as they were).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+
+from helpers import run_cli
+from taravln_local.answer_grammar import ANSWER_FORMATS
+from taravln_local.backends.base import BackendError, Generation, GenerationConfig
+from taravln_local.backends.registry import location_args
+from taravln_local.backends.vllm_engine.engine_options import EngineOptions
+from taravln_local.backends.vllm_engine.offline_engine import checkpoint_min_pixels, image_runs
+from taravln_local.backends.vllm_engine.request_metrics import request_timings
+from taravln_local.backends.vllm_engine.request_params import settings
+from taravln_local.config import RunConfig
+from taravln_local.identity import config_diff, config_hash
+from taravln_local.profiling import Profiler
+from taravln_local.runner.backend_pair import BackendRequest
+from taravln_local.sweep.models import pool_key
+
+ROOT = Path(__file__).resolve().parent.parent
+EXTRA = {"dataset_path": "/data/A2A", "prompt_hashes": {"navigator_system": "abc"}}
+MODELS = "vlm=tiny:qwen2.5-vl-hd32,llm=tiny:qwen2-hd32"
+
+
+def cfg(model_args: str) -> dict:
+    return RunConfig(dataset="/data/A2A", output_path="out", model="vllm", model_args=model_args).to_dict()
+
+
+def test_where_the_engine_runs_stays_out_of_the_hash_and_the_pool_key():
+    assert set(location_args("vllm")) == {"gpu_memory_utilization", "tensor_parallel_size", "max_model_len",
+                                          "kv_cache_gb", "max_num_seqs", "enforce_eager", "prefix_cache"}
+    base = cfg(MODELS)
+    moved = cfg(f"{MODELS},gpu_memory_utilization=0.45,tensor_parallel_size=2,max_model_len=8192,kv_cache_gb=1,"
+                "enforce_eager=off,max_num_seqs=64,prefix_cache=off")
+    assert config_hash(moved, EXTRA) == config_hash(base, EXTRA) and config_diff(base, moved) == []
+    request = lambda args: BackendRequest("vllm", dict(a.split("=") for a in args.split(",")), frozenset({"decide"}))
+    assert pool_key(request(moved["model_args"])) == pool_key(request(MODELS))  # a sweep shares the engine
+    for change, named in ((f"{MODELS},dtype=bfloat16", "model_args.dtype"),
+                          (f"{MODELS},max_pixels=57600", "model_args.max_pixels"),
+                          ("vlm=tiny:qwen2.5-vl-hd32,llm=tiny:qwen2.5-vl-hd32", "model_args.llm")):
+        assert config_hash(cfg(change), EXTRA) != config_hash(base, EXTRA)
+        assert config_diff(base, cfg(change)) == [named]
+    # the same model_args under hf hash otherwise: a backend is part of a run's identity
+    hf = RunConfig(dataset="/data/A2A", output_path="out", model="hf", model_args=MODELS).to_dict()
+    assert config_hash(hf, EXTRA) != config_hash(base, EXTRA)
+
+
+@pytest.mark.parametrize("args, message", [
+    ({"kv_cache": "1"}, "vllm: unknown model_args ['kv_cache']"),
+    ({"dtype": "fp8"}, "vllm: dtype='fp8'; choose one of auto, bfloat16, float16, float32"),
+    ({"gpu_memory_utilization": "1.5"}, "vllm: gpu_memory_utilization must be in (0.0, 1.0], got 1.5"),
+    ({"max_model_len": "4k"}, "vllm: max_model_len='4k' is not an integer"),
+    ({"tensor_parallel_size": "0"}, "vllm: tensor_parallel_size must be above 0, got 0"),
+    ({"enforce_eager": "maybe"}, "vllm: enforce_eager='maybe' is not on/off"),
+    ({"max_pixels": "1000", "min_pixels": "2000"}, "vllm: min_pixels=2000 is above max_pixels=1000"),
+])
+def test_a_bad_model_arg_is_one_line_before_anything_loads(args, message):
+    with pytest.raises(BackendError) as err:
+        EngineOptions.from_args(args)
+    assert str(err.value).startswith(message)
+
+
+def test_engine_kwargs_follow_the_model_args():
+    opts = EngineOptions.from_args({"vlm": "x", "dtype": "bfloat16", "kv_cache_gb": "1.5", "max_model_len": "4096",
+                                    "gpu_memory_utilization": "0.45"})
+    assert opts.engine_kwargs(on_gpu=False) == {
+        "dtype": "bfloat16", "trust_remote_code": False, "enable_prefix_caching": True, "enforce_eager": True,
+        "disable_log_stats": False, "load_format": "safetensors", "gpu_memory_utilization": 0.45,
+        "max_model_len": 4096, "kv_cache_memory_bytes": 3 * 2**29}
+    gpu = EngineOptions.from_args({"allow_pickle": "1", "prefix_cache": "off"}).engine_kwargs(on_gpu=True)
+    assert gpu["enforce_eager"] is False and "load_format" not in gpu and gpu["enable_prefix_caching"] is False
+
+
+def test_the_pixel_budget_lowers_the_checkpoints_min_pixels_as_hf_does(tmp_path):
+    (tmp_path / "preprocessor_config.json").write_text('{"size": {"shortest_edge": 3136, "longest_edge": 12845056}}')
+    assert checkpoint_min_pixels(str(tmp_path)) == 3136 and checkpoint_min_pixels(str(tmp_path / "none")) is None
+    assert EngineOptions.from_args({"max_pixels": "57600"}).pixel_budget(3136) == {"max_pixels": 57600}
+    assert EngineOptions.from_args({"max_pixels": "2000"}).pixel_budget(3136) == {"max_pixels": 2000, "min_pixels": 2000}
+    assert EngineOptions.from_args({}).pixel_budget(3136) == {}
+
+
+def test_greedy_by_default_a_sampled_request_carries_its_own_seed_and_a_guided_one_its_regex():
+    meta = {"stage": "decide", "episode_id": "farm_1", "time": "0'4"}
+    greedy = GenerationConfig(max_new_tokens=32, seed=3)
+    assert settings(greedy, greedy.request_seed(meta), None) == {"max_tokens": 32, "temperature": 0.0}
+    sampled = GenerationConfig(max_new_tokens=32, temperature=0.7, top_p=0.9, seed=3)
+    seed = sampled.request_seed(meta)
+    assert seed != sampled.request_seed({**meta, "time": "0'5"})  # per request, not per batch
+    assert settings(sampled, seed, 1.05) == {"max_tokens": 32, "temperature": 0.7, "top_p": 0.9, "top_k": 0,
+                                             "seed": seed, "repetition_penalty": 1.05}
+    guided = GenerationConfig(max_new_tokens=32, repetition_penalty=1.2, answer_format=ANSWER_FORMATS["stl"])
+    assert settings(guided, None, 1.05) == {"max_tokens": 32, "temperature": 0.0, "repetition_penalty": 1.2,
+                                            "structured_outputs": {"regex": ANSWER_FORMATS["stl"].regex()}}
+
+
+def test_the_engines_timestamps_become_ttft_tpot_and_queue_time():
+    stats = SimpleNamespace(num_generation_tokens=5, queued_ts=10.0, scheduled_ts=10.5, first_token_ts=11.0,
+                            last_token_ts=11.8, first_token_latency=1.25)
+    assert request_timings(stats) == pytest.approx({"ttft_s": 1.25, "tpot_s": 0.2, "queue_s": 0.5, "e2e_s": 2.05})
+    one = SimpleNamespace(num_generation_tokens=1, queued_ts=1.0, scheduled_ts=1.0, first_token_ts=2.0,
+                          last_token_ts=2.0, first_token_latency=1.0)
+    assert request_timings(one)["tpot_s"] is None
+    assert request_timings(None) is None  # an engine that kept no stats
+
+
+def test_visual_tokens_are_the_runs_of_the_image_token():
+    assert image_runs([1, 9, 9, 9, 2, 9, 9, 3], 9) == [3, 2] and image_runs([1, 2], 9) == []
+
+
+def test_the_profile_pools_engine_timings_only_where_a_backend_reports_them():
+    prof = Profiler()
+    timed = [Generation("a", 10, 4, latency_s=0.5, extra={"engine_metrics": {"ttft_s": 0.1, "tpot_s": 0.02,
+                                                                             "queue_s": 0.0, "e2e_s": 0.5}}),
+             Generation("b", 10, 1, latency_s=0.3, extra={"engine_metrics": {"ttft_s": 0.3, "tpot_s": None,
+                                                                             "queue_s": 0.2, "e2e_s": 0.3}})]
+    with prof.batch("decide") as rec:
+        rec.add(timed)
+    with prof.batch("stl") as rec:
+        rec.add([Generation("c", 5, 5, extra={"latency_amortized": True})])
+    summary = prof.summary()
+    engine = summary["decide"]["engine_metrics"]
+    assert engine["requests"] == 2 and summary["decide"]["latency_kind"] == "measured"
+    assert engine["ttft_s"]["p50"] == pytest.approx(0.2) and engine["tpot_s"]["total"] == pytest.approx(0.02)
+    assert engine["queue_s"]["mean"] == pytest.approx(0.1) and engine["e2e_s"]["total"] == pytest.approx(0.8)
+    assert "engine_metrics" not in summary["stl"]  # hf-like answers: the profile keys as before
+
+
+def test_importing_the_backend_imports_neither_vllm_nor_torch():
+    code = ("import sys, taravln_local.backends.vllm_engine.inprocess as m; "
+            "from taravln_local.backends.registry import location_args; location_args('vllm'); "
+            "print(sorted(k for k in ('vllm', 'torch', 'transformers') if k in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}).stdout
+    assert out.strip() == "[]"
+
+
+@pytest.mark.skipif(importlib.util.find_spec("vllm") is not None, reason="vLLM is installed here")
+def test_without_vllm_the_run_stops_with_one_line_and_writes_nothing(tmp_path):
+    res = run_cli("run", "--dataset", "demo", "--output_path", tmp_path / "out", "--model", "vllm",
+                  "--model_args", MODELS, "--limit", "1", "--bertscore", "off", "--offline", expect=2)
+    errors = [line for line in res.err.splitlines() if line.startswith("error:")]
+    assert errors == ["error: vllm: --model vllm needs vLLM installed (No module named 'vllm'); on a CPU machine "
+                      "bash scripts/install_vllm_cpu.sh builds .venv-vllm"]
+    # as for a bad hf model name: the folder holds its lock at most, no run files
+    assert [p.name for p in (tmp_path / "out").iterdir()] in ([], [".taravln.lock"])
