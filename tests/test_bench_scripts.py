@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 from pathlib import Path
 
@@ -58,3 +59,13 @@ def test_gpu_benchmark_runs_in_smoke_mode(tmp_path):
     assert {(r["batch"], r["prefix_reuse"]) for r in report["translate"]} == {(1, False), (1, True), (8, False), (8, True)}
     assert report["decide"][0]["image_tokens"] == 299 and not report["skipped"]
     assert "full A2A" in proc.out
+
+
+def test_the_gpu_benchmarks_vllm_row_says_it_skipped_where_vllm_does_not_import(tmp_path):
+    if importlib.util.find_spec("vllm") is not None:
+        pytest.skip("vLLM imports here: its row runs on a GPU (bench/gpu_vllm.py --smoke checks it on the CPU build)")
+    proc = run_script(BENCH / "gpu_vllm.py", "--out", str(tmp_path / "v.json"))
+    report = json.loads((tmp_path / "v.json").read_text())
+    assert report["decide"] == [] and len(report["skipped"]) == 1
+    assert report["skipped"][0].startswith("vLLM row: vllm is not importable by ")
+    assert "skipped: vLLM row" in proc.out
