@@ -4,7 +4,9 @@
 Every row is an ordinary ``run`` of the CLI in its own process, so each engine starts cold and is timed as a user
 would meet it: the tiny head_dim-32 Qwen2.5-VL (random weights: vLLM's CPU attention needs head_dim >= 32)
 serves every stage in all three rows (``llm = vlm``), in one dtype, with the same pixel budget, ``--guided on``,
-the same batch of episodes stepped together (the served row keeps as many requests in flight). vLLM needs
+the same batch of episodes stepped together (the served row keeps as many requests in flight). Each venv builds
+the tiny model with its own transformers, into its own cache folder; the factory is seeded, so the weights and
+tokenizer files are byte-identical (checked: same sha256). vLLM needs
 transformers < 5.20, so its rows run from ``.venv-vllm`` (``bash scripts/install_vllm_cpu.sh``), the ``hf`` row
 and the HTTP client from ``.venv``.
 
@@ -190,18 +192,23 @@ def main() -> None:
     base = rows[0]["decisions_per_s"]
     for r in rows:
         r["vs_hf"] = r["decisions_per_s"] / base if base and r["decisions_per_s"] else None
+    in_process, served_rate = rows[1]["decisions_per_s"], rows[2]["decisions_per_s"]
     print(f"\n{MODEL} as every role, {args.dtype}, max_pixels={args.max_pixels}, --guided on, "
           f"{len(args.episodes.split(','))} demo episodes, batch {args.batch_size} (CPU: {os.cpu_count()} cores)")
     print(f"{'row':<16} {'start_s':>8} {'calls':>6} {'batches':>7} {'batch_s':>8} {'dec/s':>7} {'vs hf':>6} "
           f"{'wall_s':>7} {'cached':>7} {'same':>6}")
     for r in rows:
         same = "-" if r["actions_equal_hf"] is None else f"{r['actions_equal_hf']:.0%}"
-        cached = r["prefix_cached_tokens"] / r["prompt_tokens"] if r["prompt_tokens"] else 0
+        # a server's answers carry no per-request cache count (vLLM's usage has none by default)
+        cached = f"{r['prefix_cached_tokens'] / r['prompt_tokens']:.0%}" if r["prefix_cached_tokens"] else "-"
         print(f"{r['row']:<16} {r['engine_start_s']:>8.1f} {r['decisions']:>6} {r['batches']:>7} "
               f"{r['decide_batch_s']:>8.2f} {r['decisions_per_s']:>7.1f} {r['vs_hf']:>5.2f}x {r['run_wall_s']:>7.1f} "
-              f"{cached:>7.0%} {same:>6}")
+              f"{cached:>7} {same:>6}")
+    if in_process and served_rate:
+        print(f"vLLM in-process / served: {in_process / served_rate:.2f}x decisions/s")
     report = {"model": MODEL, "dtype": args.dtype, "max_pixels": args.max_pixels, "episodes": args.episodes,
               "batch_size": args.batch_size, "cpu_count": os.cpu_count(), "rows": rows,
+              "in_process_vs_served": in_process / served_rate if in_process and served_rate else None,
               "total_s": time.monotonic() - t_start}
     write_report(args.out, report, f" ({report['total_s']:.0f} s)")
 

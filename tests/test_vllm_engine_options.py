@@ -74,7 +74,7 @@ def test_a_bad_model_arg_is_one_line_before_anything_loads(args, message):
     assert str(err.value).startswith(message)
 
 
-def test_engine_kwargs_follow_the_model_args():
+def test_engine_kwargs_follow_the_model_args(monkeypatch):
     opts = EngineOptions.from_args({"vlm": "x", "dtype": "bfloat16", "kv_cache_gb": "1.5", "max_model_len": "4096",
                                     "gpu_memory_utilization": "0.45"})
     assert opts.engine_kwargs(on_gpu=False) == {
@@ -83,11 +83,22 @@ def test_engine_kwargs_follow_the_model_args():
         "max_model_len": 4096, "kv_cache_memory_bytes": 3 * 2**29}
     gpu = EngineOptions.from_args({"allow_pickle": "1", "prefix_cache": "off"}).engine_kwargs(on_gpu=True)
     assert gpu["enforce_eager"] is False and "load_format" not in gpu and gpu["enable_prefix_caching"] is False
+    # a CPU with no memory setting: a bounded KV cache, not vLLM's 92% of the machine per engine
+    monkeypatch.delenv("VLLM_CPU_KVCACHE_SPACE", raising=False)
+    assert EngineOptions.from_args({}).engine_kwargs(on_gpu=False)["kv_cache_memory_bytes"] == 2 * 2**30
+    assert "kv_cache_memory_bytes" not in gpu
+    assert "kv_cache_memory_bytes" not in EngineOptions.from_args({"gpu_memory_utilization": "0.3"}).engine_kwargs(False)
+    monkeypatch.setenv("VLLM_CPU_KVCACHE_SPACE", "3")  # vLLM reads it itself
+    assert "kv_cache_memory_bytes" not in EngineOptions.from_args({}).engine_kwargs(on_gpu=False)
 
 
 def test_the_pixel_budget_lowers_the_checkpoints_min_pixels_as_hf_does(tmp_path):
     (tmp_path / "preprocessor_config.json").write_text('{"size": {"shortest_edge": 3136, "longest_edge": 12845056}}')
     assert checkpoint_min_pixels(str(tmp_path)) == 3136 and checkpoint_min_pixels(str(tmp_path / "none")) is None
+    saved = tmp_path / "saved"  # transformers 5 writes the image processor into processor_config.json
+    saved.mkdir()
+    (saved / "processor_config.json").write_text('{"image_processor": {"size": {"shortest_edge": 65536}}}')
+    assert checkpoint_min_pixels(str(saved)) == 65536
     assert EngineOptions.from_args({"max_pixels": "57600"}).pixel_budget(3136) == {"max_pixels": 57600}
     assert EngineOptions.from_args({"max_pixels": "2000"}).pixel_budget(3136) == {"max_pixels": 2000, "min_pixels": 2000}
     assert EngineOptions.from_args({}).pixel_budget(3136) == {}

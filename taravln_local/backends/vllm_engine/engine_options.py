@@ -13,12 +13,15 @@ Answer-deciding keys: ``llm``, ``vlm`` (model names, resolved as ``hf`` resolves
 ``allow_pickle`` (default false: only safetensors weights load, as for ``hf``).
 
 Location keys: ``gpu_memory_utilization``, ``tensor_parallel_size``, ``max_model_len``, ``kv_cache_gb`` (the KV
-cache's size, what ``VLLM_CPU_KVCACHE_SPACE`` sets on CPU), ``max_num_seqs``, ``enforce_eager`` (default on for
+cache's size, what ``VLLM_CPU_KVCACHE_SPACE`` sets on CPU; on a CPU with neither, and no
+``gpu_memory_utilization``, :data:`CPU_KV_CACHE_GB`: vLLM's own CPU default reserves 92% of the machine's memory
+for each engine, which refuses to start beside anything else, and two engines cannot share), ``max_num_seqs``, ``enforce_eager`` (default on for
 CPU, whose graph compilation doubles the start-up time, off on a GPU), ``prefix_cache`` (on|off, default on).
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +34,8 @@ OUTPUT_KEYS = ("dtype", "max_pixels", "min_pixels", "trust_remote_code", "allow_
 LOCATION_ARGS = ("gpu_memory_utilization", "tensor_parallel_size", "max_model_len", "kv_cache_gb", "max_num_seqs",
                  "enforce_eager", "prefix_cache")
 KNOWN_ARGS = MODEL_KEYS + OUTPUT_KEYS + LOCATION_ARGS
+#: each engine's KV cache on a CPU when nothing else says how much memory it may take
+CPU_KV_CACHE_GB = 2
 _TRUE, _FALSE = {"1", "true", "yes", "on"}, {"0", "false", "no", "off"}
 
 
@@ -123,4 +128,6 @@ class EngineOptions:
                 kw[key] = getattr(self, key)
         if self.kv_cache_gb is not None:
             kw["kv_cache_memory_bytes"] = int(self.kv_cache_gb * 2**30)
+        elif not on_gpu and self.gpu_memory_utilization is None and not os.environ.get("VLLM_CPU_KVCACHE_SPACE"):
+            kw["kv_cache_memory_bytes"] = CPU_KV_CACHE_GB * 2**30
         return kw

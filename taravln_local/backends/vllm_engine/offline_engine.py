@@ -44,15 +44,21 @@ log = logging.getLogger(__name__)
 
 
 def checkpoint_min_pixels(folder: str) -> int | None:
-    """The checkpoint's own ``min_pixels`` (``preprocessor_config.json``), when it has a local folder with one."""
-    path = Path(folder) / "preprocessor_config.json"
-    try:
-        config = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
-        return None
-    size = config.get("size") if isinstance(config.get("size"), dict) else {}
-    value = size.get("shortest_edge", config.get("min_pixels"))
-    return int(value) if isinstance(value, (int, float)) else None
+    """The checkpoint's own ``min_pixels``, from a local folder's ``preprocessor_config.json`` (hub checkpoints)
+    or the ``image_processor`` block of its ``processor_config.json`` (as transformers 5 saves one); else None."""
+    for name, block in (("preprocessor_config.json", None), ("processor_config.json", "image_processor")):
+        try:
+            config = json.loads((Path(folder) / name).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError):
+            continue
+        config = config.get(block) if block and isinstance(config, dict) else config
+        if not isinstance(config, dict):
+            continue
+        size = config.get("size") if isinstance(config.get("size"), dict) else {}
+        value = size.get("shortest_edge", config.get("min_pixels"))
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return int(value)
+    return None
 
 
 def image_runs(ids: list[int], image_token_id: int | None) -> list[int]:
