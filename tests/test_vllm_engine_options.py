@@ -16,10 +16,14 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from PIL import Image
 
 from helpers import run_cli
 from taravln_local.answer_grammar import ANSWER_FORMATS
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
+from taravln_local.backends.first_requests import RequestCapture
+from taravln_local.backends.hf.loading import ModelSource
+from taravln_local.backends.vllm_engine import offline_engine
 from taravln_local.backends.registry import location_args
 from taravln_local.backends.vllm_engine.engine_options import EngineOptions
 from taravln_local.backends.vllm_engine.offline_engine import checkpoint_min_pixels, image_runs
@@ -27,6 +31,7 @@ from taravln_local.backends.vllm_engine.request_metrics import request_timings
 from taravln_local.backends.vllm_engine.request_params import settings
 from taravln_local.config import RunConfig
 from taravln_local.identity import config_diff, config_hash
+from taravln_local.messages import Conversation, ImagePart, TextPart
 from taravln_local.profiling import Profiler
 from taravln_local.runner.backend_pair import BackendRequest
 from taravln_local.sweep.models import pool_key
@@ -168,3 +173,97 @@ def test_without_vllm_the_run_stops_with_one_line_and_writes_nothing(tmp_path):
                       "bash scripts/install_vllm_cpu.sh builds .venv-vllm"]
     # as for a bad hf model name: the folder holds its lock at most, no run files
     assert [p.name for p in (tmp_path / "out").iterdir()] in ([], [".taravln.lock"])
+
+
+# ------------------------------------------------------------------ the engine wrapper, with a stand-in LLM
+class FakeTokenizer:
+    chat_template = "fake"
+
+    def apply_chat_template(self, messages, tokenize=False, add_generation_prompt=True, **kw):
+        return "|".join(str(m["content"]) for m in messages)
+
+    def encode(self, text, add_special_tokens=False):
+        assert add_special_tokens is False  # the template wrote every special token
+        return [len(part) for part in text.split("|")]
+
+    def decode(self, ids, skip_special_tokens=False):
+        return " ".join(map(str, ids))
+
+
+class FakeLLM:
+    """``LLM.generate`` as vLLM answers it: one RequestOutput per prompt, the frame's placeholder expanded."""
+
+    IMAGE = 7
+
+    def __init__(self, refuse_over: int | None = None):
+        self.calls: list[int] = []
+        self.refuse_over = refuse_over
+
+    def generate(self, prompts, params, use_tqdm=False):
+        self.calls.append(len(prompts))
+        if self.refuse_over is not None and any(sum(p["prompt_token_ids"]) > self.refuse_over for p in prompts):
+            raise ValueError("The decoder prompt (length 9000) is longer than the maximum model length of 4096.")
+        outs = []
+        for p, sp in zip(prompts, params):
+            ids = list(p["prompt_token_ids"]) + [self.IMAGE] * (66 if "multi_modal_data" in p else 0)
+            stats = SimpleNamespace(num_generation_tokens=3, queued_ts=1.0, scheduled_ts=1.1, first_token_ts=1.3,
+                                    last_token_ts=1.5, first_token_latency=0.4)
+            completion = SimpleNamespace(text="<think>x</think><action>[STOP]</action>", finish_reason="stop",
+                                         token_ids=[1, 2, 3])
+            outs.append(SimpleNamespace(prompt_token_ids=ids, outputs=[completion], metrics=stats, num_cached_tokens=5,
+                                        sampling=sp))
+        return outs
+
+
+def fake_engine(monkeypatch, llm: FakeLLM, multimodal: bool = True):
+    monkeypatch.setattr(offline_engine, "sampling_params", settings)  # the kwargs dict instead of SamplingParams
+    engine = object.__new__(offline_engine.OfflineEngine)  # no vLLM: the wrapper's own logic only
+    engine.src, engine.opts, engine.multimodal = ModelSource("tiny:x", "/nowhere"), EngineOptions(), multimodal
+    engine.llm, engine.tokenizer, engine.engine_calls = llm, FakeTokenizer(), 0
+    engine.image_token_id, engine.defaults, engine.pixel_budget = FakeLLM.IMAGE, {}, {"max_pixels": 57600}
+    engine.request_capture = RequestCapture()
+    return engine
+
+
+def _decide(frame: Path, episode: str):
+    return Conversation(system="sys", user=[TextPart(f"go {episode}"), ImagePart(frame)],
+                        meta={"stage": "decide", "episode_id": episode, "time": "0'0"})
+
+
+@pytest.fixture
+def frame(tmp_path) -> Path:
+    Image.new("RGB", (64, 36), (10, 200, 30)).save(tmp_path / "f.jpg")
+    return tmp_path / "f.jpg"
+
+
+def test_a_batch_is_one_generate_with_pil_frames_and_the_engines_facts(monkeypatch, frame, tmp_path):
+    llm = FakeLLM()
+    engine = fake_engine(monkeypatch, llm)
+    engine.request_capture.arm()
+    broken = _decide(tmp_path / "missing.jpg", "farm_9")
+    gen = GenerationConfig(max_new_tokens=16, temperature=0.5, seed=2, answer_format=ANSWER_FORMATS["decide"])
+    out = engine.chat([_decide(frame, "farm_1"), broken, _decide(frame, "farm_2")], gen)
+    assert llm.calls == [2] and engine.engine_calls == 1  # the readable two, in one call
+    assert out[1].error.startswith("vllm: cannot read image") and out[1].extra["batch_size"] == 3
+    first = out[0]
+    assert first.text == "<action>[STOP]</action>" and first.extra["raw"].startswith("<think>")
+    assert first.extra["visual_tokens"] == [66] and first.extra["prefix_cached_tokens"] == 5
+    assert first.extra["sample_seed"] == gen.request_seed(_decide(frame, "farm_1").meta) != out[2].extra["sample_seed"]
+    assert first.latency_s == pytest.approx(0.6) and "latency_amortized" not in first.extra  # the engine's e2e
+    assert first.extra["engine_metrics"]["queue_s"] == pytest.approx(0.1) and first.extra["guided"] is True
+    assert first.prompt_tokens == 2 + 66 and first.completion_tokens == 3  # system + user turn, the frame expanded
+    entry = engine.request_capture.take()
+    assert entry["backend"] == "vllm" and entry["visual_tokens"] == [66] and entry["max_pixels"] == 57600
+    assert len(entry["token_ids"]) == entry["prompt_tokens"] == first.prompt_tokens
+    assert entry["token_ids"][-66:] == [FakeLLM.IMAGE] * 66 and entry["sampling"]["seed"] == first.extra["sample_seed"]
+
+
+def test_a_batch_the_engine_refuses_is_answered_request_by_request(monkeypatch):
+    llm = FakeLLM(refuse_over=500)
+    engine = fake_engine(monkeypatch, llm, multimodal=False)
+    short = Conversation(system="s", user="go", meta={"stage": "stl", "episode_id": "a"})
+    long = Conversation(system="s", user="x" * 600, meta={"stage": "stl", "episode_id": "b"})
+    out = engine.chat([short, long], GenerationConfig(max_new_tokens=8))
+    assert llm.calls == [2, 1, 1] and engine.engine_calls == 3
+    assert out[0].error is None and out[0].extra["visual_tokens"] == [] and "sample_seed" not in out[0].extra
+    assert out[1].error.startswith("vllm: The decoder prompt (length 9000) is longer") and not out[1].error_transient
