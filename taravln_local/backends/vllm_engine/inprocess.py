@@ -32,7 +32,8 @@ from taravln_local.backends.hf.weights import one_line
 from taravln_local.backends.vllm_engine.engine_options import LOCATION_ARGS, EngineOptions
 from taravln_local.backends.vllm_engine.offline_engine import OfflineEngine
 from taravln_local.messages import Conversation
-from taravln_local.stages import DECIDE, LANGUAGE_STAGES, STAGES
+from taravln_local.backends.routing import VLM, seeing_stages, slot_for
+from taravln_local.stages import ALL_STAGES, LANGUAGE_STAGES, VLM_STAGES
 
 __all__ = ["LOCATION_ARGS", "VllmBackend", "create"]
 
@@ -43,14 +44,21 @@ class VllmBackend:
     name = "vllm"
     needs_language = True
 
-    def __init__(self, engines: dict[str, OfflineEngine], stage_to_engine: dict[str, str], opts: EngineOptions):
+    def __init__(self, engines: dict[str, OfflineEngine], stage_to_engine: dict[str, str], opts: EngineOptions,
+                 image_stage_to_engine: dict[str, str] | None = None):
         self.engines = engines
-        self.stage_to_engine = stage_to_engine
+        self.stage_to_engine = stage_to_engine  # the engine of a stage's conversations without an image
+        # stages whose conversations come with an image (decide, repair, check; a seeing translate) -> engine
+        self.image_stage_to_engine = dict(image_stage_to_engine or {})
         self.opts = opts
         self._closed_description: dict[str, Any] | None = None
 
-    def engine_for(self, stage: str) -> OfflineEngine:
-        slot = self.stage_to_engine.get(stage)
+    def engine_for(self, stage: str, carries_image: bool | None = None) -> OfflineEngine:
+        """The engine answering ``stage`` (``routing.py``, as ``hf``); ``carries_image`` None: the stage's image
+        engine when the backend was made to see images for it."""
+        if carries_image is None:
+            carries_image = stage in self.image_stage_to_engine
+        slot = (self.image_stage_to_engine if carries_image else self.stage_to_engine).get(stage)
         if slot is None or slot not in self.engines:
             raise BackendError(f"vllm: stage {stage!r} was not requested when the backend was created "
                                f"(serving {', '.join(sorted(self.stage_to_engine)) or 'nothing'})")
@@ -62,11 +70,14 @@ class VllmBackend:
         stages = {c.meta.get("stage") for c in conversations}
         if len(stages) != 1:
             raise BackendError(f"vllm: one chat() call must not mix stages, got {sorted(map(str, stages))}")
-        return self.engine_for(stages.pop()).chat(conversations, generation)
+        seeing = {bool(c.images) for c in conversations}
+        if len(seeing) != 1:
+            raise BackendError("vllm: one chat() call must not mix conversations with and without an image")
+        return self.engine_for(stages.pop(), seeing.pop()).chat(conversations, generation)
 
-    def request_capture(self, stage: str) -> RequestCapture:
+    def request_capture(self, stage: str, carries_image: bool | None = None) -> RequestCapture:
         """Where the engine serving ``stage`` keeps a first request (``backends/first_requests.py``)."""
-        return self.engine_for(stage).request_capture
+        return self.engine_for(stage, carries_image).request_capture
 
     def _distinct(self) -> list[OfflineEngine]:
         seen: dict[int, OfflineEngine] = {}
@@ -85,6 +96,8 @@ class VllmBackend:
             "vllm_version": getattr(vllm, "__version__", None),
             "models": {slot: engine.describe() for slot, engine in self.engines.items()},
             "stages": dict(self.stage_to_engine),
+            **({"image_stages": dict(self.image_stage_to_engine)}
+               if set(self.image_stage_to_engine) - VLM_STAGES else {}),
             "shared_llm_vlm": len(self.engines) == 2 and self.engines["llm"] is self.engines["vlm"],
             "engine_calls": sum(engine.engine_calls for engine in self._distinct()),
             "dtype_arg": opts.dtype,
@@ -131,13 +144,18 @@ def _start(src: ModelSource, opts: EngineOptions, want: str) -> OfflineEngine:
                            f"{one_line(str(exc)) or type(exc).__name__}") from exc
 
 
-def create(args: dict[str, str], stages: frozenset[str]) -> VllmBackend:
-    """Build the backend for ``stages`` (a subset of translate / stl / decide) from ``--model_args``."""
-    unknown = set(stages) - set(STAGES)
+def create(args: dict[str, str], stages: frozenset[str],
+           vision_stages: frozenset[str] = VLM_STAGES) -> VllmBackend:
+    """Build the backend for ``stages`` (a subset of translate / stl / decide / repair / check) from
+    ``--model_args``; ``vision_stages``: the stages whose conversations carry an image (``routing.py``)."""
+    unknown = set(stages) - set(ALL_STAGES)
     if unknown:
-        raise BackendError(f"vllm: unknown stages {sorted(unknown)}; stages are {', '.join(STAGES)}")
+        raise BackendError(f"vllm: unknown stages {sorted(unknown)}; stages are {', '.join(ALL_STAGES)}")
     opts = EngineOptions.from_args(dict(args))
-    need_llm, need_vlm = bool(stages & LANGUAGE_STAGES), DECIDE in stages
+    image_slots = {stage: slot_for(stage, True, bool(args.get("vlm"))) for stage in seeing_stages(stages,
+                                                                                                vision_stages)}
+    need_llm = bool(stages & LANGUAGE_STAGES)
+    need_vlm = VLM in image_slots.values() or bool(stages - LANGUAGE_STAGES)
     if need_llm and not args.get("llm"):
         raise BackendError("vllm: the translate / stl stages need llm=<model> (it may equal vlm=)")
     if need_vlm and not args.get("vlm"):
@@ -160,5 +178,11 @@ def create(args: dict[str, str], stages: frozenset[str]) -> VllmBackend:
         for engine in {id(e): e for e in engines.values()}.values():
             engine.close()
         raise
-    stage_to_engine = {stage: ("vlm" if stage == DECIDE else "llm") for stage in stages}
-    return VllmBackend(engines, stage_to_engine, opts)
+    for stage, slot in sorted(image_slots.items()):
+        if not engines[slot].multimodal:  # llm= serves a stage that sees a frame: it must see
+            for engine in {id(e): e for e in engines.values()}.values():
+                engine.close()
+            raise BackendError(f"vllm: {stage} with an image needs an image-text-to-text model, and llm="
+                               f"{args['llm']!r} is text-only; give vlm=<model> (it may equal llm=)")
+    stage_to_engine = {stage: slot_for(stage, False, VLM in engines) for stage in stages}
+    return VllmBackend(engines, stage_to_engine, opts, image_slots)
