@@ -34,7 +34,8 @@ from taravln_local.answer_grammar import ANSWER_FORMATS
 from taravln_local.backends.base import GenerationConfig
 from taravln_local.backends.grammar_check import under_grammar
 from taravln_local.messages import Conversation, ImagePart, TextPart
-from taravln_local.roles import Navigator, PromptSet, SubtaskListBuilder, Translator
+from taravln_local.roles import Navigator, PromptSet, SubtaskListBuilder, Translator, Verifier
+from taravln_local.stages import ALL_STAGES
 from vllm_env import skip_reason, vllm_env, vllm_python
 
 pytestmark = [pytest.mark.slow, pytest.mark.vllm]
@@ -46,7 +47,8 @@ NEED_MEMORY_GIB = 6  # the server's ~5 GiB and some room: a machine without it s
 PROMPTS = PromptSet()
 SERVER_ARGS = [{"server": "vllm"}, {}]  # named, and detected from GET /models
 PARSE = {"translate": lambda t: Translator(PROMPTS, []).parse(t).after_instruction,
-         "stl": lambda t: SubtaskListBuilder(PROMPTS).parse(t), "decide": lambda t: Navigator(PROMPTS).parse(t).action}
+         "stl": lambda t: SubtaskListBuilder(PROMPTS).parse(t), "decide": lambda t: Navigator(PROMPTS).parse(t).action,
+         "repair": lambda t: Verifier(PROMPTS).parse(t).parsed, "check": lambda t: Verifier(PROMPTS).parse(t).parsed}
 
 
 @dataclass
@@ -141,7 +143,7 @@ def _backend(vllm: VllmServer, **args: str):
     from taravln_local.backends.openai_chat import create
 
     return create({"base_url": vllm.base_url, "model": MODEL, "timeout": "120", "max_retries": "1", **args},
-                  frozenset({"translate", "stl", "decide"}))
+                  frozenset(ALL_STAGES))
 
 
 def _conv(stage: str, user: str | list = "Walk to the red barrel and stop.", episode: str = "farm_1") -> Conversation:
