@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -41,6 +40,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 
 from report import write_report  # noqa: E402  (bench/ is on sys.path when this script runs)
+from taravln_local.testing.process_group import stop_process_group  # noqa: E402
 
 MODEL = "tiny:qwen2.5-vl-hd32"
 SERVED_NAME = "tiny-vl"
@@ -106,20 +106,6 @@ def _wait_until_up(proc: subprocess.Popen, port: int, log: Path) -> float:
     sys.exit(f"bench: vllm serve not up after {START_TIMEOUT_S} s:\n{log.read_text()[-3000:]}")
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    """The server and its engine: its own process group, by its PID."""
-    for sig, wait_s in ((signal.SIGTERM, 30), (signal.SIGKILL, 15)):
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            proc.wait(timeout=wait_s)
-            return
-        except subprocess.TimeoutExpired:
-            continue
-
-
 def _served_row(args: argparse.Namespace, tmp: Path) -> tuple[dict, float]:
     """``vllm serve`` on loopback, then a ``--model openai`` run against it; (results, the server's start)."""
     folder = subprocess.run([args.hf_python, "-c", "from taravln_local.testing import tiny_model_path; "
@@ -140,7 +126,7 @@ def _served_row(args: argparse.Namespace, tmp: Path) -> tuple[dict, float]:
                       f"concurrency={args.batch_size},timeout=300")
         return _run_cli(args.hf_python, tmp / "served", "openai", model_args, args), start_s
     finally:
-        _stop(proc)
+        stop_process_group(proc)
 
 
 def _row(name: str, results: dict, start_s: float, actions: list, reference: list | None) -> dict:

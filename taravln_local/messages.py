@@ -108,3 +108,17 @@ class Conversation:
             raise ValueError("conversation has images; use to_hf_messages() with a VLM processor")
         text = "".join(p.text for p in self.user_parts if isinstance(p, TextPart))
         return [{"role": "system", "content": self.system}, {"role": "user", "content": text}]
+
+
+def fold_system_turn(msgs: list[dict[str, str]]) -> list[dict[str, str]]:
+    r"""Text messages with the system turn folded into the start of the user turn, for a model whose card says
+    ``system_prompt: avoid`` (the DeepSeek-R1 distills, whose authors advise against system turns); ``hf`` and
+    ``vllm`` render such a model's prompts this way.
+
+        >>> fold_system_turn([{"role": "system", "content": "Be brief."}, {"role": "user", "content": "Go."}])
+        [{'role': 'user', 'content': 'Be brief.\n\nGo.'}]
+    """
+    if not msgs or msgs[0]["role"] != "system":
+        return msgs
+    system, user = msgs[0]["content"], msgs[1]["content"]
+    return [{"role": "user", "content": f"{system}\n\n{user}" if system else user}]

@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import socket
 import statistics
 import subprocess
@@ -36,6 +35,7 @@ from taravln_local.backends.grammar_check import under_grammar
 from taravln_local.messages import Conversation, ImagePart, TextPart
 from taravln_local.roles import Navigator, PromptSet, SubtaskListBuilder, Translator, Verifier
 from taravln_local.stages import ALL_STAGES
+from taravln_local.testing.process_group import stop_process_group
 from vllm_env import skip_reason, vllm_env, vllm_python
 
 pytestmark = [pytest.mark.slow, pytest.mark.vllm]
@@ -94,7 +94,7 @@ def vllm_server(tmp_path_factory):
         print(f"\nvllm serve up in {server.start_s:.1f} s at {server.base_url} (pid {proc.pid})")
         yield server
     finally:
-        _stop(proc)
+        stop_process_group(proc)
 
 
 def _wait_until_up(proc: subprocess.Popen, port: int, log_path: Path) -> float:
@@ -113,20 +113,6 @@ def _wait_until_up(proc: subprocess.Popen, port: int, log_path: Path) -> float:
         if time.monotonic() - t0 > START_TIMEOUT_S:
             pytest.fail(f"vllm serve not up after {START_TIMEOUT_S:.0f} s:\n{log_path.read_text()[-4000:]}")
         time.sleep(1.0)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    """The server and its engine processes: its own process group, by its PID (never by name)."""
-    for sig, wait_s in ((signal.SIGTERM, 30), (signal.SIGKILL, 15)):
-        try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            proc.wait(timeout=wait_s)
-            return
-        except subprocess.TimeoutExpired:
-            continue
 
 
 @pytest.fixture(autouse=True)

@@ -31,7 +31,7 @@ from taravln_local.backends.hf.kv_reserve import reserved_cache
 from taravln_local.backends.hf.prefix import PrefixCache, ReusePlan, cache_kwarg, common_prefix
 from taravln_local.backends.hf.sampling import row_sampler
 from taravln_local.backends.hf.weights import load_weights
-from taravln_local.messages import Conversation
+from taravln_local.messages import Conversation, fold_system_turn
 from taravln_local.reasoning import strip_think
 from taravln_local.stages import DECIDE
 
@@ -369,10 +369,7 @@ class TextModel(HFModel):
         """Plain-string messages; a card with ``system_prompt: avoid`` (DeepSeek-R1 distills, whose authors
         advise against system turns) gets the system text folded into the start of the user turn."""
         msgs = conv.to_text_messages()
-        if self.src.quirk("system_prompt") == "avoid" and msgs[0]["role"] == "system":
-            system, user = msgs[0]["content"], msgs[1]["content"]
-            return [{"role": "user", "content": f"{system}\n\n{user}" if system else user}]
-        return msgs
+        return fold_system_turn(msgs) if self.src.quirk("system_prompt") == "avoid" else msgs
 
     def render(self, conv: Conversation) -> str:
         return self.tokenizer.apply_chat_template(self.messages(conv), tokenize=False, add_generation_prompt=True,

@@ -37,7 +37,7 @@ from taravln_local.backends.vllm_engine.request_metrics import request_timings
 from taravln_local.backends.vllm_engine.request_params import sampling_params, settings
 from taravln_local.data.frame_image import MAX_FRAME_BYTES
 from taravln_local.data.safe_files import read_regular
-from taravln_local.messages import Conversation
+from taravln_local.messages import Conversation, fold_system_turn
 from taravln_local.reasoning import strip_think
 
 log = logging.getLogger(__name__)
@@ -117,10 +117,7 @@ class OfflineEngine:
         if self.multimodal:
             return conv.to_hf_messages()
         msgs = conv.to_text_messages()
-        if self.src.quirk("system_prompt") == "avoid" and msgs[0]["role"] == "system":
-            system, user = msgs[0]["content"], msgs[1]["content"]
-            return [{"role": "user", "content": f"{system}\n\n{user}" if system else user}]
-        return msgs
+        return fold_system_turn(msgs) if self.src.quirk("system_prompt") == "avoid" else msgs
 
     def render(self, conv: Conversation) -> str:
         return self.tokenizer.apply_chat_template(self.messages(conv), tokenize=False, add_generation_prompt=True,
