@@ -40,3 +40,43 @@ def scorer():
     s, reason = load_bertscorer(str(path), 6, device="cpu")
     assert reason is None and s is not None
     return s
+
+
+_GGUF_PARSED: dict = {}
+
+
+def _parse_gguf_once(load):
+    """``load_gguf_checkpoint`` remembered for this session: transformers parses a GGUF file three times per
+    load (config, tokenizer, weights), some 12 s for SmolLM2-135M on two cores, and several tests load it.
+    The same file, dtype and target architecture give the same parse; each caller gets its own deep copy
+    (tensors included), so no test sees what another changed."""
+    import copy
+
+    def cached(path, return_tensors=False, model_to_load=None, torch_dtype=None):
+        st = os.stat(path)
+        target = None if model_to_load is None else (type(model_to_load).__qualname__,
+                                                     tuple(model_to_load.state_dict().keys()))
+        key = (os.path.realpath(path), st.st_mtime_ns, st.st_size, return_tensors, str(torch_dtype), target)
+        if key not in _GGUF_PARSED:
+            _GGUF_PARSED[key] = load(path, return_tensors=return_tensors, model_to_load=model_to_load,
+                                     torch_dtype=torch_dtype)
+        return copy.deepcopy(_GGUF_PARSED[key])
+
+    cached.uncached = load
+    return cached
+
+
+@pytest.fixture(autouse=True)
+def _gguf_parsed_once_per_session():
+    """Install :func:`_parse_gguf_once` once transformers is in use (never imports it for tests that don't)."""
+    import sys
+
+    mod = sys.modules.get("transformers.modeling_gguf_pytorch_utils")
+    if mod is None and "transformers" in sys.modules:
+        try:
+            import transformers.modeling_gguf_pytorch_utils as mod
+        except ImportError:  # pragma: no cover - a transformers without GGUF support
+            mod = None
+    if mod is not None and not hasattr(mod.load_gguf_checkpoint, "uncached"):
+        mod.load_gguf_checkpoint = _parse_gguf_once(mod.load_gguf_checkpoint)
+    yield
