@@ -175,10 +175,12 @@ def test_llamacpp_guided_answers_all_parse_under_the_faithful_protocol(llama_ser
     res = run_evaluation(RunConfig(
         dataset="demo", output_path=str(out), model="hf", model_args="vlm=tiny:qwen2.5-vl,max_pixels=57600",
         llm_model="openai", llm_model_args=f"base_url={llama_server},llm={ALIAS},concurrency=2,max_retries=2",
-        episodes="farm_1,forest_2,village_1", batch_size=3, guided="on", max_new_tokens=192,
+        # every answer must parse: a per-answer claim, so two episodes (two scenes) say it; the whole demo
+        # under --guided on is test_pipeline_models.test_guided_demo_is_faithful_without_aborts_or_fallbacks
+        episodes="farm_1,village_1", batch_size=2, guided="on", max_new_tokens=192,
         llm_max_new_tokens=512, bertscore="off", offline=True)).to_json()
     recs = read_samples(out)
-    assert [r["status"] for r in recs] == ["ok"] * 3, [r["abort_reason"] for r in recs]
+    assert [r["status"] for r in recs] == ["ok"] * 2, [r["abort_reason"] for r in recs]
     assert all(r["translator_parsed"] and r["stl_parsed"] and not r["stl_fallback_used"] for r in recs)
     assert res["calls"]["parse_failures"] == {"translate": 0, "stl": 0, "decide": 0}
     assert res["backends"]["llm"]["server"] == "llamacpp"
