@@ -40,9 +40,9 @@ from taravln_local.backends.hf.text import HFModel, TextModel
 from taravln_local.backends.hf.vision import VisionModel
 from taravln_local.backends.hf.weights import one_line
 from taravln_local.backends.image_models import names_a_vlm
-from taravln_local.backends.routing import VLM, seeing_stages, slot_for
+from taravln_local.backends.routing import VLM, batch_route, pick_slot, plan_slots, text_slots
 from taravln_local.messages import Conversation
-from taravln_local.stages import ALL_STAGES, LANGUAGE_STAGES, VLM_STAGES
+from taravln_local.stages import VLM_STAGES
 
 # where the model sits, how many answers per generate(), whether (and how much) prefix is prefilled once
 LOCATION_ARGS = ("device_map", "batch_size", "prefix_cache", "prefix_cache_mb")
@@ -66,26 +66,12 @@ class HFBackend:
     def model_for(self, stage: str, carries_image: bool | None = None) -> HFModel:
         """The model that answers ``stage`` (``routing.py``); ``carries_image`` None: the stage's image model
         when the backend was made to see images for it, else its text model."""
-        if carries_image is None:
-            carries_image = stage in self.image_stage_to_model
-        slot = (self.image_stage_to_model if carries_image else self.stage_to_model).get(stage)
-        if slot is None:
-            served = sorted(self.stage_to_model) if not carries_image else sorted(self.image_stage_to_model)
-            what = "with an image " if carries_image and stage in self.stage_to_model else ""
-            raise BackendError(f"hf: stage {stage!r} {what}was not requested when the backend was created "
-                               f"(serving {', '.join(served) or 'nothing'})")
-        return self.models[slot]
+        return self.models[pick_slot("hf", stage, carries_image, self.stage_to_model, self.image_stage_to_model)]
 
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
         if not conversations:
             return []
-        stages = {c.meta.get("stage") for c in conversations}
-        if len(stages) != 1:
-            raise BackendError(f"hf: one chat() call must not mix stages, got {sorted(map(str, stages))}")
-        seeing = {bool(c.images) for c in conversations}
-        if len(seeing) != 1:
-            raise BackendError("hf: one chat() call must not mix conversations with and without an image")
-        return self.model_for(stages.pop(), seeing.pop()).chat(conversations, generation)
+        return self.model_for(*batch_route("hf", conversations)).chat(conversations, generation)
 
     def request_capture(self, stage: str, carries_image: bool | None = None) -> RequestCapture:
         """Where the model serving ``stage`` keeps a first request (``backends/first_requests.py``)."""
@@ -160,24 +146,14 @@ def _load(src: ModelSource, opts: LoadOptions, want: str) -> HFModel:
 def create(args: dict[str, str], stages: frozenset[str], vision_stages: frozenset[str] = VLM_STAGES) -> HFBackend:
     """Build the backend for ``stages`` (a subset of translate / stl / decide / repair / check) from
     ``--model_args``; ``vision_stages``: the stages whose conversations carry an image (``routing.py``)."""
-    unknown = set(stages) - set(ALL_STAGES)
-    if unknown:
-        raise BackendError(f"hf: unknown stages {sorted(unknown)}; stages are {', '.join(ALL_STAGES)}")
     opts = LoadOptions.from_args(dict(args))
-    seeing = seeing_stages(stages, vision_stages)
-    image_slots = {stage: slot_for(stage, True, bool(args.get("vlm"))) for stage in seeing}
-    need_llm = bool(stages & LANGUAGE_STAGES)
-    need_vlm = VLM in image_slots.values() or bool(stages - LANGUAGE_STAGES)
-    if need_llm and not args.get("llm"):
-        raise BackendError("hf: the translate / stl stages need llm=<model> (it may equal vlm=)")
-    if need_vlm and not args.get("vlm"):
-        raise BackendError("hf: the navigator (decide) needs vlm=<model>")
+    plan = plan_slots("hf", args, stages, vision_stages)
     if args.get("gguf_file") and not args.get("llm"):
         raise BackendError("hf: gguf_file= applies to llm=, which is missing")
     sources = {}
-    if need_llm:
+    if plan.need_llm:
         sources["llm"] = resolve_source(args["llm"], args.get("gguf_file") or None)
-    if need_vlm:
+    if plan.need_vlm:
         sources["vlm"] = resolve_source(args["vlm"])
     models: dict[str, HFModel] = {}
     if "llm" in sources and "vlm" in sources and sources["llm"].key == sources["vlm"].key:
@@ -185,12 +161,11 @@ def create(args: dict[str, str], stages: frozenset[str], vision_stages: frozense
     else:
         for slot, src in sources.items():
             models[slot] = _load(src, opts, slot)
-    for stage, slot in sorted(image_slots.items()):
+    for stage, slot in sorted(plan.image_slots.items()):
         if not isinstance(models[slot], VisionModel):  # llm= serves a stage that sees a frame: it must see
             raise BackendError(f"hf: {stage} with an image needs an image-text-to-text model, and llm="
                                f"{args['llm']!r} is text-only; give vlm=<model> (it may equal llm=)")
-    stage_to_model = {stage: slot_for(stage, False, VLM in models) for stage in stages}
-    return HFBackend(models, stage_to_model, opts, image_slots)
+    return HFBackend(models, text_slots(stages, VLM in models), opts, plan.image_slots)
 
 
 def sees_images(args: dict[str, str]) -> bool:

@@ -32,8 +32,8 @@ from taravln_local.backends.hf.weights import one_line
 from taravln_local.backends.vllm_engine.engine_options import LOCATION_ARGS, EngineOptions
 from taravln_local.backends.vllm_engine.offline_engine import OfflineEngine
 from taravln_local.messages import Conversation
-from taravln_local.backends.routing import VLM, seeing_stages, slot_for
-from taravln_local.stages import ALL_STAGES, LANGUAGE_STAGES, VLM_STAGES
+from taravln_local.backends.routing import VLM, batch_route, pick_slot, plan_slots, text_slots
+from taravln_local.stages import VLM_STAGES
 
 __all__ = ["LOCATION_ARGS", "VllmBackend", "create"]
 
@@ -56,10 +56,8 @@ class VllmBackend:
     def engine_for(self, stage: str, carries_image: bool | None = None) -> OfflineEngine:
         """The engine answering ``stage`` (``routing.py``, as ``hf``); ``carries_image`` None: the stage's image
         engine when the backend was made to see images for it."""
-        if carries_image is None:
-            carries_image = stage in self.image_stage_to_engine
-        slot = (self.image_stage_to_engine if carries_image else self.stage_to_engine).get(stage)
-        if slot is None or slot not in self.engines:
+        slot = pick_slot("vllm", stage, carries_image, self.stage_to_engine, self.image_stage_to_engine)
+        if slot not in self.engines:
             raise BackendError(f"vllm: stage {stage!r} was not requested when the backend was created "
                                f"(serving {', '.join(sorted(self.stage_to_engine)) or 'nothing'})")
         return self.engines[slot]
@@ -67,13 +65,7 @@ class VllmBackend:
     def chat(self, conversations: list[Conversation], generation: GenerationConfig) -> list[Generation]:
         if not conversations:
             return []
-        stages = {c.meta.get("stage") for c in conversations}
-        if len(stages) != 1:
-            raise BackendError(f"vllm: one chat() call must not mix stages, got {sorted(map(str, stages))}")
-        seeing = {bool(c.images) for c in conversations}
-        if len(seeing) != 1:
-            raise BackendError("vllm: one chat() call must not mix conversations with and without an image")
-        return self.engine_for(stages.pop(), seeing.pop()).chat(conversations, generation)
+        return self.engine_for(*batch_route("vllm", conversations)).chat(conversations, generation)
 
     def request_capture(self, stage: str, carries_image: bool | None = None) -> RequestCapture:
         """Where the engine serving ``stage`` keeps a first request (``backends/first_requests.py``)."""
@@ -148,19 +140,10 @@ def create(args: dict[str, str], stages: frozenset[str],
            vision_stages: frozenset[str] = VLM_STAGES) -> VllmBackend:
     """Build the backend for ``stages`` (a subset of translate / stl / decide / repair / check) from
     ``--model_args``; ``vision_stages``: the stages whose conversations carry an image (``routing.py``)."""
-    unknown = set(stages) - set(ALL_STAGES)
-    if unknown:
-        raise BackendError(f"vllm: unknown stages {sorted(unknown)}; stages are {', '.join(ALL_STAGES)}")
     opts = EngineOptions.from_args(dict(args))
-    image_slots = {stage: slot_for(stage, True, bool(args.get("vlm"))) for stage in seeing_stages(stages,
-                                                                                                vision_stages)}
-    need_llm = bool(stages & LANGUAGE_STAGES)
-    need_vlm = VLM in image_slots.values() or bool(stages - LANGUAGE_STAGES)
-    if need_llm and not args.get("llm"):
-        raise BackendError("vllm: the translate / stl stages need llm=<model> (it may equal vlm=)")
-    if need_vlm and not args.get("vlm"):
-        raise BackendError("vllm: the navigator (decide) needs vlm=<model>")
-    sources = {slot: _source(args[slot]) for slot, needed in (("llm", need_llm), ("vlm", need_vlm)) if needed}
+    plan = plan_slots("vllm", args, stages, vision_stages)
+    sources = {slot: _source(args[slot]) for slot, needed in (("llm", plan.need_llm), ("vlm", plan.need_vlm))
+               if needed}
     try:
         import vllm  # noqa: F401  (here, so a missing vLLM is one line before anything loads)
     except ImportError as exc:
@@ -178,11 +161,10 @@ def create(args: dict[str, str], stages: frozenset[str],
         for engine in {id(e): e for e in engines.values()}.values():
             engine.close()
         raise
-    for stage, slot in sorted(image_slots.items()):
+    for stage, slot in sorted(plan.image_slots.items()):
         if not engines[slot].multimodal:  # llm= serves a stage that sees a frame: it must see
             for engine in {id(e): e for e in engines.values()}.values():
                 engine.close()
             raise BackendError(f"vllm: {stage} with an image needs an image-text-to-text model, and llm="
                                f"{args['llm']!r} is text-only; give vlm=<model> (it may equal llm=)")
-    stage_to_engine = {stage: slot_for(stage, False, VLM in engines) for stage in stages}
-    return VllmBackend(engines, stage_to_engine, opts, image_slots)
+    return VllmBackend(engines, text_slots(stages, VLM in engines), opts, plan.image_slots)
