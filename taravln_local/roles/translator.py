@@ -94,7 +94,8 @@ def clean_corrected(s: str) -> str:
 #: ``--translator_vision``: the translator reads text only (the paper's), or also the episode's first frame
 OFF, FIRST_FRAME = "off", "first_frame"
 VISION_MODES = (OFF, FIRST_FRAME)
-#: the frame a seeing translator is shown: where the robot stands before its first action
+#: the frame a seeing translator (and IMAC's repair, runner/language_stages.py) is shown: where the robot stands
+#: before its first action
 TRANSLATOR_FRAME = "0'0"
 
 

@@ -28,7 +28,6 @@ from taravln_local.roles.translator import TRANSLATOR_FRAME
 from taravln_local.roles.verifier import Verdict
 from taravln_local.runner.episode_stages import Stages
 from taravln_local.stages import REPAIR, STL, TRANSLATE
-from taravln_local.timecode import Timecode
 
 log = logging.getLogger(__name__)
 
@@ -82,7 +81,9 @@ def translate(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> 
     frame 0'0, checked like a navigator's frame: one that cannot be sent fails its episode at this stage."""
     failures: list[Failure] = []
     if stages.translator.vision:
-        preps, failures = _with_first_frame(stages, preps)
+        preps, failures = with_first_frame(stages, preps, TRANSLATE, "translator: ")
+        for f in failures:
+            f.prep.record.translator_frame = TRANSLATOR_FRAME
     convs = [stages.translator.conversation(p.episode.episode_id, p.episode.instruction, _frame(stages, p))
              for p in preps]
     gens = run_batch(TRANSLATE, convs)
@@ -108,16 +109,17 @@ def _frame(stages: Stages, prep: Preparation) -> Path | None:
     return prep.episode.frame_path(TRANSLATOR_FRAME) if stages.translator.vision else None
 
 
-def _with_first_frame(stages: Stages, preps: list[Preparation]) -> tuple[list[Preparation], list[Failure]]:
-    """The episodes whose frame 0'0 can be sent, and a failure for each one whose frame cannot."""
+def with_first_frame(stages: Stages, preps: list[Preparation], stage: str,
+                     prefix: str = "") -> tuple[list[Preparation], list[Failure]]:
+    """The episodes whose frame 0'0 can be sent, and a failure at ``stage`` (its reason after ``prefix``) for each
+    one whose frame cannot: the seeing translator and IMAC's repair both show that frame."""
     ready, failures = [], []
     for p in preps:
         try:
             stages.check_frame(p.episode.frame_path(TRANSLATOR_FRAME))
         except EpisodeAborted as exc:
-            p.record.translator_frame = TRANSLATOR_FRAME
-            failures.append(Failure(p, EpisodeAborted(f"translator: {exc.reason}", transient=exc.transient),
-                                    TRANSLATE))
+            error = EpisodeAborted(f"{prefix}{exc.reason}", transient=exc.transient) if prefix else exc
+            failures.append(Failure(p, error, stage))
             continue
         ready.append(p)
     return ready, failures
@@ -127,7 +129,6 @@ def _visual_tokens(gen: Generation) -> int | None:
     """The one frame's visual tokens as the backend counted them (hf); None where it does not say."""
     counts = gen.extra.get("visual_tokens")
     return int(counts[0]) if isinstance(counts, list) and len(counts) == 1 else None
-REPAIR_FRAME = str(Timecode(0, 0))  # the frame IMAC's repair sees: 0'0
 
 
 def repaired_text(verdict: Verdict, instruction: str, protocol: str) -> str:
@@ -145,17 +146,9 @@ def repaired_text(verdict: Verdict, instruction: str, protocol: str) -> str:
 def repair(stages: Stages, preps: list[Preparation], run_batch: RunBatch) -> tuple[list[Preparation], list[Failure]]:
     """IMAC's first call: the instruction and frame 0'0 to the VLM; its verdict gives ``after_instruction``
     (scored with BERTScore like a translation) and the record's ``repair``."""
-    ready, convs, failures = [], [], []
-    for p in preps:
-        try:
-            frame = p.episode.frame_path(REPAIR_FRAME)
-            stages.check_frame(frame)
-        except EpisodeAborted as exc:
-            failures.append(Failure(p, exc, REPAIR))
-            continue
-        convs.append(stages.verifier.conversation(REPAIR, p.episode.episode_id, REPAIR_FRAME, p.episode.instruction,
-                                                  frame))
-        ready.append(p)
+    ready, failures = with_first_frame(stages, preps, REPAIR)
+    convs = [stages.verifier.conversation(REPAIR, p.episode.episode_id, TRANSLATOR_FRAME, p.episode.instruction,
+                                          p.episode.frame_path(TRANSLATOR_FRAME)) for p in ready]
     live = []
     for p, gen in zip(ready, run_batch(REPAIR, convs)):
         rec = p.record
