@@ -21,8 +21,12 @@ def write_atomically(path: Path, data: str | bytes) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.unlink(missing_ok=True)  # a stale one (a killed write), or a link planted there: removed, never followed
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
-    with os.fdopen(os.open(tmp, flags, 0o644), "wb") as f:
-        f.write(data.encode("utf-8") if isinstance(data, str) else data)
-        f.flush()
-        os.fsync(f.fileno())  # the rename must not land before the bytes do
-    os.replace(tmp, path)
+    try:
+        with os.fdopen(os.open(tmp, flags, 0o644), "wb") as f:
+            f.write(data.encode("utf-8") if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())  # the rename must not land before the bytes do
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # a failed write (a full disk, a directory at ``path``) leaves no stray .tmp
+        raise

@@ -48,6 +48,19 @@ def refuse_links(paths: Iterable[Path]) -> None:
             raise UsageError(_link_line(Path(path)))
 
 
+def refuse_directories(paths: Iterable[Path]) -> None:
+    """:class:`UsageError` for the first of ``paths`` that is a directory (missing ones and files are fine).
+
+    Why before the run: a file replaced by a rename (``results.json``, ``first_requests.json``) cannot replace
+    a directory, so the run would end in an ``IsADirectoryError`` traceback after every episode, leaving a
+    stray ``NAME.tmp``. A FIFO or a device node is no such obstacle: it is never read, and the rename replaces
+    it."""
+    for path in paths:
+        if os.path.isdir(path) and not os.path.islink(path):
+            raise UsageError(f"{path} is a directory; a run writes only plain files of its own folder -- "
+                             "remove it or choose another --output_path")
+
+
 def open_own(path: Path, flags: int, mode: int = 0o644) -> int:
     """``os.open(path, flags)`` that refuses a symbolic link and anything but a regular file (one line)."""
     try:

@@ -31,7 +31,7 @@ from taravln_local.outputs.first_requests_file import write_first_requests
 from taravln_local.outputs.folder_identity import check_output_folder, claim_output_folder, read_run_config
 from taravln_local.outputs.folder_lock import FolderLock
 from taravln_local.outputs.layout import LOCK_NAME, FolderLayout, rank_lock_name
-from taravln_local.outputs.own_files import refuse_links
+from taravln_local.outputs.own_files import refuse_directories, refuse_links
 from taravln_local.outputs.part_files import RunLog, fold_part_files
 from taravln_local.outputs.results import RunResults, write_results
 from taravln_local.outputs.samples import RecordQueries, SamplesFile
@@ -76,9 +76,11 @@ class RunFolder:
 
     def run_log(self) -> RunLog:
         """Every record the folder holds: the samples file, then the part files a killed launched run left.
-        A symbolic link among the files a run writes is refused first (one line), before anything is read."""
+        A symbolic link or a directory among the files a run writes is refused first (one line), before
+        anything is read."""
         layout = self.layout
         refuse_links([*layout.run_files(), *layout.parts()])
+        refuse_directories(layout.run_files())
         return RunLog(self.samples, layout)
 
     def read_run_config(self) -> dict[str, Any] | None:

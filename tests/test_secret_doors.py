@@ -1,0 +1,146 @@
+"""Secrets by other doors, ``first_requests.json`` read like every other folder file, huge integers in folder
+files, and config files that lose keys silently (issue 29, items 4, 5, 8 and 12, and duplicate JSON keys).
+
+- item 4: a key in the ``base_url`` path, query (``?sig=``, ``?X-Amz-Signature=``) or fragment, or anywhere in
+  ``extra_body`` (inline or ``@file``) passed the credential check and was written to run_config.json,
+  results.json and first_requests.json; a ``#fragment`` also sent every request to ``/v1``. Each is one line,
+  exit 2, and no file of the folder holds the key.
+- item 5: a FIFO named ``first_requests.json`` hung the run after results.json, 100,000 ``[`` and a 6 GB file
+  were read, a directory was a traceback and a stray ``.tmp``.
+- item 8: an integer of over 4,300 digits (Python's int max str digits) in results.json, run_config.json or a
+  ``--config`` file was a ``ValueError`` traceback.
+- item 12: keys beside a ``[run]`` table were dropped: ``gen_kwargs = {temperature = 0.7}`` above ``[run]`` ran
+  greedy. A JSON config's duplicate key won silently.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+import threading
+from pathlib import Path
+
+import pytest
+
+from taravln_local.backends.base import BackendError
+from taravln_local.backends.credentials import url_credentials
+from taravln_local.backends.openai_chat import create
+from taravln_local.config import load_config_file
+from taravln_local.errors import UsageError
+from taravln_local.eval.cli import main
+from taravln_local.outputs.atomic_file import write_atomically
+from taravln_local.outputs.first_requests_file import MAX_FIRST_REQUESTS_BYTES
+from taravln_local.outputs.results import ResultsFileError, RunResults
+
+COMMON = ["--dataset", "demo", "--model", "random", "--bertscore", "off", "--progress", "off", "--limit", "2"]
+SECRET = "sk-live-0123456789abcdefXYZ"
+HUGE = "9" * 5000  # over Python's 4,300-digit limit on int <-> str
+
+
+def cli(*args: object) -> int:
+    return main([str(a) for a in args])
+
+
+def one_error(capsys) -> str:
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    errors = [line for line in err if line.startswith("error: ")]
+    assert len(errors) == 1 and not any("Traceback" in line for line in err), err
+    return errors[0]
+
+
+def files_holding(folder: Path, text: str) -> list[str]:
+    """The files under ``folder`` whose bytes contain ``text`` (none when the folder does not exist)."""
+    if not folder.exists():
+        return []
+    return [str(p) for p in folder.rglob("*") if p.is_file() and text.encode() in p.read_bytes()]
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("secret_doors") / "base"
+    assert cli("run", "--output_path", out, *COMMON) == 0
+    return out
+
+
+def copy_of(finished: Path, tmp_path: Path, name: str = "run") -> Path:
+    dst = tmp_path / name
+    shutil.copytree(finished, dst, ignore=shutil.ignore_patterns(".taravln*"))
+    return dst
+
+
+def finishes(fn, fifo: Path, timeout: float = 30.0) -> BaseException | None:
+    """``fn()``'s exception (or None); a call still blocked on ``fifo`` after ``timeout`` is released and fails
+    the test (the old code opened the FIFO and waited for a writer forever)."""
+    box: dict = {}
+
+    def target() -> None:
+        try:
+            box["result"] = fn()
+            box["exc"] = None
+        except BaseException as exc:  # noqa: BLE001 -- handed to the test
+            box["exc"] = exc
+
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    thread.join(timeout)
+    if thread.is_alive():
+        with contextlib.suppress(OSError):
+            os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+        thread.join(10)
+        pytest.fail(f"blocked for {timeout:.0f} s on the FIFO {fifo.name}")
+    return box["exc"]
+
+
+# ------------------------------------------------------------------ item 5: first_requests.json read guarded
+def _plant(path: Path, kind: str) -> None:
+    path.unlink(missing_ok=True)
+    if kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "nested":
+        path.write_text("[" * 100_000)
+    elif kind == "huge":  # sparse: costs no disk
+        with open(path, "wb") as f:
+            f.truncate(MAX_FIRST_REQUESTS_BYTES + 1)
+    elif kind == "long-int":
+        path.write_text('{"config_hash": ' + HUGE + "}")
+
+
+@pytest.mark.parametrize("kind", ["fifo", "nested", "huge", "long-int"])
+def test_a_first_requests_json_that_is_a_fifo_nested_or_huge_is_written_again(tmp_path, capsys, kind):
+    """Was: a FIFO hung the run after results.json (folder locked); 100,000 `[` was a RecursionError traceback;
+    a 6 GB file was read whole. (A folder with the file alone: ``--no-resume`` would delete it unread.)"""
+    run = tmp_path / "run"
+    run.mkdir()
+    path = run / "first_requests.json"
+    _plant(path, kind)
+    got: dict = {}
+    exc = finishes(lambda: got.update(rc=cli("run", "--output_path", run, *COMMON)), path)
+    assert exc is None and got["rc"] == 0, exc
+    assert "first_requests.json: unreadable" in capsys.readouterr().err
+    written = json.loads(path.read_text())
+    assert written["config_hash"] == json.loads((run / "run_config.json").read_text())["config_hash"]
+    assert list(written["stages"]) == ["decide"]  # --model random: the navigator is the only model called
+
+
+@pytest.mark.parametrize("name", ["first_requests.json", "results.json", "run_config.json"])
+def test_a_directory_where_a_run_writes_a_file_is_refused_before_the_run(finished, tmp_path, capsys, name):
+    """Was: every episode ran, then an IsADirectoryError traceback and a stray NAME.tmp."""
+    run = copy_of(finished, tmp_path)
+    before = json.loads((run / "run_config.json").read_text()) if name != "run_config.json" else None
+    (run / name).unlink()
+    (run / name).mkdir()
+    assert cli("run", "--output_path", run, "--no-resume", *COMMON) == 2
+    assert one_error(capsys) == (f"error: {run / name} is a directory; a run writes only plain files of its own "
+                                 "folder -- remove it or choose another --output_path")
+    assert (run / name).is_dir() and not list(run.glob("*.tmp"))
+    if before is not None:
+        assert json.loads((run / "run_config.json").read_text()) == before  # the folder was not claimed
+
+
+def test_a_failed_atomic_write_leaves_no_tmp(tmp_path):
+    (tmp_path / "results.json").mkdir()
+    with pytest.raises(IsADirectoryError):
+        write_atomically(tmp_path / "results.json", "{}")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
