@@ -4,8 +4,11 @@
 as ``api_key=sk-...`` (or a ``base_url`` with ``user:pass@``) would be written to disk and shared with
 the results. Keys come from the environment only: the ``openai`` backend reads the variable named by
 ``api_key_env`` (default ``OPENAI_API_KEY``). The check runs while the config is validated, before any
-file is written. What counts as a secret-looking name is :func:`taravln_local.backends.credentials.looks_secret`'s
-call (the openai backend refuses the same names again, for callers that build backends directly).
+file is written. What counts as a secret is :mod:`taravln_local.backends.credentials`' call: a secret-looking
+name, a key-shaped value (``sk-...``), a URL with ``user:pass@``, a secret-looking or signed-URL query parameter
+(``?key=``, ``?sig=``), a key-shaped path segment or a fragment holding one, and any of these inside a JSON value
+(an inline ``extra_body``). The openai backend refuses the same again, for callers that build backends directly,
+and checks an ``extra_body=@file`` when it reads the file -- also before anything is written.
 
     refuse_secrets("model_args", "base_url=http://127.0.0.1:8000/v1,api_key_env=MY_KEY")   # fine
     refuse_secrets("model_args", "api_key=sk-abc")     # UsageError naming api_key and api_key_env
@@ -13,27 +16,15 @@ call (the openai backend refuses the same names again, for callers that build ba
 
 from __future__ import annotations
 
-import re
-
 from taravln_local.backends.base import BackendError, parse_model_args
-from taravln_local.backends.credentials import looks_secret, url_credentials
+from taravln_local.backends.credentials import arg_problems
 from taravln_local.errors import UsageError
-
-# values shaped like a provider key, whatever the key is called
-_SECRET_VALUE = re.compile(r"^(sk-|hf_|ghp_|gho_|xox[bp]-|Bearer\s)\S{8,}")
 
 
 def secret_problems(items: dict[str, str]) -> list[str]:
-    """One phrase per model_arg that looks like it carries a credential."""
-    problems = []
-    for key, value in items.items():
-        if looks_secret(key) and not key.lower().endswith("_env"):  # api_key_env names a variable
-            problems.append(f"{key}= names a secret")
-        elif _SECRET_VALUE.match(value.strip()):
-            problems.append(f"{key}= holds what looks like a key")
-        elif "://" in value and (where := url_credentials(value.strip())) is not None:
-            problems.append(f"{key}= has credentials in its URL ({where})")
-    return problems
+    """One phrase per model_arg that looks like it carries a credential (:func:`~taravln_local.backends.
+    credentials.arg_problems`: by its name, its value, a part of its URL, or a string inside its JSON)."""
+    return arg_problems(items)
 
 
 def refuse_secrets(name: str, text: str | None) -> None:

@@ -93,6 +93,80 @@ def finishes(fn, fifo: Path, timeout: float = 30.0) -> BaseException | None:
     return box["exc"]
 
 
+# ----------------------------------------------------------------------------- item 4: secrets by other doors
+@pytest.mark.parametrize("flags", [
+    ["--model_args", f"model=m,base_url=http://127.0.0.1:9/v1#{SECRET}"],
+    ["--model_args", f"model=m,base_url=http://127.0.0.1:9/v1#access_token={SECRET}"],
+    ["--model_args", f"model=m,base_url=http://127.0.0.1:9/{SECRET}/v1"],
+    ["--model_args", f"model=m,base_url=http://127.0.0.1:9/v1?sig={SECRET}"],
+    ["--model_args", f"model=m,base_url=https://bucket.example/v1?X-Amz-Signature={SECRET}"],
+    ["--model_args", f"model=m,base_url=https://api.example/v1?signature={SECRET}"],
+    ["--model_args", f"model=m,base_url=https://fn.example/api?code={SECRET}"],
+    ["--model_args", f"model=m,base_url=http://127.0.0.1:9/v1?x={SECRET}"],
+    ["--model_args", 'model=m,extra_body={"priority": "%s"}' % SECRET],
+    ["--model_args", 'model=m,extra_body={"%s": 1}' % SECRET],
+    ["--model_args", 'model=m,extra_body={"metadata": ["https://h.example/x?sig=%s"]}' % SECRET],
+    ["--model", "random", "--llm_model", "openai", "--llm_model_args", f"model=m,base_url=http://h:9/{SECRET}"],
+], ids=["fragment", "fragment-token", "path", "query-sig", "query-amz", "query-signature", "query-code",
+        "query-value", "extra-body-value", "extra-body-key", "extra-body-url", "llm-model-args"])
+def test_a_key_through_any_door_is_refused_before_anything_is_written(tmp_path, capsys, flags):
+    out = tmp_path / "o"
+    assert cli("run", "--dataset", "demo", "--model", "openai", *flags, "--output_path", out) == 2
+    line = one_error(capsys)
+    assert "credentials" in line and "api_key_env" in line and SECRET not in line
+    assert not out.exists()
+
+
+def test_a_key_in_an_extra_body_file_is_refused_before_the_folder_is_claimed(tmp_path, capsys):
+    body = tmp_path / "body.json"
+    body.write_text(json.dumps({"chat_template_kwargs": {"tags": ["ok", f"Bearer {SECRET}"]}}))
+    out = tmp_path / "o"
+    assert cli("run", "--dataset", "demo", "--model", "openai", "--model_args", f"model=m,extra_body=@{body}",
+               "--output_path", out) == 2
+    line = one_error(capsys)
+    assert "extra_body may not carry credentials (chat_template_kwargs.tags[1])" in line and SECRET not in line
+    assert files_holding(out, SECRET) == [] and not (out / "run_config.json").exists()
+
+
+@pytest.mark.parametrize("args", [
+    {"base_url": f"http://127.0.0.1:9/{SECRET}/v1"},
+    {"base_url": f"http://127.0.0.1:9/v1?sig={SECRET}"},
+    {"base_url": f"http://127.0.0.1:9/v1#{SECRET}"},
+    {"extra_body": json.dumps({"priority": SECRET})},
+    {"llm": SECRET},
+], ids=["path", "sig", "fragment", "extra-body-value", "value"])
+def test_backends_built_directly_refuse_the_same_doors_without_echo(args):
+    with pytest.raises(BackendError, match="credentials") as info:
+        create({"model": "m", **args}, frozenset({"translate"}))
+    assert SECRET not in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_base_url_with_a_fragment_is_refused_since_every_request_would_go_before_it(tmp_path, capsys):
+    """Was: ``http://h/v1#x`` + ``/chat/completions`` posted every request to ``/v1``."""
+    with pytest.raises(BackendError, match="may not have a #fragment") as info:
+        create({"model": "m", "base_url": "http://127.0.0.1:9/v1#dev"}, frozenset({"translate"}))
+    assert "#dev" not in str(info.value)
+    out = tmp_path / "o"
+    assert cli("run", "--dataset", "demo", "--model", "openai", "--model_args",
+               "model=m,base_url=http://127.0.0.1:9/v1#dev", "--output_path", out) == 2
+    assert "may not have a #fragment" in one_error(capsys)
+    assert not (out / "run_config.json").exists()
+
+
+@pytest.mark.parametrize("url", ["https://s.blob.example/c?sv=2024&sig=abc", "https://b.s3.example/o?X-Amz-Signature=ab",
+                                 "https://g.example/o?X-Goog-Signature=ab", "https://h.example/v1?token=ab",
+                                 "https://h.example/v1?key=ab", "https://h.example/v1?access_token=ab",
+                                 "https://h.example/v1?X-Amz-Security-Token=ab", "https://h.example/v1#access_token=ab"])
+def test_signed_url_parameters_count_as_credentials(url):
+    assert url_credentials(url) is not None
+
+
+@pytest.mark.parametrize("url", ["http://127.0.0.1:8000/v1", "https://api.openai.com/v1", "http://gpu-3.lan:8000/v1",
+                                 "https://h.example/openai/deployments/sk-m/v1", "https://h.example/v1?api-version=2"])
+def test_honest_urls_pass(url):
+    assert url_credentials(url) is None
+
+
 # ------------------------------------------------------------------ item 5: first_requests.json read guarded
 def _plant(path: Path, kind: str) -> None:
     path.unlink(missing_ok=True)

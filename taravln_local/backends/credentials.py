@@ -8,8 +8,13 @@ body) does not get it written down.
 
 - :func:`looks_secret` -- is a model_arg / JSON field / query parameter name one that carries a secret?
   (``api_key``, ``token``, ``Authorization``, ``password``, ``x-api-key`` ...; not ``max_tokens``).
-- :func:`refuse_url_credentials` -- a ``base_url`` with ``user:password@`` or ``?api_key=...`` is refused:
-  stripping it silently would only turn into 401s, and a refused URL is never stored.
+- :func:`looks_like_key` -- is a value shaped like a provider key (``sk-...``, ``hf_...``, ``Bearer ...``),
+  whatever it is called? :func:`value_problem` adds a URL carrying credentials; both are asked of every
+  door a value comes in by: a model_arg, each string inside ``extra_body`` (inline or ``@file``) and its keys,
+  and each part of a URL (its path segments, query names and values, and fragment).
+- :func:`refuse_url_credentials` -- a ``base_url`` with ``user:password@``, ``?api_key=...``, a signed-URL
+  parameter (``?sig=``, ``X-Amz-Signature=``) or a key-shaped path segment is refused: stripping it silently
+  would only turn into 401s, and a refused URL is never stored.
 - :class:`Redactor` -- replaces the key's value by ``[REDACTED]`` in any text, counting replacements.
   In a model's answer, a value shorter than :data:`MIN_SECRET_CHARS` is taken for a placeholder, not a
   secret (vLLM's convention is ``OPENAI_API_KEY=EMPTY``): replacing ``EMPTY`` in answers would alter
@@ -24,6 +29,7 @@ body) does not get it written down.
 from __future__ import annotations
 
 import ipaddress
+import json
 import logging
 import re
 import threading
@@ -40,8 +46,15 @@ MIN_SECRET_CHARS = 8
 # whole words of a name, split at _ - . and case changes
 _SECRET_WORDS = {"key", "apikey", "token", "secret", "password", "passwd", "pwd", "authorization", "auth",
                  "bearer", "credential", "credentials", "cookie"}
+# words of the query parameters that sign a URL (Azure SAS ``sig``, S3 ``X-Amz-Signature``, GCS
+# ``X-Goog-Signature``, Azure Functions ``code``): in a query they are credentials too
+_SIGNED_URL_WORDS = {"sig", "signature", "code"}
 _WORD = re.compile(r"[A-Z]?[a-z0-9]+|[A-Z]+(?![a-z])")
 _ENV_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+# values shaped like a provider key, whatever the key is called
+_KEY_SHAPED = re.compile(r"^(sk-|hf_|ghp_|gho_|xox[bp]-|Bearer\s)\S{8,}")
+# where a URL part is cut into pieces that could each be a key: /v1/sk-..., #token=sk-..., ;key:sk-...
+_URL_PIECE_BREAKS = re.compile(r"[/=&;:,]")
 
 
 def looks_secret(name: str) -> bool:
@@ -49,8 +62,28 @@ def looks_secret(name: str) -> bool:
     return any(word.lower() in _SECRET_WORDS for word in _WORD.findall(name))
 
 
+def looks_like_key(value: object) -> bool:
+    """True for a string shaped like a provider key (``sk-...``, ``hf_...``, ``ghp_...``, ``Bearer ...``)."""
+    return isinstance(value, str) and _KEY_SHAPED.match(value.strip()) is not None
+
+
+def value_problem(value: object) -> str | None:
+    """Why ``value`` carries a credential (``"holds what looks like a key"``, ``"has credentials in its URL
+    (query sig=...)"``), or None. The phrase never shows the value."""
+    if not isinstance(value, str):
+        return None
+    if looks_like_key(value):
+        return "holds what looks like a key"
+    if "://" in value and (where := url_credentials(value.strip())) is not None:
+        return f"has credentials in its URL ({where})"
+    return None
+
+
 def secret_fields(data: Any, path: str = "") -> list[str]:
-    """Dotted paths of every secret-looking key in a JSON value (``extra_body``), at any depth.
+    """Dotted paths of every place in a JSON value (``extra_body``) that carries a credential, at any depth:
+    a secret-looking key (``headers.Authorization``), a string value :func:`value_problem` refuses
+    (``priority`` holding ``sk-...``, a URL with ``?sig=``), or a key that is itself key-shaped (named
+    ``<a key-shaped name>``: a path never shows a secret).
 
     Walked with an explicit stack, in document order: a value nested deeper than Python's stack is
     scanned like any other (a recursive walk raised ``RecursionError`` on it)."""
@@ -61,22 +94,58 @@ def secret_fields(data: Any, path: str = "") -> list[str]:
         children: list[tuple[str, Any]] = []
         if isinstance(value, dict):
             for key, item in value.items():
-                child = f"{here}.{key}" if here else str(key)
-                if looks_secret(str(key)):
+                shown = "<a key-shaped name>" if value_problem(str(key)) else str(key)
+                child = f"{here}.{shown}" if here else shown
+                if looks_secret(str(key)) or shown != str(key):
                     found.append(child)
                 children.append((child, item))
         elif isinstance(value, list):
             children = [(f"{here}[{i}]", item) for i, item in enumerate(value)]
+        elif value_problem(value) is not None:
+            found.append(here or "(the value)")
         stack.extend(reversed(children))  # the first child is scanned next: document order
     return found
 
 
+def arg_problems(args: dict[str, str], allowed: tuple[str, ...] = ()) -> list[str]:
+    """One phrase per ``model_args`` entry that carries a credential, in the order given: a secret-looking
+    name (``api_key=``; not ``api_key_env``, which names a variable, nor a name in ``allowed``), a value
+    :func:`value_problem` refuses, or a JSON value (an inline ``extra_body``) with a credential inside."""
+    problems = []
+    for key, value in args.items():
+        if key not in allowed and looks_secret(key) and not key.lower().endswith("_env"):
+            problems.append(f"{key}= names a secret")
+        elif (why := value_problem(value)) is not None:
+            problems.append(f"{key}= {why}")
+        elif (inside := _json_secret_fields(value)):
+            problems.append(f"{key}= carries credentials inside ({', '.join(inside)})")
+    return problems
+
+
+def _json_secret_fields(value: str) -> list[str]:
+    """:func:`secret_fields` of a value that is a JSON object or array; [] for anything else."""
+    if not isinstance(value, str) or not value.lstrip().startswith(("{", "[")):
+        return []
+    try:
+        data = json.loads(value)
+    except (ValueError, RecursionError):
+        return []  # not JSON: whoever reads it refuses it
+    return secret_fields(data)
+
+
 def refuse_secret_args(backend: str, args: dict[str, str], allowed: tuple[str, ...]) -> None:
-    """BackendError naming (not showing) every ``model_args`` key that looks like it holds a credential."""
+    """BackendError naming (not showing) every ``model_args`` key that looks like it holds a credential, by its
+    name or by its value (:func:`arg_problems`: the check ``--model_args`` gets before a run, for callers that
+    build backends directly)."""
     bad = sorted(k for k in args if k not in allowed and looks_secret(k))
     if bad:
         raise BackendError(f"{backend}: model_args may not carry credentials ({', '.join(bad)}); put the key in "
                            f"an environment variable and pass its name: api_key_env=NAME (default OPENAI_API_KEY)")
+    problems = [p for p in arg_problems(args, allowed) if not p.startswith("base_url=")]  # base_url: its own line
+    if problems:
+        raise BackendError(f"{backend}: model_args may not carry credentials ({'; '.join(problems)}); put the key "
+                           f"in an environment variable and pass its name: api_key_env=NAME "
+                           f"(default OPENAI_API_KEY)")
 
 
 def check_env_name(backend: str, name: str) -> str:
@@ -88,13 +157,40 @@ def check_env_name(backend: str, name: str) -> str:
 
 
 def url_credentials(url: str) -> str | None:
-    """Where ``url`` carries credentials, without their values (``user:password@host``, ``query api_key=...``),
-    or None."""
-    parts = urllib.parse.urlsplit(url)
+    """Where ``url`` carries credentials, without their values, or None: ``user:password@host``; ``query
+    api_key=...`` (a secret-looking or signed-URL parameter name, or a key-shaped value); ``a path segment
+    that looks like a key`` (``/v1/sk-...``); ``the #fragment`` (a key-shaped piece, or a secret-looking
+    name: ``#access_token=...``)."""
+    try:
+        parts = urllib.parse.urlsplit(url)
+    except ValueError:  # an invalid IPv6 host: whoever reads the URL refuses it
+        return None
     if "@" in parts.netloc:
         return "user:password@host"
-    names = [k for k, _ in urllib.parse.parse_qsl(parts.query, keep_blank_values=True) if looks_secret(k)]
-    return f"query {', '.join(sorted(set(names)))}=..." if names else None
+    names = set()
+    for name, value in urllib.parse.parse_qsl(parts.query, keep_blank_values=True):
+        if looks_like_key(name):
+            names.add("<a key-shaped name>")
+        elif _names_query_secret(name) or looks_like_key(value):
+            names.add(name)
+    if names:
+        return f"query {', '.join(sorted(names))}=..."
+    if _has_key_piece(parts.path):
+        return "a path segment that looks like a key"
+    fragment_names = [k for k, _ in urllib.parse.parse_qsl(parts.fragment, keep_blank_values=True)]
+    if _has_key_piece(parts.fragment) or any(_names_query_secret(k) for k in fragment_names):
+        return "the #fragment"
+    return None
+
+
+def _names_query_secret(name: str) -> bool:
+    """A query parameter name that carries a credential: a secret-looking name, or one that signs the URL."""
+    return looks_secret(name) or any(w.lower() in _SIGNED_URL_WORDS for w in _WORD.findall(name))
+
+
+def _has_key_piece(text: str) -> bool:
+    """Whether a URL part (percent-decoded), cut at ``/ = & ; : ,``, has a key-shaped piece."""
+    return any(looks_like_key(piece) for piece in _URL_PIECE_BREAKS.split(urllib.parse.unquote(text)))
 
 
 def refuse_url_credentials(backend: str, url: str) -> None:
@@ -106,6 +202,14 @@ def refuse_url_credentials(backend: str, url: str) -> None:
     if where is not None:
         raise BackendError(f"{backend}: base_url may not carry credentials ({where}); "
                            f"give the key through api_key_env=NAME (an environment variable)")
+
+
+def refuse_url_fragment(backend: str, url: str) -> None:
+    """BackendError for a ``base_url`` with a ``#fragment`` (not echoed): the request URL is ``base_url +
+    "/chat/completions"``, so every request went to the part before ``#`` (a POST to ``/v1``)."""
+    if "#" in url:
+        raise BackendError(f"{backend}: base_url may not have a #fragment (every request would go to the URL before "
+                           f"the '#'); give the server's URL alone, e.g. http://127.0.0.1:8000/v1")
 
 
 def check_key_value(backend: str, env_name: str, key: str) -> None:

@@ -40,8 +40,11 @@ budget-cut start of one) was not constrained: it is recorded ``guided: false``, 
 (:mod:`.grammar_check`). ``<think>...</think>`` is stripped from answers (raw text kept in ``extra``).
 
 The key comes from the environment only (see :mod:`.credentials`): a secret-looking model_arg
-(``api_key=``, ``token=`` ...), ``extra_body`` field or ``base_url`` part (``user:pass@``, ``?key=``) is
-refused with one line, so it can never reach ``run_config.json``. The key is read once and appears in no
+(``api_key=``, ``token=`` ...) or key-shaped value (``sk-...``), an ``extra_body`` (inline or ``@file``) with
+a secret-looking field or a key-shaped string anywhere in it, or a ``base_url`` part (``user:pass@``, ``?key=``,
+``?sig=``, a key-shaped path segment) is refused with one line, so it can never reach ``run_config.json``,
+``results.json`` or ``first_requests.json``. A ``base_url`` with a ``#fragment`` is refused too: every request
+would go to the URL before the ``#``. The key is read once and appears in no
 log, ``describe()`` or error text; where a server echoes it (in an answer, its reasoning or an error body)
 it is replaced by ``[REDACTED]`` before the Generation leaves the backend (``extra["redacted_secrets"]``
 counts them). A key sent over plain ``http://`` to a host that is not loopback is warned about once.
@@ -80,6 +83,7 @@ from taravln_local.backends.credentials import (
     is_loopback,
     refuse_secret_args,
     refuse_url_credentials,
+    refuse_url_fragment,
     secret_fields,
     warn_if_plain_http,
 )
@@ -169,6 +173,7 @@ class OpenAISettings:
         base_url = args.get("base_url", DEFAULT_BASE_URL).rstrip("/")
         parsed = urllib.parse.urlsplit(base_url)
         refuse_url_credentials(NAME, base_url)
+        refuse_url_fragment(NAME, base_url)
         if parsed.scheme not in ("http", "https") or not parsed.netloc:
             raise BackendError(f"openai: base_url {base_url!r} is not an http(s) URL")
 
@@ -313,6 +318,7 @@ class OpenAIChatBackend:
         import httpx  # lazy: importing taravln_local must not import an HTTP client
 
         refuse_url_credentials(NAME, settings.base_url)  # settings made by hand too: the URLs we print stay clean
+        refuse_url_fragment(NAME, settings.base_url)
         self.settings = settings
         self._api_key = api_key or None
         if self._api_key:
