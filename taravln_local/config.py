@@ -166,18 +166,40 @@ def config_block(cfg: Any, dataset_path: Path | str, **extra: Any) -> dict[str, 
 
 
 # ----------------------------------------------------------------------------------------- files
+class _DuplicateKey(ValueError):
+    """A JSON object that names a key twice (``str()`` names the key)."""
+
+
+def _refuse_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``object_pairs_hook`` for a JSON config: TOML refuses a key given twice, ``json.loads`` keeps the last one
+    silently (``{"seed": 1, "seed": 2}`` ran seed 2), so a JSON file refuses it too, at any depth."""
+    seen: set[str] = set()
+    for key, _ in pairs:
+        if key in seen:
+            raise _DuplicateKey(key)
+        seen.add(key)
+    return dict(pairs)
+
+
 def read_config_table(path: Path) -> dict[str, Any]:
-    """A ``--config`` file's top-level table (TOML, or JSON by extension); unreadable, unparsable or not a
-    table (a JSON list) is one line."""
+    """A ``--config`` file's top-level table (TOML, or JSON by extension); unreadable, unparsable, a key given
+    twice or not a table (a JSON list) is one line."""
     try:
         text = Path(path).read_text(encoding="utf-8")
-        data = json.loads(text) if Path(path).suffix == ".json" else tomllib.loads(text)
+        data = (json.loads(text, object_pairs_hook=_refuse_duplicate_keys) if Path(path).suffix == ".json"
+                else tomllib.loads(text))
     except FileNotFoundError:
         raise UsageError(f"--config: file not found: {path}") from None
     except OSError as exc:
         raise UsageError(f"--config: {path}: cannot read ({exc.strerror or exc})") from None
+    except _DuplicateKey as exc:
+        raise UsageError(f"--config: {path}: key {str(exc)!r} is given twice; give each key once") from None
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"--config: {path}: cannot parse ({exc})") from None
+    except RecursionError:
+        raise UsageError(f"--config: {path}: cannot parse (nested deeper than Python's stack)") from None
+    except ValueError as exc:  # an integer of over 4,300 digits: Python's int() refuses it, in TOML and JSON alike
+        raise UsageError(f"--config: {path}: cannot parse ({str(exc).split(':')[0]})") from None
     if not isinstance(data, dict):
         raise UsageError(f"--config: {path}: the top level must be a table of options (an object in JSON); "
                          f"got {type(data).__name__}")
@@ -188,7 +210,7 @@ def load_config_file(path: str, cls: type | None = None) -> dict[str, Any]:
     """Read ``--config FILE`` (TOML, or JSON by extension); keys are the config class's field names (and the
     written keys they are read back from, e.g. ``max_new_tokens``)."""
     data = read_config_table(Path(path))
-    data = data.get("run", data)  # allow a [run] table
+    data = _run_table(path, data)
     if not isinstance(data, dict):
         raise UsageError(f"--config: {path}: run must be a table of options (an object in JSON); "
                          f"got {type(data).__name__}")
@@ -196,6 +218,21 @@ def load_config_file(path: str, cls: type | None = None) -> dict[str, Any]:
     if unknown:
         raise UsageError(f"--config: {path}: unknown keys {unknown}")
     return data
+
+
+def _run_table(path: str, data: dict[str, Any]) -> Any:
+    """The options of a file: its ``[run]`` table when it has one (eval/*.toml), else the file's top level.
+
+    A key beside a ``[run]`` table is refused, not dropped: in TOML every key above ``[run]`` lies beside it,
+    so ``gen_kwargs = {temperature = 0.7}`` written there silently gave a greedy run."""
+    if "run" not in data:
+        return data
+    stray = sorted(k for k in data if k != "run")
+    if stray:
+        raise UsageError(f"--config: {path}: keys beside the [run] table are not read: {stray}; put them inside "
+                         "[run] (in TOML: below the [run] line), or drop the [run] header and give every key at "
+                         "the top level")
+    return data["run"]
 
 
 # -------------------------------------------------------------------------------------- argparse

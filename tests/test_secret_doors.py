@@ -218,3 +218,42 @@ def test_a_failed_atomic_write_leaves_no_tmp(tmp_path):
     with pytest.raises(IsADirectoryError):
         write_atomically(tmp_path / "results.json", "{}")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
+
+
+# ------------------------------------------------------------ item 12: keys beside [run]; duplicate JSON keys
+@pytest.mark.parametrize("name, body, stray", [
+    ("c.toml", 'gen_kwargs = {temperature = 0.7}\n[run]\ndataset = "demo"\nmodel = "random"\n', ["gen_kwargs"]),
+    ("c.toml", 'seed = 3\nlimit = 1\n[run]\ndataset = "demo"\nmodel = "random"\n', ["limit", "seed"]),
+    ("c.json", '{"run": {"dataset": "demo", "model": "random"}, "seed": 3}', ["seed"]),
+])
+def test_keys_beside_a_run_table_are_refused_naming_them(tmp_path, capsys, name, body, stray):
+    """Was: dropped silently -- the temperature above [run] gave a greedy run."""
+    (tmp_path / name).write_text(body)
+    out = tmp_path / "o"
+    assert cli("run", "--config", tmp_path / name, "--output_path", out) == 2
+    assert f"keys beside the [run] table are not read: {stray}" in one_error(capsys)
+    assert not out.exists()
+
+
+def test_a_run_table_alone_and_a_flat_file_both_still_load(tmp_path):
+    (tmp_path / "table.toml").write_text('[run]\ndataset = "demo"\ngen_kwargs = {temperature = 0.7}\n')
+    (tmp_path / "flat.toml").write_text('dataset = "demo"\ngen_kwargs = {temperature = 0.7}\n')
+    assert load_config_file(str(tmp_path / "table.toml")) == load_config_file(str(tmp_path / "flat.toml")) == {
+        "dataset": "demo", "gen_kwargs": {"temperature": 0.7}}
+
+
+@pytest.mark.parametrize("body, key", [
+    ('{"dataset": "demo", "model": "random", "seed": 1, "seed": 2}', "seed"),
+    ('{"dataset": "demo", "model": "random", "gen_kwargs": {"temperature": 0.7, "temperature": 0}}', "temperature"),
+    ('{"run": {"dataset": "demo", "model": "random"}, "run": {"dataset": "demo", "model": "fixed"}}', "run"),
+])
+def test_a_key_given_twice_in_a_json_config_is_refused(tmp_path, capsys, body, key):
+    """Was: the last one won silently (TOML already refuses a key given twice)."""
+    (tmp_path / "c.json").write_text(body)
+    out = tmp_path / "o"
+    assert cli("run", "--config", tmp_path / "c.json", "--output_path", out) == 2
+    assert f"key '{key}' is given twice; give each key once" in one_error(capsys)
+    assert not out.exists()
+    with pytest.raises(UsageError, match="cannot parse"):  # TOML: refused by the parser
+        (tmp_path / "c.toml").write_text('dataset = "demo"\nseed = 1\nseed = 2\n')
+        load_config_file(str(tmp_path / "c.toml"))
