@@ -287,8 +287,13 @@ from taravln_local.outputs.samples import SamplesFile  # noqa: E402
 from taravln_local.recordings.labels import read_labels  # noqa: E402
 
 _SCRATCH = Path(tempfile.mkdtemp(prefix="fuzz_folders_"))
+#: drawn as a value, written into a file as an integer literal of more digits than Python's int() converts (4,300:
+#: ``sys.get_int_max_str_digits``), where ``json.loads`` raises a bare ValueError (issue 29, item 8)
+HUGE_INT = "\x00an integer too long for int()\x00"
 json_leaves = st.one_of(st.none(), st.booleans(), st.integers(min_value=-(10**40), max_value=10**40),
-                        st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=20))
+                        st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=20),
+                        st.integers(min_value=10**300, max_value=10**4000).flatmap(lambda n: st.sampled_from([n, -n])),
+                        st.just(HUGE_INT))
 json_values = st.recursive(json_leaves, lambda inner: st.one_of(st.lists(inner, max_size=4),
                                                                 st.dictionaries(st.text(max_size=8), inner, max_size=4)),
                            max_leaves=20)
@@ -301,9 +306,18 @@ results_like = st.fixed_dictionaries({"results": st.dictionaries(st.sampled_from
                                           ["hash", "protocol", "limit", "guided", "principles", "complexity"]),
                                           json_values, max_size=4)},
                                      optional={k: json_values for k in RESULTS_KEYS[2:]})
-file_bytes = st.one_of(st.binary(max_size=300), json_values.map(lambda v: json.dumps(v).encode()),
+
+
+def encoded(values: st.SearchStrategy) -> st.SearchStrategy:
+    """``values`` as the bytes of a JSON file, each :data:`HUGE_INT` written as 4,301 to 12,000 digits."""
+    def encode(value: Any, digits: int, sign: str) -> bytes:
+        return json.dumps(value).replace(json.dumps(HUGE_INT), sign + "9" * digits).encode()
+    return st.builds(encode, values, st.integers(4_301, 12_000), st.sampled_from(["", "-"]))
+
+
+file_bytes = st.one_of(st.binary(max_size=300), encoded(json_values),
                        st.integers(1, 3000).map(lambda n: b"[" * n + b"]" * (n % 2) * n),
-                       results_like.map(lambda v: json.dumps(v).encode()))
+                       encoded(results_like))
 _FOLDER = settings(suppress_health_check=[HealthCheck.too_slow])
 
 
@@ -338,8 +352,8 @@ def test_reading_results_json_raises_only_results_file_errors(raw):
 
 
 @_FOLDER
-@given(st.one_of(file_bytes, st.fixed_dictionaries({"config_hash": st.text(max_size=16), "config": json_values})
-                 .map(lambda v: json.dumps(v).encode())))
+@given(st.one_of(file_bytes, encoded(st.fixed_dictionaries({"config_hash": st.text(max_size=16),
+                                                             "config": json_values}))))
 def test_reading_run_config_json_gives_a_config_or_none_and_the_check_one_line(raw):
     folder = _folder("run_config")
     FolderLayout(folder).run_config.write_bytes(raw)
@@ -351,10 +365,11 @@ def test_reading_run_config_json_gives_a_config_or_none_and_the_check_one_line(r
         assert "\n" not in str(exc)
 
 
-record_lines = st.one_of(st.binary(max_size=200), json_values.map(lambda v: json.dumps(v).encode()),
-                         st.fixed_dictionaries({"episode_id": st.text(max_size=8), "config_hash": st.text(max_size=4)},
-                                               optional={"SR": json_values, "NE": json_values, "steps": json_values})
-                         .map(lambda v: json.dumps(v).encode()))
+record_lines = st.one_of(st.binary(max_size=200), encoded(json_values),
+                         encoded(st.fixed_dictionaries({"episode_id": st.text(max_size=8),
+                                                        "config_hash": st.text(max_size=4)},
+                                                       optional={"SR": json_values, "NE": json_values,
+                                                                 "steps": json_values})))
 
 
 @_FOLDER

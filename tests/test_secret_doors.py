@@ -220,6 +220,48 @@ def test_a_failed_atomic_write_leaves_no_tmp(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
 
 
+# --------------------------------------------------------------------- item 8: integers over 4,300 digits
+def _with_long_int(path: Path) -> None:
+    text = path.read_text()
+    assert '"limit": 2' in text
+    path.write_text(text.replace('"limit": 2', f'"limit": {HUGE}', 1))
+
+
+def test_a_long_integer_in_results_json_is_one_line_for_report_and_unread_by_score(finished, tmp_path, capsys):
+    """Was: a ValueError traceback (Exceeds the limit (4300 digits) for integer string conversion). ``score
+    --runs`` scores the records of a folder whose results.json is unusable, as for any unreadable one."""
+    run = copy_of(finished, tmp_path)
+    _with_long_int(run / "results.json")
+    with pytest.raises(ResultsFileError, match="a number too long to read"):
+        RunResults.read(run)
+    assert cli("report", "--inputs", run, "--output_path", tmp_path / "rep") == 2
+    line = one_error(capsys)
+    assert "results.json" in line and "a number too long to read" in line
+    assert not (tmp_path / "rep").exists()
+    assert cli("score", "--dataset", "demo", "--runs", run, "--output_path", tmp_path / "s", "--bertscore", "off") == 0
+    assert json.loads((tmp_path / "s" / "results.json").read_text())["n-samples"]["effective"] == 2
+
+
+def test_a_long_integer_in_run_config_json_does_not_stop_a_resume(finished, tmp_path, capsys):
+    """Like 100,000 `[`: the file is unreadable, the records' hashes say whose folder it is, it is written again."""
+    run = copy_of(finished, tmp_path)
+    _with_long_int(run / "run_config.json")
+    assert cli("run", "--output_path", run, *COMMON) == 0
+    assert json.loads((run / "run_config.json").read_text())["config"]["limit"] == 2
+
+
+@pytest.mark.parametrize("name, body", [
+    ("c.json", '{"dataset": "demo", "model": "random", "seed": %s}' % HUGE),
+    ("c.toml", 'dataset = "demo"\nmodel = "random"\nseed = %s\n' % HUGE),
+])
+def test_a_long_integer_in_a_config_file_is_one_line(tmp_path, capsys, name, body):
+    (tmp_path / name).write_text(body)
+    out = tmp_path / "o"
+    assert cli("run", "--config", tmp_path / name, "--output_path", out) == 2
+    assert "cannot parse (Exceeds the limit (4300 digits) for integer string conversion)" in one_error(capsys)
+    assert not out.exists()
+
+
 # ------------------------------------------------------------ item 12: keys beside [run]; duplicate JSON keys
 @pytest.mark.parametrize("name, body, stray", [
     ("c.toml", 'gen_kwargs = {temperature = 0.7}\n[run]\ndataset = "demo"\nmodel = "random"\n', ["gen_kwargs"]),

@@ -2,7 +2,8 @@
 
 An output folder can be copied, hand-edited or planted: ``results.json`` may be a FIFO (a plain read waits
 forever), a link to ``/dev/zero`` (a plain read fills memory), 100,000 nested ``[`` (``json.loads`` raises
-``RecursionError``, which nothing expects), or not UTF-8. Every reader of those files goes through
+``RecursionError``, which nothing expects), an integer of 5,000 digits (``json.loads`` raises a bare ``ValueError``:
+Python's limit on integer string conversion), or not UTF-8. Every reader of those files goes through
 :func:`read_json_file`, which opens only regular files (:func:`~taravln_local.data.safe_files.read_regular`:
 never blocks, reads at most ``limit`` bytes) and turns each of these into one :class:`JsonFileError` line.
 
@@ -40,3 +41,5 @@ def read_json_file(path: Path, limit: int = MAX_FOLDER_JSON_BYTES) -> object:
         raise JsonFileError(str(exc)) from None  # "Expecting ... line 1 column 2"
     except RecursionError:
         raise JsonFileError("nested too deeply to be a file we wrote") from None
+    except ValueError as exc:  # an integer of more digits than Python converts (4,300): no file we wrote
+        raise JsonFileError(f"a number too long to read ({str(exc).split(':')[0]})") from None
