@@ -262,6 +262,21 @@ def test_a_long_integer_in_a_config_file_is_one_line(tmp_path, capsys, name, bod
     assert not out.exists()
 
 
+def test_a_long_integer_in_the_authors_layout_aborts_its_episode_for_score(tmp_path, capsys):
+    """``score --runs`` of the authors' layout (``runs/<exp>/<episode>/predict.json``): was a ValueError traceback."""
+    out = tmp_path / "up"
+    assert cli("run", "--output_path", out, "--export_upstream", *COMMON) == 0
+    predict = out / "runs" / "taravln_local" / "farm_1" / "predict.json"
+    text = predict.read_text()
+    assert '"judge": "False"' in text
+    predict.write_text(text.replace('"judge": "False"', f'"judge": {HUGE}', 1))
+    assert cli("score", "--dataset", "demo", "--runs", predict.parent.parent, "--output_path", tmp_path / "s",
+               "--bertscore", "off") == 0
+    assert ("farm_1: predict.json: unreadable JSON (Exceeds the limit (4300 digits) for integer string conversion)"
+            in capsys.readouterr().err)
+    assert json.loads((tmp_path / "s" / "results.json").read_text())["n-samples"]["effective"] == 1
+
+
 # ------------------------------------------------------------ item 12: keys beside [run]; duplicate JSON keys
 @pytest.mark.parametrize("name, body, stray", [
     ("c.toml", 'gen_kwargs = {temperature = 0.7}\n[run]\ndataset = "demo"\nmodel = "random"\n', ["gen_kwargs"]),

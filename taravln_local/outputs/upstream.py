@@ -144,6 +144,10 @@ def _read_json(path: Path, episode_id: str, kind: type, required: bool = True) -
         raise EpisodeAborted(f"{episode_id}: {path.name}: missing ({path})", "FileNotFoundError") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise EpisodeAborted(f"{episode_id}: {path.name}: unreadable JSON ({exc})") from None
+    except RecursionError:
+        raise EpisodeAborted(f"{episode_id}: {path.name}: unreadable JSON (nested too deeply)") from None
+    except ValueError as exc:  # an integer of over 4,300 digits: json.loads raises a bare ValueError
+        raise EpisodeAborted(f"{episode_id}: {path.name}: unreadable JSON ({str(exc).split(':')[0]})") from None
     if not isinstance(data, kind):
         raise EpisodeAborted(f"{episode_id}: {path.name}: expected a JSON {kind.__name__}, got {type(data).__name__}")
     return data
