@@ -34,8 +34,11 @@ cat <<'MSG'
      --model hf --model_args vlm=qwen2.5-vl-7b-instruct,llm=qwen2.5-7b-instruct,dtype=bfloat16 --guided
 ================================================================================
 MSG
+# The budgets hold the longest answer each guided grammar allows (subtask list 2,063 tokens at worst, a decision
+# 229: taravln_local/guided_budget.py), so no answer can be cut and nothing is warned about; the models stop far
+# sooner, and the KV cache reserves room it never touches.
 python -m taravln_local.eval run --dataset demo --output_path "$OUT" --model hf \
   --model_args "llm=smollm2-135m-instruct-gguf,vlm=tiny:qwen2.5-vl,max_pixels=57600" --guided \
-  --llm_gen_kwargs max_new_tokens=512 --gen_kwargs max_new_tokens=192 --batch_size 12 \
+  --llm_gen_kwargs max_new_tokens=2100 --gen_kwargs max_new_tokens=256 --batch_size 12 \
   ${MINILM:+--bertscore_model "$MINILM" --bertscore_layers 6} --offline --resume off "$@"
 report_of "$OUT"

@@ -175,6 +175,24 @@ def test_report_tables_carry_the_intervals_of_results_json(runs, tmp_path):
     assert "95% CI" not in (tmp_path / "r" / "table_comparison.tex").read_text()  # the paper's layout
 
 
+def test_the_html_table_shows_each_interval_in_its_point_cell(runs, tmp_path):
+    """Table 1 on the page: ``0.630 [0.606, 0.654]`` in one cell (no "95% CI" columns), so 3 groups x 3 metrics
+    are 9 number columns; the Markdown keeps its interval columns and the CSV its bounds."""
+    assert report("--inputs", runs["oracle"], runs["mixed"], "--output_path", tmp_path / "r") == 0
+    page = (tmp_path / "r" / "index.html").read_text()
+    table1 = page[page.index('id="comparison"'):]
+    table1 = table1[:table1.index("</table>")]
+    heads = re.findall(r"<th[^>]*>([^<]*)</th>", table1.split("</tr>", 2)[1])
+    assert [h for h in heads if h.endswith(("↑", "↓"))] == ["SR↑", "NE↓", "ISR↑"] * 3
+    assert "95% CI" not in table1
+    res = results(runs["mixed"])
+    spans = res["intervals"]["all"]
+    want = (f"{res['results']['all']['SR']:.3f} <span class=\"ci\">[{spans['SR']['low']:.3f}, "
+            f"{spans['SR']['high']:.3f}]</span>")
+    assert want in table1
+    assert "A2A SR 95% CI" in (tmp_path / "r" / "table_comparison.md").read_text()
+
+
 def test_report_refuses_intervals_that_disagree_with_the_records(runs, tmp_path, capsys):
     for edit, words in ((lambda d: d["intervals"]["all"]["NE"].update(low=0.0), "intervals.all.NE.low"),
                         (lambda d: d["interval_method"].update(resamples=10 ** 9), "interval_method.resamples")):
@@ -271,3 +289,25 @@ def test_runs_over_different_episodes_are_refused_for_the_paired_table_only(runs
     assert list(_paired_rows(tmp_path / "m")) == [LABELS["early"]]
     assert "subset (B) against the baseline oracle (A): paired comparison refused" in \
         (tmp_path / "m" / "table_paired.md").read_text()
+
+
+@pytest.mark.parametrize("low, high", [(1.07, 50.4), (0.0167, 7.5), (3e-7, 9.0), (1.0, 2.6e6)])
+def test_log_axes_label_few_ticks_as_plain_text(low, high):
+    """A log axis spanning under two decades labelled every minor tick (``2x10^0``, ``3x10^0``, ...): the throughput
+    chart's labels ran into each other. Now: no minor labels, at most nine major ones, plain text."""
+    from taravln_local.report.charts import count_text, new_figure, readable_log_axis, seconds_text
+
+    fig = new_figure(4.0, 2.0)
+    ax = fig.subplots()
+    ax.barh([0], [high / 2])
+    ax.set_xscale("log")
+    ax.set_xlim(low, high)
+    readable_log_axis(ax.xaxis, seconds_text)
+    fig.canvas.draw()
+    shown = [t.get_text() for t in ax.xaxis.get_ticklabels() if t.get_text()
+             and low <= t.get_position()[0] <= high]
+    assert 2 <= len(shown) <= 9, shown
+    assert all(t.get_text() == "" for t in ax.xaxis.get_ticklabels(minor=True))
+    assert all("$" not in t and "^" not in t for t in shown), shown
+    assert [seconds_text(v) for v in (0.2, 3e-6, 1.0, 2.5)] == ["200 ms", "3 µs", "1 s", "2.5 s"]
+    assert [count_text(v) for v in (2.0, 50.0, 3000.0, 1.2e6)] == ["2", "50", "3k", "1.2M"]

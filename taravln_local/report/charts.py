@@ -15,6 +15,7 @@ Every figure is written by :func:`save`, which draws all its text as written (no
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,42 @@ def new_figure(width: float, height: float) -> Any:
 def save(fig: Any, path: Path) -> Path:
     """The one way a report figure is written: every text in it drawn as written (:mod:`.literal_text`)."""
     return save_literal(fig, path, DPI)
+
+
+#: seconds per call as a reader says them, largest unit first: 1 s, 20 ms, 5 µs
+_SECOND_UNITS = ((1.0, "s"), (1e-3, "ms"), (1e-6, "µs"), (1e-9, "ns"))
+
+
+def seconds_text(value: float) -> str:
+    """A tick on a seconds axis: ``0.2 s`` is ``200 ms``, ``3e-06`` is ``3 µs`` (at most 3 significant digits)."""
+    for scale, unit in _SECOND_UNITS:
+        if value >= scale * 0.999 or scale == _SECOND_UNITS[-1][0]:
+            return f"{value / scale:.3g} {unit}"
+    return f"{value:g} s"  # unreachable: the last unit takes everything
+
+
+def count_text(value: float) -> str:
+    """A tick on a rate axis: ``2``, ``50``, ``3k``, ``1.2M`` (at most 3 significant digits)."""
+    for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if value >= scale * 0.999:
+            return f"{value / scale:.3g}{suffix}"
+    return f"{value:.3g}"
+
+
+def readable_log_axis(axis: Any, text: Any) -> None:
+    """Ticks on a log axis that never overlap: matplotlib labels its minor ticks (``2x10^0``, ``3x10^0``, ...)
+    when the axis spans under about two decades, and they run into each other; here only 1-2-5 ticks (a narrow
+    axis) or whole decades (a wide one, at most 8 labels) are labelled, as plain text (``200 ms``, ``5k``)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    low, high = sorted(axis.get_view_interval())
+    decades = math.log10(high / low) if low > 0 else 99.0
+    subs = (1.0, 2.0, 5.0) if decades <= 3.0 else (1.0,)
+    axis.set_major_locator(LogLocator(base=10, subs=subs, numticks=9))
+    axis.set_minor_locator(LogLocator(base=10, subs=tuple(range(2, 10)), numticks=12) if decades <= 6 else
+                           LogLocator(base=10, subs=(1.0,), numticks=12))
+    axis.set_major_formatter(FuncFormatter(lambda v, _pos: text(v)))
+    axis.set_minor_formatter(NullFormatter())
 
 
 def short_principle_label(config: ResultsConfig) -> str:
@@ -159,6 +196,7 @@ def latency_chart(runs: list[RunInput], path: Path) -> Path | None:
     left.set_xscale("log")
     if smallest:
         left.set_xlim(min(smallest + [lo]) / 3, max(hi * 3, max(smallest) * 3))
+    readable_log_axis(left.xaxis, seconds_text)
     left.set_xlabel("seconds per call (log scale)", fontsize=9)
     left.set_yticks(range(len(rows)), [n for n, _ in rows], fontsize=8)
     left.invert_yaxis()
@@ -173,6 +211,7 @@ def latency_chart(runs: list[RunInput], path: Path) -> Path | None:
         right.set_xscale("log")
         positive = [v for v in rates if v]
         right.set_xlim(min(positive) / 3, max(positive) * 8)
+        readable_log_axis(right.xaxis, count_text)
     right.set_xlabel("decisions per second (log scale)", fontsize=9)
     right.set_title("Navigator throughput", fontsize=10)
     for ax in (left, right):

@@ -16,7 +16,7 @@ import html
 import re
 from dataclasses import dataclass
 
-from taravln_local.report.table_model import Table, column_groups, fmt_value, ranks
+from taravln_local.report.table_model import Column, Table, column_groups, fmt_value, ranks
 
 CSS = """
 body{font-family:-apple-system,"Segoe UI",Helvetica,Arial,sans-serif;margin:24px auto;max-width:1340px;
@@ -27,6 +27,7 @@ table{border-collapse:collapse;margin:.6em 0;font-size:.84em}
 th,td{padding:3px 6px;border-bottom:1px solid #e3e3e3;text-align:right;white-space:nowrap}
 th{background:#f5f5f5} th.group{text-align:center;border-bottom:1px solid #bbb}
 td.text,th.text{text-align:left} td.best{font-weight:bold} td.second{text-decoration:underline}
+td.joined{white-space:normal;min-width:5.2em} td.text{white-space:normal;max-width:13em} .ci{display:inline-block;color:#555;font-size:.86em;font-weight:normal;white-space:nowrap}
 .scroll{overflow-x:auto} .caption{color:#444;font-size:.9em;max-width:1100px}
 .note{color:#8a5a00;font-size:.9em} .skip{color:#666;font-style:italic}
 .files a{margin-right:1em} img{max-width:100%;border:1px solid #ddd;margin:.4em 0}
@@ -48,7 +49,14 @@ def esc(text: object) -> str:
 
 
 def table_html(table: Table) -> str:
-    cols = table.visible("html")
+    """A table as HTML: a column ``beside`` another (an interval) goes into that column's cell, after its
+    value (``0.630 [0.606, 0.654]``, wrapping below it when the page is narrow), so Table 1 fits 1,400 px."""
+    shown = table.visible("html")
+    attached: dict[str, list[tuple[int, Column]]] = {}
+    for i, c in shown:
+        if c.beside is not None:
+            attached.setdefault(c.beside, []).append((i, c))
+    cols = [(i, c) for i, c in shown if c.beside is None or c.beside not in {k.key for _, k in shown}]
     marks = {i: ranks(table, i, c.fmt) for i, c in cols}
     out = ['<div class="scroll"><table>']
     if any(c.group for _, c in cols):
@@ -62,9 +70,12 @@ def table_html(table: Table) -> str:
         tds = []
         for i, c in cols:
             rank = marks[i].get(r)
-            klass = " ".join(x for x in ("" if c.fmt else "text", {1: "best", 2: "second"}.get(rank or 0, "")) if x)
-            tds.append(f'<td class="{klass}">{esc(fmt_value(row[i], c.fmt))}</td>' if klass
-                       else f"<td>{esc(fmt_value(row[i], c.fmt))}</td>")
+            klass = " ".join(x for x in ("" if c.fmt else "text", {1: "best", 2: "second"}.get(rank or 0, ""),
+                                         "joined" if c.key in attached else "") if x)
+            text = esc(fmt_value(row[i], c.fmt)) if c.fmt else breakable(fmt_value(row[i], c.fmt))
+            more = [fmt_value(row[j], a.fmt) for j, a in attached.get(c.key, ()) if row[j] is not None]
+            text += "".join(f' <span class="ci">{esc(m)}</span>' for m in more)
+            tds.append(f'<td class="{klass}">{text}</td>' if klass else f"<td>{text}</td>")
         out.append("<tr>" + "".join(tds) + "</tr>")
     out.append("</table></div>")
     if table.caption:
@@ -72,6 +83,15 @@ def table_html(table: Table) -> str:
         out.append(f'<p class="caption">{esc(table.caption + legend)}</p>')
     out += [f'<p class="note">{esc(n)}</p>' for n in table.notes]
     return "\n".join(out)
+
+
+_SEAM = re.compile(r"(?<=[:/_,.])(?=\S)")
+
+
+def breakable(text: str) -> str:
+    """Text escaped, with a line-break opportunity after ``:``, ``/``, ``_``, ``,`` and ``.`` so a long model
+    id (``replay:oracle_responses``, ``Qwen/Qwen2.5-VL-7B-Instruct``) wraps at a seam, not mid-name."""
+    return "<wbr>".join(esc(part) for part in _SEAM.split(text))
 
 
 def files_html(files: list[str]) -> str:

@@ -14,7 +14,9 @@ a cell holds the number from the aggregation, and only the renderer rounds it.
   caption and notes (prose) only what could open a tag or an entity is escaped;
 - an :class:`IntervalCell` (a 95% interval) prints as ``[0.606, 0.654]`` in the column's format, with
   :data:`ZERO_MARK` after it when it is marked where it includes 0; the CSV gives the bounds as two
-  number columns of their own instead, so numbers stay numbers;
+  number columns of their own instead, so numbers stay numbers; a column ``beside`` another (an interval
+  beside its point) is a column of its own in Markdown and one cell with that point in HTML
+  (``0.630 [0.606, 0.654]``), so a wide table fits the page;
 - LaTeX rounds to ``tex_fmt`` (2 decimals, as the paper prints) and marks the best and second best
   of each ranked column.
 
@@ -61,7 +63,8 @@ class Column:
     """``key``: the CSV header; ``header`` and ``group``: what a reader sees (``A2A (low)`` over ``SR↑``).
 
     ``better`` (``max`` / ``min``) makes the column ranked; ``fmt`` / ``tex_fmt`` are format specs for
-    numbers (None: the value is text); ``forms`` says which renderers show the column.
+    numbers (None: the value is text); ``forms`` says which renderers show the column; ``beside``: the key
+    of the column whose HTML cell shows this one's value after its own (an interval beside its point).
     """
 
     key: str
@@ -71,6 +74,7 @@ class Column:
     fmt: str | None = None
     tex_fmt: str | None = None
     forms: frozenset = FORMS
+    beside: str | None = None
 
     @property
     def title(self) -> str:

@@ -75,8 +75,8 @@ def _metrics_present(runs: Sequence[Row], groups: list[str]) -> list[str]:
 def _metric_columns(prefix: str, group: str | None, metrics: list[str],
                     headers: dict[str, str] | None = None, seeds: list[int] | None = None) -> list[Column]:
     """A column per metric (``headers`` overrides :data:`METRICS`' header of some), each followed by its
-    interval's bounds (CSV); then each metric's 95% interval (Markdown, HTML: after the points, so the
-    points keep the paper's layout, and LaTeX shows them alone); with ``seeds`` (some row folds repeats,
+    interval's bounds (CSV); then each metric's 95% interval (Markdown: after the points, so the points
+    keep the paper's layout; HTML: in the point's cell; LaTeX shows the points alone); with ``seeds`` (some row folds repeats,
     :mod:`.seed_rows`) each metric's min-max across seeds and its per-seed numbers (CSV); then n and aborted."""
     cols, intervals, spreads = [], [], []
     for m in metrics:
@@ -85,7 +85,8 @@ def _metric_columns(prefix: str, group: str | None, metrics: list[str],
         cols += [Column(f"{prefix}_{m}", header, group, better, fmt, tex_fmt),
                  Column(f"{prefix}_{m}_low", f"{header} low", group, forms=CSV_ONLY),
                  Column(f"{prefix}_{m}_high", f"{header} high", group, forms=CSV_ONLY)]
-        intervals.append(Column(f"{prefix}_{m}_ci", f"{header} 95% CI", group, fmt=fmt, forms=SHOWN_NOT_TEX))
+        intervals.append(Column(f"{prefix}_{m}_ci", f"{header} 95% CI", group, fmt=fmt, forms=SHOWN_NOT_TEX,
+                                beside=f"{prefix}_{m}"))
         if seeds:
             spreads += [Column(f"{prefix}_{m}_seeds", f"{header} seeds", group, fmt=fmt, forms=SHOWN_NOT_TEX),
                         Column(f"{prefix}_{m}_seed_min", f"{header} seed min", group, forms=CSV_ONLY),
