@@ -120,3 +120,35 @@ def test_the_generator_reads_any_argparse_parser() -> None:
     assert "| `--early_stop` | optional: `on`, `off` | stop early (default: on) |" in text
     assert "--hidden" not in text
     assert "Also `--guided` / `--no-guided`: as under [`first`](#first)." in _sections(text)["second"]
+
+
+# ------------------------------------------------------------------------------------------ the package map
+def test_the_package_map_is_the_generators_output() -> None:
+    from taravln_local.eval import package_map
+
+    text = package_map.DEVELOPMENT_MD.read_text(encoding="utf-8")
+    assert package_map.checked_in(text) == package_map.render(), (
+        f"docs/development.md's package map is out of date; regenerate it with: {package_map.REGENERATE}")
+
+
+def test_a_module_added_without_a_line_fails_the_map(tmp_path) -> None:
+    """Every module is in the map by name; a new module changes the map (so the test above fails until it is
+    regenerated), and one without a docstring cannot be mapped at all."""
+    from taravln_local.eval import package_map
+
+    root = tmp_path / "taravln_local"
+    (root / "sub").mkdir(parents=True)
+    (root / "__init__.py").write_text('"""The package."""\n')
+    (root / "sub" / "__init__.py").write_text('"""A subpackage. More words here."""\n')
+    (root / "sub" / "thing.py").write_text('"""Does one thing: well.\n\nDetails."""\nX = 1\n')
+    before = package_map.render(root)
+    assert "- `thing.py` -- Does one thing: well." in before and "**`taravln_local/sub/`**" in before
+    assert "- `__init__.py` -- A subpackage." in before
+    (root / "sub" / "other.py").write_text('"""Another one."""\n')
+    assert package_map.render(root) != before
+    (root / "sub" / "bare.py").write_text("X = 2\n")
+    with pytest.raises(package_map.MissingDocstring, match="bare.py has no docstring"):
+        package_map.render(root)
+    shipped = [p.relative_to(package_map.PACKAGE).as_posix() for p in package_map.modules()]
+    text = package_map.checked_in(package_map.DEVELOPMENT_MD.read_text(encoding="utf-8"))
+    assert len(shipped) == text.count("\n- `") > 150
