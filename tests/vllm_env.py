@@ -14,6 +14,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from server_tier import tier_off
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -30,7 +32,11 @@ def mem_available_gib() -> float | None:
 
 
 def skip_reason(need_gib: float) -> str | None:
-    """Why the vLLM tests cannot run here (no venv, the installer's reason, too little memory), else None."""
+    """Why the vLLM tests cannot run here (the real-server tier off, no venv, the installer's reason, too little
+    memory), else None."""
+    off = tier_off()
+    if off:
+        return off
     if os.environ.get("TARAVLN_VLLM_SKIP"):
         return os.environ["TARAVLN_VLLM_SKIP"]
     if not (vllm_python().parent / "vllm").is_file():
