@@ -57,6 +57,14 @@ def _finite(record: EpisodeRecord, name: str, value: object) -> None:
 
 def check_scored(record: EpisodeRecord) -> None:
     """Refuse an ok record whose SR (0 or 1), NE, ISR counts or BERTScores are not finite numbers."""
+    check_navigation(record)
+    for name in BERTSCORES:
+        if getattr(record, name) is not None:
+            _finite(record, name, getattr(record, name))
+
+
+def check_navigation(record: EpisodeRecord) -> None:
+    """:func:`check_scored` without the BERTScores: what a paired comparison (SR, NE, ISR) is made of."""
     _finite(record, "SR", record.SR)
     if record.SR not in (0, 1):
         raise NonFiniteValue(f"{record.episode_id}: SR is {record.SR!r}; SR must be 0 or 1")
@@ -65,9 +73,6 @@ def check_scored(record: EpisodeRecord) -> None:
         raise NonFiniteValue(f"{record.episode_id}: ISR is {record.ISR!r}; expected [done, total]")
     for value in record.ISR:
         _finite(record, "ISR", value)
-    for name in BERTSCORES:
-        if getattr(record, name) is not None:
-            _finite(record, name, getattr(record, name))
 
 
 def scored(records: Iterable[EpisodeRecord]) -> list[EpisodeRecord]:

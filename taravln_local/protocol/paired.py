@@ -11,6 +11,9 @@ narrower question than comparing two independent intervals.
   episodes: SR and NE means, ISR the micro ratio Σdone / Σtotal.
 - Intervals: a paired percentile bootstrap (:mod:`.bootstrap`): each replicate draws episode ids
   once and uses the same ids for both runs.
+- The paired values are checked (:func:`~.intervals.check_navigation`): an ok episode whose SR is not
+  0 / 1, or whose NE or ISR counts are not finite, raises :class:`~.intervals.NonFiniteValue`. The
+  BERTScores are not checked: no Δ is made of them.
 - SR: the discordant counts (``only_a``: A solved, B did not; ``only_b`` the reverse) and the exact
   two-sided McNemar p-value, a binomial(b + c, 1/2) test on them: 1.0 with no discordant pairs.
 
@@ -34,7 +37,7 @@ from typing import Sequence
 from taravln_local.protocol.bootstrap import (DEFAULT_RESAMPLES, DEFAULT_SEED, PAIRED_BOOTSTRAP, MetricInterval,
                                               Statistic, bootstrap_all, episode_order, from_replicates, mean_of,
                                               ratio_of)
-from taravln_local.protocol.intervals import check_scored
+from taravln_local.protocol.intervals import check_navigation
 from taravln_local.record import EpisodeRecord
 
 
@@ -118,8 +121,8 @@ def compare_runs(a: Sequence[EpisodeRecord], b: Sequence[EpisodeRecord], seed: i
     pairs = match_episodes(a, b)
     both = [(ra, rb) for ra, rb in pairs if ra.ok and rb.ok]
     for ra, rb in both:
-        check_scored(ra)
-        check_scored(rb)
+        check_navigation(ra)  # not the BERTScores: no Δ is made of them, and an older folder's may be NaN
+        check_navigation(rb)
     n = len(both)
     if n == 0:
         return PairedComparison(None, None, None, 0, 0, 1.0, 0, len(pairs))

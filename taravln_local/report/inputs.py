@@ -5,7 +5,9 @@ records of ``samples_a2a.jsonl`` (read with the same :class:`~taravln_local.outp
 the runner writes with) go through the same :func:`~taravln_local.protocol.aggregate.aggregate` that
 wrote ``results.json``, and the two must be equal, number for number. A folder whose results were
 edited by hand, or whose samples file changed after the results were written (a resumed run killed
-before its summary), is refused with one line naming the first number that differs.
+before its summary), is refused with one line naming the first number that differs. Before that, each
+record's scores must be ones a scorer writes (:mod:`.record_check`: SR 0 or 1, NE 0 to 10 km, ISR
+``0 <= done <= total``): a folder re-made from hand-edited records agrees with them and is refused too.
 
 The 95% intervals are recomputed from the records too, with the ``interval_method`` (seed, resamples)
 the file records, and must equal its ``intervals`` block; a folder written before intervals existed
@@ -38,6 +40,7 @@ from taravln_local.outputs.results import (GroupMetrics, GroupSpans, IntervalMet
 from taravln_local.outputs.samples import SamplesFile
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES, aggregate
 from taravln_local.report.profile_check import plausible_profile
+from taravln_local.report.record_check import plausible_records
 from taravln_local.record import EpisodeRecord
 
 log = logging.getLogger(__name__)
@@ -174,6 +177,10 @@ def read_input(path: Path) -> RunInput:
     complexity = config.complexity  # run's default when the file has none
     if complexity not in COMPLEXITY_CHOICES:
         raise UsageError(f"--inputs {path}: config.complexity {complexity!r} is not one of {COMPLEXITY_CHOICES}")
+    try:
+        plausible_records(records)  # before any mean: agreement alone lets a consistent hand edit through
+    except UsageError as exc:
+        raise UsageError(f"--inputs {path}: {SAMPLES_NAME}: {exc}") from None
     check_agreement(path, results, records, complexity)
     try:
         dropped = plausible_profile(results.profile)  # copied, not recomputed: what no run writes is unknown

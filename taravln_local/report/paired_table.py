@@ -10,7 +10,10 @@ exact McNemar p.
 The baseline is ``--baseline LABEL`` (a run's name as the report shows it, its folder as given, or the
 folder's name), else the first input. An input over a different episode set than the baseline is
 refused for this table with one line (in the table's notes, on the page and on stderr), never matched
-on the common episodes; the rest of the report is written as usual.
+on the common episodes; the rest of the report is written as usual. So is a pair holding an SR other
+than 0 / 1 or a NaN NE or ISR count (:class:`~taravln_local.protocol.intervals.NonFiniteValue`; ``report``
+refuses such a folder when it reads it, so only a caller of its own gets here) -- never a traceback
+after Table 1 was written. A NaN BERTScore is no obstacle: no Δ is made of it.
 
     baseline = pick_baseline(runs, "T-araVLN (oracle)")
     table, refused = paired_table(runs, baseline)   # table is None when no input could be paired
@@ -22,6 +25,7 @@ import logging
 from typing import Any
 
 from taravln_local.errors import UsageError
+from taravln_local.protocol.intervals import NonFiniteValue
 from taravln_local.protocol.paired import EpisodeSetMismatch, PairedComparison, compare_runs
 from taravln_local.report.inputs import RunInput
 from taravln_local.report.sampling_text import sampling_text
@@ -82,7 +86,7 @@ def paired_table(runs: list[RunInput], baseline: RunInput) -> tuple[Table | None
             continue
         try:
             rows.append(_row(run, compare_runs(baseline.records, run.records, method.seed, method.resamples)))
-        except EpisodeSetMismatch as exc:
+        except (EpisodeSetMismatch, NonFiniteValue) as exc:
             refused.append(f"{run.name} (B) against the baseline {baseline.name} (A): {exc}")
             log.warning(refused[-1])
     if not rows:
