@@ -31,7 +31,7 @@ from taravln_local.data.episode import SCENES as SCENE_NAMES
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import UsageError
 from taravln_local.gen_kwargs import GenKwargs
-from taravln_local.methods import IMAC, METHODS, resolve
+from taravln_local.methods import IMAC, METHODS, TARA, resolve
 from taravln_local.model_args import POLICIES
 from taravln_local.roles.prompt_set import PRINCIPLES as PRINCIPLE_NAMES
 from taravln_local.roles.translator import VISION_MODES
@@ -40,6 +40,14 @@ from taravln_local.secret_args import refuse_secrets
 from taravln_local.stages import STL_FALLBACKS
 
 Config = TypeVar("Config")
+
+
+def _translator_off_by(method: str, translator: bool) -> str:
+    """The setting the user gave that leaves the translator off: ``--method imac`` or ``agrivln`` runs none
+    whatever ``--translator`` says, so the method is named first; else ``--translator off``."""
+    if method != TARA:
+        return f"--method {method} runs no translator"
+    return "--translator off"
 
 
 @dataclass
@@ -106,6 +114,7 @@ class RunConfig:
                                           **{k: v for k, v in legacy.items() if v is not None}})
         self.gen_kwargs, self.llm_gen_kwargs = folded["gen_kwargs"], folded["llm_gen_kwargs"]
         check_fields(self, ("dataset", "output_path", "model"))
+        given = (self.method, self.translator)  # what the user set: a refusal names it, not what resolve made
         self.method, self.translator, self.protocol_variant = resolve(self.method, self.translator,
                                                                       self.protocol_variant)
         if self.method == IMAC and self.model in POLICIES:
@@ -124,7 +133,7 @@ class RunConfig:
                                  "policy, which runs no translator")
             if not self.translator:
                 raise UsageError(f"--translator_vision {self.translator_vision} needs the translator; "
-                                 "it is off (--translator off)")
+                                 f"it is off ({_translator_off_by(*given)})")
         bad_scenes = [s for s in self.scene_list or [] if s not in SCENE_NAMES]
         if bad_scenes:
             raise UsageError(f"--scenes: unknown {bad_scenes}; choose from {','.join(SCENE_NAMES)}")

@@ -154,6 +154,18 @@ def test_first_frame_without_a_translator_is_refused(tmp_path, extra, says):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("method", ["imac", "agrivln"])
+def test_first_frame_with_a_method_that_runs_no_translator_names_the_method(tmp_path, method):
+    """Issue 29: was "it is off (--translator off)", a flag the user did not give."""
+    out = tmp_path / "never"
+    res = run_cli("run", "--dataset", "demo", "--output_path", out, "--translator_vision", "first_frame",
+                  "--method", method, "--model", "replay", "--model_args", "responses=x.json", expect=2)
+    lines = [line for line in res.err.splitlines() if line.strip()]
+    assert lines == [f"error: --translator_vision first_frame needs the translator; it is off (--method {method} "
+                     "runs no translator)"]
+    assert not out.exists()
+
+
 def test_a_vlm_named_by_llm_model_is_accepted_before_loading():
     from taravln_local.runner.backend_pair import backend_requests, refuse_blind_translator
 
@@ -229,6 +241,28 @@ def test_a_first_frame_that_cannot_be_sent_fails_its_episode_at_translate():
     [failure] = failures
     assert failure.stage == "translate" and failure.prep.episode.episode_id == "farm_1"
     assert failure.error.reason == "translator: frame_0'0.jpg: not a regular file"
+
+
+def test_a_broken_first_frame_names_its_episode_once_in_the_abort_reason(tmp_path):
+    """Issue 29: the reason was ``farm_1: translator: farm_1: frames/frame_0'0.jpg: ...``; the frame check's own
+    reason starts with the episode id, and the stage's ``translator:`` goes after it, as in every other reason."""
+    import shutil
+    from functools import partial
+    from types import SimpleNamespace
+
+    from taravln_local.data.validate import check_frame_readable
+    from taravln_local.roles.translator import Translator
+    from taravln_local.runner.language_stages import Preparation, translate
+
+    shutil.copytree(demo_root() / "farm_1", tmp_path / "farm_1")
+    (tmp_path / "farm_1" / "frames" / "frame_0'0.jpg").write_bytes(b"garbage")
+    stages = SimpleNamespace(translator=Translator(PromptSet(), ["RM"], vision=True), bertscorer=None,
+                             check_frame=partial(check_frame_readable, root=tmp_path))
+    live, [failure] = translate(stages, [Preparation.start(load_episode(tmp_path, "farm_1"))], lambda s, c: [])
+    assert live == []
+    failure.prep.record.abort(failure.error, failure.stage)
+    assert failure.prep.record.abort_reason == ("farm_1: translator: frames/frame_0'0.jpg: unreadable image "
+                                                "(not a JPEG or PNG image)")
 
 
 # ----------------------------------------------------------------------------------------- hash

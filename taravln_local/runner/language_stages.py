@@ -118,11 +118,20 @@ def with_first_frame(stages: Stages, preps: list[Preparation], stage: str,
         try:
             stages.check_frame(p.episode.frame_path(TRANSLATOR_FRAME))
         except EpisodeAborted as exc:
-            error = EpisodeAborted(f"{prefix}{exc.reason}", transient=exc.transient) if prefix else exc
+            error = _after_episode_id(exc, p.episode.episode_id, prefix) if prefix else exc
             failures.append(Failure(p, error, stage))
             continue
         ready.append(p)
     return ready, failures
+
+
+def _after_episode_id(exc: EpisodeAborted, episode_id: str, prefix: str) -> EpisodeAborted:
+    """``exc`` with ``prefix`` after the episode id the frame check starts its reason with: ``farm_1: translator:
+    frames/frame_0'0.jpg: missing``, the id once (the record prefixes a reason with its id unless it has it)."""
+    head = f"{episode_id}: "
+    if exc.reason.startswith(head):
+        return EpisodeAborted(f"{head}{prefix}{exc.reason[len(head):]}", transient=exc.transient)
+    return EpisodeAborted(f"{prefix}{exc.reason}", transient=exc.transient)
 
 
 def _visual_tokens(gen: Generation) -> int | None:
