@@ -134,3 +134,30 @@ def test_the_scores_a_scorer_writes_pass_and_the_faithful_empty_no_stop_is_one_o
     assert "ISR is [True, 2]" in record_problem(rec(ISR=[True, 2], type="valid_stop"))
     assert "bertscore_f1 is inf" in record_problem(rec(bertscore_f1=float("inf")))
     assert record_problem(rec(status="aborted", SR=None, NE=None, ISR=None)) is None
+
+
+# ------------------------------------------------------------------ Also: what index.html shows of a model's text
+HIDDEN = {"\u202e": "\\u202e", "\u202c": "\\u202c", "\u2066": "\\u2066", "\x1b": "\\u001b", "\x07": "\\u0007",
+          "\x00": "\\u0000", "\x7f": "\\u007f"}
+SCRIPTS = "\u0645\u0632\u0631\u0639\u0629 \u05e9\u05d3\u05d4 \u519c\u7530 \u0916\u0947\u0924 \u0e17\u0e38\u0e48\u0e07 caf\u00e9"
+
+
+def test_control_and_bidi_override_characters_are_shown_not_obeyed_in_index_html(tmp_path):
+    """Issue 29 (Also). Was: a model's U+202E and escape sequences reached index.html raw."""
+    from taravln_local.data import demo
+    from taravln_local.report.html import visible
+    responses = demo.demo_replay_responses(demo.ensure_demo_dataset())
+    hostile = "Turn " + "".join(f"{ch}x" for ch in HIDDEN) + f" then {SCRIPTS} go"
+    responses["farm_1"]["translator"] = f"<thought>t</thought>\n<after_instruction> {hostile} </after_instruction>"
+    (tmp_path / "r.json").write_text(json.dumps(responses))
+    run = tmp_path / "run"
+    assert cli("run", "--dataset", "demo", "--bertscore", "off", "--progress", "off", "--model", "replay",
+               "--model_args", f"responses={tmp_path / 'r.json'}", "--label", "lab\u202eel", "--output_path", run) == 0
+    assert cli("report", "--inputs", run, "--output_path", tmp_path / "rep", "--episodes", "farm_1") == 0
+    page = (tmp_path / "rep" / "index.html").read_text(encoding="utf-8")
+    assert not [ch for ch in HIDDEN if ch in page]
+    assert "".join(f"{mark}x" for mark in HIDDEN.values()) in page  # each one shown, in place
+    assert "lab\\u202eel" in page
+    assert all(word in page for word in SCRIPTS.split())  # every script stays as it is
+    # a C1 control is marked too; the word diff of the timeline splits at U+0085 as at a space, so it is not above
+    assert visible("a\x85b\tc\nd\u200de\u200ff") == "a\\u0085b\tc\nd\u200de\u200ff"  # whitespace, ZWJ, RLM stay

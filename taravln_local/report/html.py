@@ -2,7 +2,8 @@
 
 The page is a single file with its CSS inline; images and table files are referenced by relative
 links to the files beside it, so the folder can be zipped, mailed or opened from disk (``file://``)
-with no server and nothing fetched from anywhere. Tables are rendered from the same
+with no server and nothing fetched from anywhere. Text is escaped, and a control or bidi-override
+character (a model's U+202E, an escape sequence) is shown as ``\\u202e``, never obeyed (:func:`esc`). Tables are rendered from the same
 :class:`~.table_model.Table` objects as the Markdown / CSV / LaTeX files (numbers as in the Markdown;
 best value bold and second best underlined as in the LaTeX).
 
@@ -43,7 +44,30 @@ class Section:
     body: str  # HTML
 
 
+#: characters a page must not hold raw: C0 controls but tab, newline and carriage return (whitespace in HTML),
+#: DEL and the C1 controls, and the bidirectional embeddings, overrides and isolates (U+202A-U+202E,
+#: U+2066-U+2069), which reorder the text after them -- a model's U+202E makes "txt.exe" read "exe.txt".
+#: The marks a script needs (ZWJ, ZWNJ, LRM, RLM) and every printable character stay as they are.
+_HIDDEN = re.compile("[\x00-\x08\x0b\x0c\x0e-\x1f\x7f-\x9f\u202a-\u202e\u2066-\u2069]")
+
+
+def visible(text: str) -> str:
+    r"""``text`` with each :data:`_HIDDEN` character written out as its escape, ``\u202e``: shown, not obeyed.
+
+    >>> visible("left \u202eright\x1b[0m, \u0645\u0632\u0631\u0639\u0629")
+    'left \\u202eright\\u001b[0m, مزرعة'
+    """
+    return _HIDDEN.sub(lambda m: f"\\u{ord(m.group()):04x}", text)
+
+
 def esc(text: object) -> str:
+    """Text for the page: HTML-escaped, and control and bidi-override characters (model answers, labels, folder
+    names) made visible (:func:`visible`)."""
+    return html.escape(visible(str(text)), quote=True)
+
+
+def esc_attr(text: object) -> str:
+    """A link target (``href`` / ``src``, ``id``): HTML-escaped only, so it still names the file or anchor."""
     return html.escape(str(text), quote=True)
 
 
@@ -75,11 +99,11 @@ def table_html(table: Table) -> str:
 
 
 def files_html(files: list[str]) -> str:
-    return '<p class="files">' + "".join(f'<a href="{esc(f)}">{esc(f)}</a>' for f in files) + "</p>"
+    return '<p class="files">' + "".join(f'<a href="{esc_attr(f)}">{esc(f)}</a>' for f in files) + "</p>"
 
 
 def image_html(src: str, alt: str) -> str:
-    return f'<a href="{esc(src)}"><img src="{esc(src)}" alt="{esc(alt)}"></a>'
+    return f'<a href="{esc_attr(src)}"><img src="{esc_attr(src)}" alt="{esc(alt)}"></a>'
 
 
 def diff_html(words: list[tuple[str, bool]], tag: str) -> str:
@@ -87,8 +111,8 @@ def diff_html(words: list[tuple[str, bool]], tag: str) -> str:
 
 
 def render_page(title: str, intro: str, sections: list[Section]) -> str:
-    nav = " ".join(f'<a href="#{esc(s.anchor)}">{esc(s.title)}</a>' for s in sections)
-    body = "\n".join(f'<h2 id="{esc(s.anchor)}">{esc(s.title)}</h2>\n{s.body}' for s in sections)
+    nav = " ".join(f'<a href="#{esc_attr(s.anchor)}">{esc(s.title)}</a>' for s in sections)
+    body = "\n".join(f'<h2 id="{esc_attr(s.anchor)}">{esc(s.title)}</h2>\n{s.body}' for s in sections)
     return (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\n<title>{esc(title)}</title>\n"
             f"<style>{CSS}</style></head>\n<body>\n<h1>{esc(title)}</h1>\n{intro}\n<nav>{nav}</nav>\n{body}\n"
             "</body></html>\n")
