@@ -175,6 +175,21 @@ def test_without_vllm_the_run_stops_with_one_line_and_writes_nothing(tmp_path):
     assert [p.name for p in (tmp_path / "out").iterdir()] in ([], [".taravln.lock"])
 
 
+@pytest.mark.skipif(importlib.util.find_spec("vllm") is not None, reason="vLLM is installed here")
+def test_without_vllm_no_model_is_resolved_or_built_first(tmp_path, monkeypatch):
+    """Issue 29: the tiny models were built (two RANDOM-WEIGHT warnings) before the missing vLLM was said."""
+    from taravln_local.backends.vllm_engine import inprocess
+
+    resolved = []
+    monkeypatch.setattr(inprocess, "resolve_source", lambda name: resolved.append(name))
+    res = run_cli("run", "--dataset", "demo", "--output_path", tmp_path / "out", "--model", "vllm",
+                  "--model_args", MODELS, "--episodes", "farm_1", "--bertscore", "off", "--offline", expect=2)
+    assert resolved == [] and "RANDOM-WEIGHT" not in res.err
+    assert [line for line in res.err.splitlines() if line.strip()] == [
+        "error: vllm: --model vllm needs vLLM installed (No module named 'vllm'); on a CPU machine "
+        "bash scripts/install_vllm_cpu.sh builds .venv-vllm"]
+
+
 # ------------------------------------------------------------------ the engine wrapper, with a stand-in LLM
 class FakeTokenizer:
     chat_template = "fake"

@@ -142,13 +142,13 @@ def create(args: dict[str, str], stages: frozenset[str],
     ``--model_args``; ``vision_stages``: the stages whose conversations carry an image (``routing.py``)."""
     opts = EngineOptions.from_args(dict(args))
     plan = plan_slots("vllm", args, stages, vision_stages)
-    sources = {slot: _source(args[slot]) for slot, needed in (("llm", plan.need_llm), ("vlm", plan.need_vlm))
-               if needed}
-    try:
+    try:  # before the names resolve: a tiny: model is built there, seconds spent to be told vLLM is missing
         import vllm  # noqa: F401  (here, so a missing vLLM is one line before anything loads)
     except ImportError as exc:
         raise BackendError(f"vllm: --model vllm needs vLLM installed ({exc}); on a CPU machine "
                            "bash scripts/install_vllm_cpu.sh builds .venv-vllm") from None
+    sources = {slot: _source(args[slot]) for slot, needed in (("llm", plan.need_llm), ("vlm", plan.need_vlm))
+               if needed}
     engines: dict[str, OfflineEngine] = {}
     try:
         if "llm" in sources and "vlm" in sources and sources["llm"].key == sources["vlm"].key:
