@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union
 
+from taravln_local.backends.frame_budget import frame_within_budget
 from taravln_local.data.frame_image import MAX_FRAME_BYTES
 from taravln_local.data.safe_files import read_regular
 from taravln_local.text_safety import sanitize
@@ -36,8 +37,11 @@ class ImagePart:
     path: Path
 
     def data_url(self) -> str:
-        """``data:image/jpeg;base64,...`` exactly as the authors send frames."""
-        data = base64.b64encode(read_regular(Path(self.path), MAX_FRAME_BYTES)).decode("ascii")  # never a FIFO
+        """``data:image/jpeg;base64,...`` exactly as the authors send frames -- a frame with more pixels than a
+        640x360 one scaled down to fit first (:func:`~taravln_local.backends.frame_budget.frame_within_budget`:
+        a 4096 x 4096 frame is no 16,384 visual tokens on the server)."""
+        raw = read_regular(Path(self.path), MAX_FRAME_BYTES)  # never a FIFO
+        data = base64.b64encode(frame_within_budget(raw)).decode("ascii")
         return f"data:image/jpeg;base64,{data}"
 
 

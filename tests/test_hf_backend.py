@@ -223,7 +223,9 @@ def test_only_requested_roles_load_and_describe(frames):
     vlm = info["models"]["vlm"]
     assert vlm["model_class"] == "Qwen3VLForConditionalGeneration"
     assert vlm["processor_class"] == "Qwen3VLProcessor" and vlm["visual_tokens_640x360"] == 220
-    assert vlm["min_pixels"] == 65536 and vlm["max_pixels"] == 16777216  # the checkpoint's own budget
+    # the checkpoint's min_pixels; max_pixels a 640x360 frame's as Qwen3-VL rounds it (352x640), not its 16,777,216
+    assert vlm["min_pixels"] == 65536 and vlm["max_pixels"] == 225280
+    assert vlm["max_pixels_from"] == "640x360 frame (default)" == info["max_pixels_from"]
     backend.close()
     assert backend.describe() == info  # still complete when results are written after close()
 

@@ -270,3 +270,52 @@ def test_a_navigator_batch_backs_off_with_the_same_answers(tmp_path):
     assert answers(gens) == answers(reference)
     assert [g.extra["visual_tokens"] for g in gens] == [g.extra["visual_tokens"] for g in reference]
     assert [g.extra["oom_batch_size"] for g in gens] == [1, 1]
+
+
+# ------------------------------------------------------------------ issue 29: the default pixel budget of a frame
+@pytest.mark.parametrize("kind, checkpoint_max, dataset_tokens, huge_tokens", [
+    ("qwen2.5-vl", 12845056, 299, 289),  # 640x360 -> 364x644; 4096x4096 -> 476x476 (17 x 17 tokens)
+    ("qwen3-vl", 16777216, 220, 196),  # 640x360 -> 352x640; 4096x4096 -> 448x448 (14 x 14)
+])
+def test_a_huge_frame_costs_a_dataset_frames_tokens_and_a_dataset_frame_is_untouched(tmp_path, kind, checkpoint_max,
+                                                                                    dataset_tokens, huge_tokens):
+    """Issue 29 (Also). Was: with no max_pixels a 4096x4096 frame was 16,384 visual tokens (359 s, 3 GB)."""
+    from PIL import Image
+
+    Image.new("RGB", (4096, 4096), (90, 140, 60)).save(tmp_path / "huge.jpg", quality=90)
+    Image.new("RGB", (640, 360), (60, 120, 30)).save(tmp_path / "frame.jpg")
+
+    def ask(backend, frame):
+        conv = Conversation(system="You are a navigator.", user=[TextPart("Frame:"), ImagePart(tmp_path / frame)],
+                            meta={"stage": "decide"})
+        [gen] = backend.chat([conv], GREEDY)
+        return gen
+
+    default = create({"vlm": f"tiny:{kind}"}, frozenset({"decide"}))
+    own = create({"vlm": f"tiny:{kind}", "max_pixels": str(checkpoint_max)}, frozenset({"decide"}))
+    try:
+        # a dataset frame: the same tokens and the same answer as under the checkpoint's own budget
+        mine, theirs = ask(default, "frame.jpg"), ask(own, "frame.jpg")
+        assert mine.extra["visual_tokens"] == theirs.extra["visual_tokens"] == [dataset_tokens]
+        assert mine.text == theirs.text and mine.prompt_tokens == theirs.prompt_tokens
+        assert ask(default, "huge.jpg").extra["visual_tokens"] == [huge_tokens]
+        info, explicit = default.describe(), own.describe()
+        assert info["max_pixels_from"] == "640x360 frame (default)" and info["max_pixels"] < checkpoint_max
+        assert explicit["max_pixels"] == checkpoint_max and explicit["max_pixels_from"] == "model_args"
+    finally:
+        default.close()
+        own.close()
+
+
+def test_the_budgets_rounding_is_qwens_own():
+    """The default budget is computed as Qwen's processors resize (frame_budget.rounded_size), so it is exactly
+    a dataset frame's resized size: checked against qwen-vl-utils' smart_resize over many sizes and budgets."""
+    smart_resize = pytest.importorskip("qwen_vl_utils").smart_resize
+    from taravln_local.backends.frame_budget import rounded_size
+
+    for height in range(1, 4097, 37):
+        for width in (7, 200, 360, 640, 1279, 4096):
+            if max(height, width) / min(height, width) >= 200:  # Qwen refuses these outright
+                continue
+            for factor, low, high in ((28, 3136, 234416), (32, 65536, 225280), (28, 3136, 12845056), (28, 56, 57600)):
+                assert rounded_size(height, width, factor, low, high) == smart_resize(height, width, factor, low, high)

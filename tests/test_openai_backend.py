@@ -320,3 +320,24 @@ def test_backend_shared_across_threads():
         for t in threads:
             t.join(timeout=30)
     assert results == {k: [f"echo: t{k}-{i}" for i in range(3)] for k in range(3)}
+
+
+def test_a_frame_over_640x360_pixels_is_scaled_down_before_it_is_sent_and_a_dataset_frame_goes_as_is(tmp_path):
+    """Issue 29 (Also): openai sent a 4096x4096 frame 0'0 as it was (16,384 visual tokens on a Qwen server)."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    from taravln_local.messages import ImagePart
+
+    def sent(path):
+        return base64.b64decode(ImagePart(path).data_url().split(",", 1)[1])
+
+    Image.new("RGB", (640, 360), (60, 120, 30)).save(tmp_path / "frame.jpg")
+    Image.new("RGB", (4096, 4096), (90, 140, 60)).save(tmp_path / "huge.jpg")
+    Image.new("RGB", (1280, 720), (90, 140, 60)).save(tmp_path / "hd.png")
+    assert sent(tmp_path / "frame.jpg") == (tmp_path / "frame.jpg").read_bytes()  # byte for byte
+    for name, size in (("huge.jpg", (480, 480)), ("hd.png", (640, 360))):
+        with Image.open(io.BytesIO(sent(tmp_path / name))) as img:
+            assert (img.format, img.size) == ("JPEG", size)

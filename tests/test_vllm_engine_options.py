@@ -282,3 +282,21 @@ def test_a_batch_the_engine_refuses_is_answered_request_by_request(monkeypatch):
     assert llm.calls == [2, 1, 1] and engine.engine_calls == 3
     assert out[0].error is None and out[0].extra["visual_tokens"] == [] and "sample_seed" not in out[0].extra
     assert out[1].error.startswith("vllm: The decoder prompt (length 9000) is longer") and not out[1].error_transient
+
+
+def test_with_no_max_pixels_the_engine_gets_a_640x360_frames_budget(tmp_path):
+    """Issue 29 (Also): the vLLM processor gets a dataset frame's pixel budget, as hf does; model_args wins."""
+    from taravln_local.backends.vllm_engine.offline_engine import default_pixel_max
+
+    hub = tmp_path / "hub"  # a hub checkpoint's preprocessor_config.json (Qwen2.5-VL's keys)
+    hub.mkdir()
+    (hub / "preprocessor_config.json").write_text(
+        '{"min_pixels": 3136, "max_pixels": 12845056, "patch_size": 14, "merge_size": 2}')
+    saved = tmp_path / "saved"  # transformers 5's processor_config.json (Qwen3-VL's sizes)
+    saved.mkdir()
+    (saved / "processor_config.json").write_text('{"image_processor": {"size": {"shortest_edge": 65536, '
+                                                 '"longest_edge": 16777216}, "patch_size": 16, "merge_size": 2}}')
+    assert default_pixel_max(str(hub)) == 364 * 644 and default_pixel_max(str(saved)) == 352 * 640
+    assert default_pixel_max(str(tmp_path / "none")) is None  # no budget the processor says: its own, as before
+    assert EngineOptions.from_args({}).pixel_budget(3136, 234416) == {"max_pixels": 234416}
+    assert EngineOptions.from_args({"max_pixels": "57600"}).pixel_budget(3136, 234416) == {"max_pixels": 57600}

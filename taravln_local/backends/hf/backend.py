@@ -96,6 +96,7 @@ class HFBackend:
             "attn_implementation": opts.attn_implementation,
             "max_pixels": vision.get("max_pixels"),
             "min_pixels": vision.get("min_pixels"),
+            **({"max_pixels_from": vision["max_pixels_from"]} if vision.get("max_pixels_from") else {}),
             "batch_size": opts.batch_size,
             "prefix_cache": opts.prefix_cache,
             "prefix_cache_mb": opts.prefix_cache_mb,

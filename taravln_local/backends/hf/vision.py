@@ -3,8 +3,10 @@
 Frames are sized once, the way Qwen's own pipeline sizes them: ``qwen_vl_utils.fetch_image`` resizes
 each frame to multiples of patch x merge within ``[min_pixels, max_pixels]`` and the image processor is
 told not to resize again (without qwen-vl-utils the processor does the one resize, with the same budget).
-The budget defaults to the checkpoint's own (``preprocessor_config.json``); a ``max_pixels`` below the
-checkpoint's ``min_pixels`` lowers ``min_pixels`` with it. Both guard against the same trap: a second
+The budget's ``min_pixels`` is the checkpoint's own (``preprocessor_config.json``); its ``max_pixels``, unless
+``--model_args`` gives one, is a 640x360 frame's as this processor rounds it (:mod:`~taravln_local.backends.
+frame_budget`: dataset frames untouched, a 4096 x 4096 frame 476 x 476, not 16,384 tokens); a ``max_pixels``
+below the checkpoint's ``min_pixels`` lowers ``min_pixels`` with it. Both guard against the same trap: a second
 resize with a large default ``min_pixels`` silently scales a downscaled frame back up.
 
     vm = VisionModel(resolve_source("tiny:qwen2.5-vl"), LoadOptions.from_args({"max_pixels": "57600"}), cfg)
@@ -24,6 +26,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from taravln_local.backends.base import BackendError
+from taravln_local.backends.frame_budget import FROM_FRAME, FROM_MODEL_ARGS, default_max_pixels
 from taravln_local.backends.hf.loading import LoadOptions, ModelSource, load_processor, model_kwargs
 from taravln_local.backends.hf.prefix import PrefixCache, ReusePlan
 from taravln_local.backends.hf.text import HFModel
@@ -56,9 +59,20 @@ def pixel_budget(image_processor: Any, opts: LoadOptions) -> tuple[int, int] | N
             raise BackendError(f"hf: max_pixels/min_pixels need a Qwen-VL-style image processor, "
                                f"not {type(image_processor).__name__}")
         return None
-    max_pixels = opts.max_pixels or default_max
+    if opts.max_pixels:
+        max_pixels = opts.max_pixels
+    else:  # a dataset frame's budget, not the checkpoint's 16,384 tokens (frame_budget)
+        factor = int(getattr(image_processor, "patch_size", 14) or 14) * int(image_processor.merge_size or 1)
+        max_pixels = default_max_pixels(factor, default_min, default_max, opts.min_pixels)
     min_pixels = opts.min_pixels if opts.min_pixels is not None else default_min
     return min(min_pixels, max_pixels), max_pixels
+
+
+def budget_source(budget: tuple[int, int] | None, opts: LoadOptions) -> str | None:
+    """Where ``max_pixels`` came from, for the record: ``model_args``, or the default of :mod:`.frame_budget`."""
+    if budget is None:
+        return None
+    return FROM_MODEL_ARGS if opts.max_pixels else FROM_FRAME
 
 
 def visual_tokens_for(height: int, width: int, factor: int, budget: tuple[int, int]) -> int | None:
@@ -131,6 +145,7 @@ class VisionModel(HFModel):
         self.patch_size = int(getattr(ip, "patch_size", 14) or 14)
         self.merge_size = int(getattr(ip, "merge_size", 1) or 1)
         self.budget = pixel_budget(ip, opts)
+        self.budget_source = budget_source(self.budget, opts)  # recorded: model_args, or the 640x360 default
         self.image_token_id = getattr(self.processor, "image_token_id", None)
         self.fetch_image = None
         self._pool: ThreadPoolExecutor | None = None  # threads that read a batch's frames (built on first use)
@@ -273,6 +288,7 @@ class VisionModel(HFModel):
         factor = self.patch_size * self.merge_size
         return {"min_pixels": self.budget[0] if self.budget else None,
                 "max_pixels": self.budget[1] if self.budget else None,
+                "max_pixels_from": self.budget_source,
                 "visual_tokens": list(extra.get("visual_tokens") or []),
                 "visual_tokens_640x360": visual_tokens_for(360, 640, factor, self.budget) if self.budget else None}
 
@@ -285,6 +301,7 @@ class VisionModel(HFModel):
             "image_processor_class": type(self.processor.image_processor).__name__,
             "min_pixels": self.budget[0] if self.budget else None,
             "max_pixels": self.budget[1] if self.budget else None,
+            "max_pixels_from": self.budget_source,
             "patch_size": self.patch_size,
             "merge_size": self.merge_size,
             "visual_tokens_640x360": visual_tokens_for(360, 640, factor, self.budget) if self.budget else None,

@@ -101,17 +101,19 @@ class EngineOptions:
             raise BackendError(f"vllm: min_pixels={opts.min_pixels} is above max_pixels={opts.max_pixels}")
         return opts
 
-    def pixel_budget(self, checkpoint_min: int | None) -> dict[str, int]:
-        """``mm_processor_kwargs`` for a Qwen-VL processor: the budget asked for, and -- as ``hf`` does -- a
-        ``max_pixels`` below the checkpoint's ``min_pixels`` lowers ``min_pixels`` with it (else the frame
+    def pixel_budget(self, checkpoint_min: int | None, default_max: int | None = None) -> dict[str, int]:
+        """``mm_processor_kwargs`` for a Qwen-VL processor: the budget asked for, else ``default_max`` (a 640x360
+        frame's, :mod:`~taravln_local.backends.frame_budget`; None: the processor's own); and -- as ``hf`` does
+        -- a ``max_pixels`` below the checkpoint's ``min_pixels`` lowers ``min_pixels`` with it (else the frame
         would be scaled back up past the budget)."""
         out: dict[str, int] = {}
-        if self.max_pixels is not None:
-            out["max_pixels"] = self.max_pixels
+        max_pixels = self.max_pixels if self.max_pixels is not None else default_max
+        if max_pixels is not None:
+            out["max_pixels"] = max_pixels
         if self.min_pixels is not None:
             out["min_pixels"] = self.min_pixels
-        elif self.max_pixels is not None and checkpoint_min is not None and checkpoint_min > self.max_pixels:
-            out["min_pixels"] = self.max_pixels
+        elif max_pixels is not None and checkpoint_min is not None and checkpoint_min > max_pixels:
+            out["min_pixels"] = max_pixels
         return out
 
     def engine_kwargs(self, on_gpu: bool) -> dict[str, Any]:

@@ -5,7 +5,8 @@ so the runner's batch goes in whole: one ``LLM.generate`` call per ``chat`` (:at
 counts them). Prompts are rendered here with the checkpoint's own chat template (the ``hf`` backend's rendering:
 the same system turn, the same card quirks) and tokenized without added special tokens, so a template that
 writes BOS gets one BOS; frames go in as PIL images (``multi_modal_data``), never as base64, and vLLM's
-processor sizes them to the pixel budget (``mm_processor_kwargs``) and expands the image placeholder.
+processor sizes them to the pixel budget (``mm_processor_kwargs``: ``max_pixels`` from ``--model_args``, else a
+640x360 frame's, :func:`default_pixel_max`) and expands the image placeholder.
 
     engine = OfflineEngine(resolve_source("tiny:qwen2.5-vl-hd32"), EngineOptions.from_args({}), multimodal=True)
     [gen] = engine.chat([decide_conversation], GenerationConfig(max_new_tokens=32))
@@ -29,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.backends.base import Generation, GenerationConfig
+from taravln_local.backends.frame_budget import FROM_FRAME, FROM_MODEL_ARGS, default_max_pixels
 from taravln_local.backends.first_requests import RequestCapture, request_meta
 from taravln_local.backends.hf.loading import ModelSource
 from taravln_local.backends.hf.weights import one_line
@@ -43,21 +45,48 @@ from taravln_local.reasoning import strip_think
 log = logging.getLogger(__name__)
 
 
-def checkpoint_min_pixels(folder: str) -> int | None:
-    """The checkpoint's own ``min_pixels``, from a local folder's ``preprocessor_config.json`` (hub checkpoints)
-    or the ``image_processor`` block of its ``processor_config.json`` (as transformers 5 saves one); else None."""
+def _image_processor_configs(folder: str) -> list[dict[str, Any]]:
+    """A local folder's image processor settings: ``preprocessor_config.json`` (hub checkpoints), then the
+    ``image_processor`` block of its ``processor_config.json`` (as transformers 5 saves one)."""
+    out = []
     for name, block in (("preprocessor_config.json", None), ("processor_config.json", "image_processor")):
         try:
             config = json.loads((Path(folder) / name).read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, ValueError):
             continue
         config = config.get(block) if block and isinstance(config, dict) else config
-        if not isinstance(config, dict):
-            continue
-        size = config.get("size") if isinstance(config.get("size"), dict) else {}
-        value = size.get("shortest_edge", config.get("min_pixels"))
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return int(value)
+        if isinstance(config, dict):
+            out.append(config)
+    return out
+
+
+def _count(value: Any) -> int | None:
+    return int(value) if isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0 else None
+
+
+def _pixels(config: dict[str, Any], edge: str, key: str) -> int | None:
+    size = config.get("size") if isinstance(config.get("size"), dict) else {}
+    return _count(size.get(edge, config.get(key)))
+
+
+def checkpoint_min_pixels(folder: str) -> int | None:
+    """The checkpoint's own ``min_pixels`` (its image processor's ``size.shortest_edge``), or None."""
+    for config in _image_processor_configs(folder):
+        value = _pixels(config, "shortest_edge", "min_pixels")
+        if value is not None:
+            return value
+    return None
+
+
+def default_pixel_max(folder: str) -> int | None:
+    """The ``max_pixels`` a Qwen-VL-style checkpoint gets when ``--model_args`` gives none: a 640x360 frame's as
+    its processor rounds it (:func:`~taravln_local.backends.frame_budget.default_max_pixels`); None for a
+    processor that says no pixel budget (patch and merge size, min and max pixels)."""
+    for config in _image_processor_configs(folder):
+        low, high = _pixels(config, "shortest_edge", "min_pixels"), _pixels(config, "longest_edge", "max_pixels")
+        patch, merge = _count(config.get("patch_size")), _count(config.get("merge_size"))
+        if None not in (low, high, patch, merge):
+            return default_max_pixels(patch * merge, low, high)
     return None
 
 
@@ -78,6 +107,8 @@ def image_runs(ids: list[int], image_token_id: int | None) -> list[int]:
 class OfflineEngine:
     """One ``vllm.LLM`` for one model (a text LLM, or a VLM that answers image and text conversations)."""
 
+    budget_source: str | None = None  # where max_pixels came from, recorded: model_args, or the 640x360 default
+
     def __init__(self, src: ModelSource, opts: EngineOptions, multimodal: bool):
         import torch
         from vllm import LLM
@@ -89,7 +120,10 @@ class OfflineEngine:
         kwargs = opts.engine_kwargs(on_gpu=torch.cuda.is_available())
         self.pixel_budget: dict[str, int] = {}
         if multimodal:
-            self.pixel_budget = opts.pixel_budget(checkpoint_min_pixels(src.path))
+            default_max = None if opts.max_pixels is not None else default_pixel_max(src.path)
+            self.pixel_budget = opts.pixel_budget(checkpoint_min_pixels(src.path), default_max)
+            self.budget_source = (FROM_MODEL_ARGS if opts.max_pixels is not None else
+                                  FROM_FRAME if default_max is not None else None)
             kwargs["limit_mm_per_prompt"] = {"image": 1, "video": 0}  # one frame per conversation
             if self.pixel_budget:
                 kwargs["mm_processor_kwargs"] = dict(self.pixel_budget)
@@ -208,7 +242,7 @@ class OfflineEngine:
                  "sampling": settings(gen, seed, self.repetition_default())}
         if self.multimodal:
             entry.update(min_pixels=self.pixel_budget.get("min_pixels"), max_pixels=self.pixel_budget.get("max_pixels"),
-                         visual_tokens=image_runs(ids, self.image_token_id))
+                         max_pixels_from=self.budget_source, visual_tokens=image_runs(ids, self.image_token_id))
         return entry
 
     # -- description -----------------------------------------------------------------------------------
@@ -228,8 +262,8 @@ class OfflineEngine:
             "system_prompt": "in user turn" if self.src.quirk("system_prompt") == "avoid" and not self.multimodal
             else "system turn",
             "generation_defaults": dict(self.defaults),
-            **({"max_pixels": self.pixel_budget.get("max_pixels"), "min_pixels": self.pixel_budget.get("min_pixels")}
-               if self.multimodal else {}),
+            **({"max_pixels": self.pixel_budget.get("max_pixels"), "min_pixels": self.pixel_budget.get("min_pixels"),
+                "max_pixels_from": self.budget_source} if self.multimodal else {}),
         }
 
     def close(self) -> None:
