@@ -58,7 +58,7 @@ def _columns() -> list[Column]:
                  Column(f"{metric}_delta_low", f"Δ{metric} low", forms=CSV_ONLY),
                  Column(f"{metric}_delta_high", f"Δ{metric} high", forms=CSV_ONLY),
                  Column(f"{metric}_delta_includes_zero", f"Δ{metric} includes 0", forms=CSV_ONLY),
-                 Column(f"{metric}_delta_ci", f"Δ{metric} 95% CI", fmt=fmt, forms=SHOWN)]
+                 Column(f"{metric}_delta_ci", f"Δ{metric} 95% CI", fmt=fmt, forms=SHOWN, beside=f"{metric}_delta")]
     return cols + [Column("only_baseline", "only baseline solved", fmt="d"),
                    Column("only_run", "only run solved", fmt="d"),
                    Column("mcnemar_p", "McNemar p", fmt=".3g"),
