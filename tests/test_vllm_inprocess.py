@@ -130,7 +130,9 @@ def test_a_sampled_answer_repeats_with_its_seed_whatever_its_batch(vllm_sweep):
     greedy, three, one = (read_samples(vllm_sweep.folder(v)) for v in VARIANTS)
     assert read_results(vllm_sweep.folder("sampled"))["profile"]["decide"]["batch_wall_s"] != \
         read_results(vllm_sweep.folder("sampled-again"))["profile"]["decide"]["batch_wall_s"]
-    pairs = [(a, b) for ra, rb in zip(three, one) for a, b in zip(ra["steps"], rb["steps"], strict=True)]
+    by_id = {r["episode_id"]: r for r in one}  # paired by episode: at batch 3 the shortest episode is written first
+    assert sorted(by_id) == sorted(r["episode_id"] for r in three)
+    pairs = [(a, b) for ra in three for a, b in zip(ra["steps"], by_id[ra["episode_id"]]["steps"], strict=True)]
     assert pairs and all(a["raw"] == b["raw"] for a, b in pairs)
     seeds = [a["generation"]["sample_seed"] for a, _ in pairs]
     assert seeds == [b["generation"]["sample_seed"] for _, b in pairs] and len(set(seeds)) == len(seeds)
