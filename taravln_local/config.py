@@ -131,6 +131,8 @@ class RunConfig:
         for name in ("model_args", "llm_model_args"):
             refuse_secrets(name, getattr(self, name))
         self.gen_kwargs, self.llm_gen_kwargs = resolve_presets(self)  # explicit values before anything hashes
+        for name in ("gen_kwargs", "llm_gen_kwargs"):  # a card's values, or a GenKwargs a caller built, ranged too
+            getattr(self, name).check_ranges(f"--{name}")
 
     @property
     def principle_list(self) -> list[str]:
@@ -178,6 +180,9 @@ def read_config_table(path: Path) -> dict[str, Any]:
         raise UsageError(f"--config: {path}: cannot read ({exc.strerror or exc})") from None
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"--config: {path}: cannot parse ({exc})") from None
+    except ValueError:  # an integer of more than 4,300 digits: both parsers hand it to int(), which refuses it
+        raise UsageError(f"--config: {path}: cannot parse (an integer of more than 4,300 digits; no option takes "
+                         "one)") from None
     if not isinstance(data, dict):
         raise UsageError(f"--config: {path}: the top level must be a table of options (an object in JSON); "
                          f"got {type(data).__name__}")

@@ -27,6 +27,7 @@ from dataclasses import Field, dataclass, field, fields, replace
 from typing import Any
 
 from taravln_local.errors import UsageError
+from taravln_local.number_ranges import Span, shown
 
 OUTPUT = "output"
 LOCATION = "location"
@@ -71,7 +72,7 @@ class OnOff(Form):
             return value
         if isinstance(value, str) and value in _WORDS:
             return _WORDS[value]
-        raise UsageError(f'{name} must be true or false (or "on"/"off"); got {value!r} ({type(value).__name__})')
+        raise UsageError(f'{name} must be true or false (or "on"/"off"); got {shown(value)} ({type(value).__name__})')
 
     def write(self, name: str, value: object) -> dict[str, object]:
         return {name: "on" if value else "off"}
@@ -103,7 +104,8 @@ class WrittenWhenSet(Form):
 class Option:
     """One config field's declaration. ``takes="list"``: a comma-separated flag, also written as a list in a
     config file; ``takes="table"``: ``k=v,k=v`` options, also written as a table (TOML) or an object (JSON);
-    ``takes="paths"``: one or more values after the flag (``--inputs A B``), kept as a list of strings."""
+    ``takes="paths"``: one or more values after the flag (``--inputs A B``), kept as a list of strings;
+    ``span``: a number's documented range (:mod:`taravln_local.number_ranges`), checked with the types."""
 
     default: Any
     help: str
@@ -111,6 +113,7 @@ class Option:
     takes: str | None = None
     role: str | None = None
     form: Form | None = None
+    span: Span | None = None
 
     def field(self, **changes: Any) -> Any:
         """This option as one class's dataclass field; ``changes`` (``default=False``) hold for that class only."""
@@ -119,9 +122,9 @@ class Option:
 
 
 def option(default: Any, help: str, choices: tuple[str, ...] | None = None, takes: str | None = None,
-           role: str | None = None, form: Form | None = None) -> Any:
+           role: str | None = None, form: Form | None = None, span: Span | None = None) -> Any:
     """A config field declared where it is used (see :class:`Option`)."""
-    return Option(default, help, choices, takes, role, form).field()
+    return Option(default, help, choices, takes, role, form, span).field()
 
 
 def spec_of(f: Field) -> Option:
@@ -139,13 +142,17 @@ def split_list(value: object) -> list[str]:
 
 
 def split_table(name: str, text: str) -> dict[str, str]:
-    """``"k=v,k=v"`` as a dict; a bare key or an empty key is one line naming the flag."""
+    """``"k=v,k=v"`` as a dict; a bare key, an empty key or a key given twice (``temperature=0.5,temperature=0.9``:
+    which one did the user mean?) is one line naming the flag."""
     out: dict[str, str] = {}
     for item in (i.strip() for i in text.split(",")):
         key, eq, value = item.partition("=")
         if item and (not eq or not key.strip()):
-            raise UsageError(f"--{name}: {item!r} is not key=value")
+            raise UsageError(f"--{name}: {shown(item)} is not key=value")
         if item:
+            if key.strip() in out:
+                raise UsageError(f"--{name}: {shown(key.strip())} is given twice ({shown(out[key.strip()])} and "
+                                 f"{shown(value.strip())}); give each setting once")
             out[key.strip()] = value.strip()
     return out
 
@@ -159,10 +166,12 @@ def check_fields(obj: object, required: tuple[str, ...]) -> None:
         if not getattr(obj, name):
             raise UsageError(f"--{name} is required")
     for f in fields(obj):
-        choices = spec_of(f).choices
+        choices, span = spec_of(f).choices, spec_of(f).span
         value = getattr(obj, f.name)
         if choices and value is not None and value not in choices:
-            raise UsageError(f"--{f.name} must be one of {', '.join(choices)}; got {value!r}")
+            raise UsageError(f"--{f.name} must be one of {', '.join(choices)}; got {shown(value)}")
+        if span is not None and value is not None and not span.holds(value):
+            raise UsageError(f"--{f.name} must be {span.text()}; got {shown(value)}")
 
 
 _TYPE_WORDS = {"str": "a string", "int": "an integer", "bool": "true or false"}
@@ -188,11 +197,11 @@ def coerce_value(f: Field, value: Any) -> Any:
     if spec.takes == "paths":
         items = [value] if isinstance(value, str) else value
         if not isinstance(items, (list, tuple)) or not items or not all(isinstance(v, str) and v for v in items):
-            raise UsageError(f"{f.name} must be one or more paths; got {value!r}")
+            raise UsageError(f"{f.name} must be one or more paths; got {shown(value)}")
         return list(items)
     if spec.takes == "list" and isinstance(value, (list, tuple)):
         if not all(isinstance(v, str) and "," not in v for v in value):
-            raise UsageError(f"{f.name}: a list must hold strings without commas; got {value!r}")
+            raise UsageError(f"{f.name}: a list must hold strings without commas; got {shown(value)}")
         return ",".join(v.strip() for v in value)
     if spec.takes == "table" and isinstance(value, dict):
         return join_table(f.name, value)
@@ -200,7 +209,7 @@ def coerce_value(f: Field, value: Any) -> Any:
           "int": isinstance(value, int) and not isinstance(value, bool)}.get(base, True)
     if not ok:
         also = {"list": " or a list of strings", "table": " or a table of options"}.get(spec.takes or "", "")
-        raise UsageError(f"{f.name} must be {_TYPE_WORDS.get(base, base)}{also}; got {value!r} "
+        raise UsageError(f"{f.name} must be {_TYPE_WORDS.get(base, base)}{also}; got {shown(value)} "
                          f"({type(value).__name__})")
     return value
 
@@ -212,7 +221,7 @@ def join_table(name: str, table: dict[str, Any]) -> str:
         if isinstance(v, bool):
             v = "1" if v else "0"
         if not isinstance(v, (str, int, float)) or "," in str(v) or "=" in str(key) or "," in str(key):
-            raise UsageError(f"{name}.{key}: option values must be strings or numbers without commas; got {v!r}")
+            raise UsageError(f"{name}.{key}: option values must be strings or numbers without commas; got {shown(v)}")
         items.append(f"{key}={v}")
     return ",".join(items)
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 from taravln_local.config_fields import LATER, LOCATION, ON_OFF, OUTPUT, Option
 from taravln_local.data.load import INSTRUCTION_FIELDS
 from taravln_local.gen_kwargs import GenKwargs, GenKwargsForm
+from taravln_local.number_ranges import SEED, Span
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
 from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS
 
@@ -54,20 +55,24 @@ class ScoringOptions:
     bertscore = Option(True, "BERTScore of the original vs the translated instruction", role=OUTPUT, form=ON_OFF)
     bertscore_model = Option(None, "BERTScore encoder id or local path (default: bert-score's English default)",
                              role=OUTPUT)
-    bertscore_layers = Option(None, "encoder layer for BERTScore (required for a local path)", role=OUTPUT)
+    bertscore_layers = Option(None, "encoder layer for BERTScore, an integer in [0, 1024] (required for a local path)",
+                              role=OUTPUT, span=Span(0, 1024, integer=True))
 
 
 class GenerationOptions:
     """How the models answer (:mod:`taravln_local.gen_kwargs` for the per-role settings)."""
 
-    seed = Option(0, "seed for sampling backends and the random baseline", role=OUTPUT)
+    seed = Option(0, "seed for sampling backends and the random baseline, an integer in [0, 2^63-1]", role=OUTPUT,
+                  span=SEED)
     guided = Option(False, "grammar-constrained answers for the translator, the subtask list and the navigator, "
                     "in each backend's native form (hf: xgrammar; openai: per server=)", role=OUTPUT, form=ON_OFF)
-    gen_kwargs = Option(GenKwargs(max_new_tokens=256), "navigator generation settings, k=v,k=v: max_new_tokens "
-                        "(default 256: the budget of one decision), temperature, top_p, top_k, repetition_penalty, "
-                        "seed (default --seed), preset=greedy|card|authors (default greedy)", role=OUTPUT, form=GenKwargsForm(""))
+    gen_kwargs = Option(GenKwargs(max_new_tokens=256), "navigator generation settings, k=v,k=v, each given once: "
+                        "max_new_tokens in [1, 32768] (default 256: the budget of one decision), temperature 0 "
+                        "(greedy) or in [0.01, 100], top_p in (0, 1], top_k in [0, 1048576] (0: none), "
+                        "repetition_penalty in [0.01, 100], seed in [0, 2^63-1] (default --seed), "
+                        "preset=greedy|card|authors (default greedy)", role=OUTPUT, form=GenKwargsForm(""))
     llm_gen_kwargs = Option(GenKwargs(max_new_tokens=1024), "translator and subtask-list generation settings, "
-                            "k=v,k=v: max_new_tokens (default 1024) and the sampling settings of --gen_kwargs", role=OUTPUT, form=GenKwargsForm("llm_"))
+                            "k=v,k=v: max_new_tokens in [1, 32768] (default 1024) and the sampling settings of --gen_kwargs", role=OUTPUT, form=GenKwargsForm("llm_"))
 
 
 class OutputOptions:

@@ -21,6 +21,13 @@ it stands for are one config. ``temperature=0`` is greedy: it drops the other sa
     --gen_kwargs temperature=0.7,top_p=0.8,seed=3
     --llm_gen_kwargs preset=authors              # what the authors' client sent (docs/evaluator.md)
 
+Every setting has a documented range (:data:`RANGES`, issue 29), checked with its type before anything is
+written -- a value outside it, NaN or an infinity (``inf``, ``1e999``, TOML ``inf``, JSON ``Infinity``) is one
+line naming the setting and its range: ``max_new_tokens`` in [1, 32768]; ``temperature`` 0 (greedy) or in
+[0.01, 100] (:data:`MIN_TEMPERATURE`); ``top_p`` in (0, 1]; ``top_k`` in [0, 1048576] (0: none);
+``repetition_penalty`` in [0.01, 100]; ``seed`` in [0, 2^63-1], the run's ``--seed`` range. A setting given
+twice in one ``k=v`` text (``temperature=0.5,temperature=0.9``) is refused too.
+
     GenKwargs(256).updated("--gen_kwargs", {"max_new_tokens": "64"})   # GenKwargs(max_new_tokens=64)
 """
 
@@ -31,9 +38,9 @@ from typing import Mapping, Union
 
 from taravln_local.config_fields import Form, split_table
 from taravln_local.errors import UsageError
+from taravln_local.number_ranges import SEED, NumberError, Span, read_number, shown
 
 Setting = Union[int, float, str]
-_PARSE = {"int": int, "float": float, "str": str}
 
 
 #: settings written under another name than their own: ``seed`` is the run's ``--seed`` in the config block
@@ -41,9 +48,28 @@ WRITTEN_AS = {"seed": "sampling_seed"}
 #: the settings that only mean something when sampling (``temperature > 0``)
 SAMPLING_ONLY = ("top_p", "top_k", "seed")
 PRESETS = ("greedy", "card", "authors")
-_RANGES = (("temperature", lambda v: v >= 0, ">= 0"), ("top_p", lambda v: 0 < v <= 1, "in (0, 1]"),
-           ("top_k", lambda v: v >= 0, ">= 0 (0: no top-k)"), ("repetition_penalty", lambda v: v > 0, "> 0"),
-           ("seed", lambda v: v >= 0, ">= 0"))
+#: the longest answer a role may ask for: Qwen3's card recommends 32,768 output tokens for hard problems; hf
+#: reserves the KV cache for the whole budget, so an unbounded one is a reservation no machine has
+MAX_NEW_TOKENS = 32_768
+#: the smallest sampling temperature: vLLM raises a smaller one to this itself, and far below it (~1e-37) logits
+#: divided by it overflow float32, so hf's sampler would draw the last vocabulary id every time; below it, give
+#: temperature=0 (greedy, what a temperature tending to 0 means)
+MIN_TEMPERATURE = 0.01
+MAX_TEMPERATURE = 100.0
+#: above every vocabulary (Gemma 3: 262,144 tokens); 0 is "no top-k"
+MAX_TOP_K = 2**20
+#: the penalty divides (or multiplies) every seen token's logit: outside this it pushes them past float32's range
+REPETITION_PENALTY = Span(0.01, 100.0)
+#: each setting's documented range (docs/cli.md, --gen_kwargs), checked before anything is written
+RANGES: dict[str, Span] = {
+    "max_new_tokens": Span(1, MAX_NEW_TOKENS, integer=True),
+    "temperature": Span(MIN_TEMPERATURE, MAX_TEMPERATURE, also=0.0),
+    "top_p": Span(0.0, 1.0, low_open=True),
+    "top_k": Span(0, MAX_TOP_K, integer=True),
+    "repetition_penalty": REPETITION_PENALTY,
+    "seed": SEED,
+}
+_NOTES = {"temperature": " (0: greedy)", "top_k": " (0: no top-k)"}
 
 
 @dataclass(frozen=True)
@@ -76,22 +102,26 @@ class GenKwargs:
         unknown = sorted(set(table) - set(known))
         if unknown:
             raise UsageError(f"{where}: unknown settings {unknown}; the settings are {', '.join(known)}")
-        out = replace(self, **{k: _typed(f"{where} {k}", known[k], v) for k, v in table.items()})
+        out = replace(self, **{k: _typed(f"{where} {k}", k, known[k], v) for k, v in table.items()})
         out.check(where)
         return out
 
     def check(self, where: str) -> None:
         """Each value within its range; a sampling setting needs a temperature (or a preset giving one)."""
         if self.preset is not None and self.preset not in PRESETS:
-            raise UsageError(f"{where} preset must be one of {', '.join(PRESETS)}; got {self.preset!r}")
-        for name, ok, span in _RANGES:
-            value = getattr(self, name)
-            if value is not None and not ok(value):
-                raise UsageError(f"{where} {name} must be {span}; got {value}")
+            raise UsageError(f"{where} preset must be one of {', '.join(PRESETS)}; got {shown(self.preset)}")
+        self.check_ranges(where)
         loose = [n for n in SAMPLING_ONLY if getattr(self, n) is not None]
         if loose and self.temperature is None and self.preset is None:
             raise UsageError(f"{where}: {', '.join(loose)}: sampling settings, which need temperature > 0 "
                              f"(or preset=card|authors)")
+
+    def check_ranges(self, where: str) -> None:
+        """Each set value within its :data:`RANGES` (also what a preset or a model card filled in)."""
+        for name, span in RANGES.items():
+            value = getattr(self, name)
+            if value is not None and not span.holds(value):
+                raise UsageError(f"{where} {name} must be {span.text()}{_NOTES.get(name, '')}; got {shown(value)}")
 
     def canonical(self) -> GenKwargs:
         """One spelling per setting: ``temperature=0`` is greedy, so the sampling-only settings go with it."""
@@ -100,21 +130,22 @@ class GenKwargs:
         return self
 
 
-def _typed(where: str, annotation: str, value: object) -> Setting | None:
+def _typed(where: str, name: str, annotation: str, value: object) -> Setting | None:
+    """A setting's value from text (a flag) or a TOML / JSON value: the declared type, a number finite and
+    within :data:`RANGES` (one line naming the setting and its range otherwise)."""
     base = annotation.replace(" | None", "").strip()
     if value is None and "None" in annotation:
         return None
-    if isinstance(value, str):
-        try:
-            return _PARSE[base](value.strip())
-        except ValueError:
-            pass
-    elif base == "str" or isinstance(value, bool):
-        pass
-    elif isinstance(value, int) or (base == "float" and isinstance(value, float)):
-        return _PARSE[base](value)
-    raise UsageError(f"{where} must be {'an integer' if base == 'int' else 'a number' if base == 'float' else 'text'}"
-                     f"; got {value!r}")
+    if base == "str":
+        if isinstance(value, str):
+            return value.strip()
+        raise UsageError(f"{where} must be text; got {shown(value)}")
+    try:
+        return read_number(value, RANGES[name])
+    except NumberError as exc:
+        if exc.kind_error:
+            raise UsageError(f"{where} {exc}") from None
+        raise UsageError(f"{where} must be {RANGES[name].text()}{_NOTES.get(name, '')}; got {shown(value)}") from None
 
 
 def as_table(name: str, value: object) -> dict[str, object]:

@@ -11,13 +11,15 @@ here lets ``report/`` read a run's config without depending on ``backends/``.
 from __future__ import annotations
 
 from taravln_local.errors import BackendError
+from taravln_local.number_ranges import shown
 
 #: the paper's action baselines: ``--model`` values with no language model behind them
 POLICIES = ("random", "fixed")
 
 
 def parse_model_args(text: str | None) -> dict[str, str]:
-    """``"llm=a,vlm=b,dtype=bfloat16"`` -> dict. Values may not contain commas; a bare key is an error."""
+    """``"llm=a,vlm=b,dtype=bfloat16"`` -> dict. Values may not contain commas; a bare key, an empty key or a
+    key given twice (``vlm=a,vlm=b``: the last one would win unseen) is an error."""
     out: dict[str, str] = {}
     if not text:
         return out
@@ -31,5 +33,8 @@ def parse_model_args(text: str | None) -> dict[str, str]:
         key = key.strip()
         if not key:
             raise BackendError(f"model_args item {item!r} has an empty key")
+        if key in out:
+            # the values are not shown: one of them may be a credential the secret check has not seen yet
+            raise BackendError(f"model_args key {shown(key)} is given twice; give each key once")
         out[key] = value.strip()
     return out

@@ -58,9 +58,10 @@ from taravln_local.profiling import Profiler
 from taravln_local.progress import ProgressBar
 from taravln_local.roles.prompt_set import PromptSet
 from taravln_local.roles.translator import FIRST_FRAME
-from taravln_local.runner.backend_pair import BackendPair, build_backends, refuse_blind_translator
+from taravln_local.runner.backend_pair import (BackendPair, build_backends, check_pair, check_requests,
+                                               refuse_blind_translator)
 from taravln_local.runner.loop import Runner
-from taravln_local.runner.wiring import wire_loop
+from taravln_local.runner.wiring import generation_configs, wire_loop
 from taravln_local.stages import ALL_STAGES, STAGES
 
 log = logging.getLogger(__name__)
@@ -111,6 +112,7 @@ def plan_run(cfg: RunConfig) -> RunPlan:
     selected = select_episodes(all_ids, cfg)
     prompts = PromptSet()
     refuse_blind_translator(cfg)  # before anything is written
+    check_requests(cfg, generation_configs(cfg))  # every model_arg in range, no top_k for server=openai
     prompt_hashes = prompts.hashes(cfg.principle_list, vision=cfg.translator_vision == FIRST_FRAME,
                                    imac=cfg.method == IMAC)
     located = {"dataset_path": str(root), "prompt_hashes": prompt_hashes}
@@ -164,8 +166,22 @@ class Run:
 
     def claim(self, source: BackendSource | None) -> BackendPair:
         """Step 2: the backends built on every rank (their model_args validated; under a launcher each rank
-        loads its own replica), then the folder claimed once."""
-        pair = BackendPair(*self.world.on_every(source or build_backends, self.cfg,
+        loads its own replica) and asked whether they take the run's settings (a server detected as OpenAI's
+        has no top_k), then the folder claimed once."""
+        build = source or build_backends
+        generation = generation_configs(self.cfg)
+
+        def built(cfg: RunConfig) -> BackendPair:
+            pair = build(cfg)
+            try:
+                check_pair(pair, generation)
+            except BaseException:
+                if source is None:  # ours: closed here; handed-in backends are the caller's
+                    pair.close()
+                raise
+            return pair
+
+        pair = BackendPair(*self.world.on_every(built, self.cfg,
                                                 undo=None if source is not None else BackendPair.close))
         self.world.on_main(self.folder.claim, self.plan.run_hash, self.plan.folder_config, self.plan.resume)
         return pair

@@ -19,6 +19,7 @@ comes near it (1,024 tokens of English are about 5,000 characters); the cut is r
 from __future__ import annotations
 
 import json
+import math
 import re
 from typing import Any
 
@@ -46,10 +47,43 @@ def cap(text: str, limit: int = MAX_ANSWER_CHARS) -> tuple[str, int]:
     return text[:limit], len(text) - limit
 
 
+def non_finite_paths(data: Any, path: str = "") -> list[str]:
+    """Where ``data`` holds a NaN or an infinity, as dotted paths (``results.all.NE``, ``stl.0.step``)."""
+    if isinstance(data, float):
+        return [] if math.isfinite(data) else [path or "(the value)"]
+    if isinstance(data, dict):
+        return [p for k, v in data.items() for p in non_finite_paths(v, f"{path}.{k}" if path else str(k))]
+    if isinstance(data, (list, tuple)):
+        return [p for i, v in enumerate(data) for p in non_finite_paths(v, f"{path}.{i}" if path else str(i))]
+    return []
+
+
+def finite(data: Any) -> Any:
+    """``data`` with every NaN or infinite float replaced by None (JSON's null); what else it holds, as it is."""
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {k: finite(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [finite(v) for v in data]
+    return data
+
+
 def dumps(data: Any, **kwargs: Any) -> str:
     """``json.dumps`` as readable UTF-8 when it can be, with JSON escapes for what UTF-8 cannot hold (a lone
-    surrogate from a dataset file): the text always writes, and reading it back gives the same data."""
-    text = json.dumps(data, ensure_ascii=False, **kwargs)
+    surrogate from a dataset file): the text always writes, and reading it back gives the same data.
+
+    Never the bare tokens ``NaN`` / ``Infinity``, which ``json.dumps`` writes by default and JSON has not
+    (JavaScript's ``JSON.parse`` refuses the file, ``jq`` reads 1.8e308): a NaN or infinite float is written as
+    ``null`` (:func:`finite`). Every number a user gives is refused before a run starts when it is not finite
+    (:mod:`taravln_local.number_ranges`), so in a run's files this only meets what a model wrote (a subtask
+    list's ``"step": NaN``, read as the authors' ``json.loads`` reads it) or a library computed."""
+    kwargs["allow_nan"] = False
+    try:
+        text = json.dumps(data, ensure_ascii=False, **kwargs)
+    except ValueError:  # "Out of range float values are not JSON compliant" (or a cycle: raised again below)
+        data = finite(data)
+        text = json.dumps(data, ensure_ascii=False, **kwargs)
     try:
         text.encode("utf-8")
     except UnicodeEncodeError:

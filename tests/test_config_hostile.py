@@ -106,3 +106,52 @@ def test_naming_the_variable_is_fine(tmp_path):
     from taravln_local.secret_args import secret_problems
 
     assert secret_problems({"api_key_env": "MY_KEY", "base_url": "https://api.example.org/v1", "llm": "qwen"}) == []
+
+
+# ------------------------------------------------------------------- issue 29: every number ranged
+@pytest.mark.parametrize("body, name, message", [
+    ("seed = 18446744073709551616", "c.toml", "--seed must be an integer in [0, 9223372036854775807]; got 18446744073709551616"),
+    ("seed = " + "7" * 5000, "c.toml", "cannot parse (an integer of more than 4,300 digits"),
+    ("gen_kwargs = {temperature = inf}", "c.toml", "--gen_kwargs temperature must be 0 or in [0.01, 100] (0: greedy); got inf"),
+    ("gen_kwargs = {temperature = nan}", "c.toml", "got nan"),
+    ("llm_gen_kwargs = {temperature = 0.7, repetition_penalty = inf}", "c.toml",
+     "--llm_gen_kwargs repetition_penalty must be in [0.01, 100]; got inf"),
+    ("max_new_tokens = 0", "c.toml", "--gen_kwargs max_new_tokens must be an integer in [1, 32768]; got 0"),
+    ("llm_max_new_tokens = 1000000000000", "c.toml", "max_new_tokens must be an integer in [1, 32768]; got 1000000000000"),
+    ('model_args = "seed=18446744073709551616"', "c.toml", "random: seed must be an integer in [0, 9223372036854775807]"),
+    ('{"gen_kwargs": {"temperature": Infinity}}', "c.json", "temperature must be 0 or in [0.01, 100] (0: greedy); got inf"),
+    ('{"gen_kwargs": {"temperature": 1e999}}', "c.json", "got inf"),
+    ('{"seed": ' + "1" * 5000 + "}", "c.json", "cannot parse (an integer of more than 4,300 digits"),
+    ("bertscore_layers = -1", "c.toml", "--bertscore_layers must be an integer in [0, 1024]; got -1"),
+])
+def test_a_number_out_of_its_range_in_a_config_file_is_one_line_and_nothing_is_written(tmp_path, capsys, body, name,
+                                                                                      message):
+    out = tmp_path / "o"
+    if name.endswith(".json"):
+        text = body[:-1] + f', "dataset": "demo", "model": "random", "bertscore": "off", "output_path": "{out}"}}'
+    else:
+        text = BASE + f'output_path = "{out}"\n' + body + "\n"
+    assert main(["run", "--config", str(_write(tmp_path, text, name))]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0] and len(lines[0]) < 400
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("model, args, message", [
+    ("vllm", "vlm=x,gpu_memory_utilization=nan", "vllm: gpu_memory_utilization must be in (0, 1], got nan"),
+    ("vllm", "vlm=x,kv_cache_gb=inf", "vllm: kv_cache_gb must be in (0, 65536], got inf"),
+    ("vllm", "vlm=x,max_num_seqs=99999999999999999999", "vllm: max_num_seqs must be an integer in [1, 1048576]"),
+    ("hf", "vlm=x,max_pixels=99999999999999999999", "hf: max_pixels must be an integer in [1, 2147483647]"),
+    ("openai", "model=m,max_response_mb=inf", "openai: max_response_mb must be in [0.001, 4096], got inf"),
+    ("openai", "model=m,timeout=nan", "openai: timeout must be in [0.001, 86400], got nan"),
+    ("random", "seed=1,seed=2", "--model_args: model_args key 'seed' is given twice"),
+])
+def test_a_model_arg_out_of_its_range_is_one_line_before_the_folder_exists(tmp_path, capsys, model, args, message):
+    """Issue 29, item 13 and the model_args of every backend: vLLM's NaN / infinity were an OverflowError or
+    ValueError traceback inside the engine's constructor; openai's infinite max_response_mb one in its settings."""
+    out = tmp_path / "o"
+    assert main(["run", "--dataset", "demo", "--model", model, "--model_args", args, "--bertscore", "off",
+                 "--output_path", str(out)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+    assert not out.exists()  # checked while the run is planned: not even the folder's lock file

@@ -16,6 +16,7 @@ call per parser there.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import time
@@ -388,3 +389,90 @@ def test_a_labels_file_of_any_content_gives_entries_and_one_line_problems(lines,
         assert "\n" not in str(exc)
         return
     assert all("\n" not in p for p in problems)
+
+
+# ------------------------------------------------- issue 29: sampling settings, seeds and vLLM options
+from taravln_local.backends.base import BackendError  # noqa: E402
+from taravln_local.backends.openai_chat import SPANS as OPENAI_SPANS, OpenAISettings  # noqa: E402
+from taravln_local.backends.vllm_engine.engine_options import SPANS as VLLM_SPANS, EngineOptions  # noqa: E402
+from taravln_local.config import RunConfig  # noqa: E402
+from taravln_local.gen_kwargs import RANGES  # noqa: E402
+from taravln_local.number_ranges import SEED  # noqa: E402
+from taravln_local.sweep.experiment import parse_seeds  # noqa: E402
+
+#: numbers as a user types them, and as TOML / JSON give them: edges, NaN and infinities, huge integers
+number_texts = st.one_of(
+    st.sampled_from(["0", "-0", "1", "-1", "0.01", "0.0099", "1e-300", "1e999", "-1e999", "inf", "-inf", "nan",
+                     "Infinity", "NaN", "1_000", "²", "٣", "0x10", "1e3", " 7 ", "", "2147483648", "32768", "32769",
+                     "9223372036854775807", "9223372036854775808", "18446744073709551616", "9" * 5000, "1." + "0" * 80]),
+    st.integers(min_value=-(2**70), max_value=2**70).map(str), st.floats().map(repr), st.text(max_size=12))
+number_values = st.one_of(number_texts, st.integers(min_value=-(2**70), max_value=2**70),
+                          st.sampled_from([10**400, True, False, None]), st.floats())
+gen_keys = st.sampled_from(sorted(RANGES) + ["preset"])
+
+
+def _one_line(exc: BaseException) -> None:
+    text = str(exc)
+    assert text and "\n" not in text and len(text) < 400, text
+
+
+@given(st.dictionaries(gen_keys, number_values, max_size=4), st.booleans(), st.sampled_from(["gen_kwargs",
+                                                                                            "llm_gen_kwargs"]))
+def test_sampling_settings_give_a_finite_ranged_config_or_one_line(table, as_text, role):
+    given_value: object = ",".join(f"{k}={v}" for k, v in table.items() if "," not in str(v)) if as_text else table
+    try:
+        cfg = RunConfig(dataset="demo", output_path="out", model="random", **{role: given_value})
+    except UsageError as exc:
+        _one_line(exc)
+        return
+    for name, value in getattr(cfg, role).settings().items():
+        assert RANGES[name].holds(value), (name, value)
+    json.dumps(cfg.to_dict(), allow_nan=False)  # what run_config.json and results.json hold
+
+
+@given(number_values)
+def test_a_runs_seed_is_ranged_or_one_line(seed):
+    try:
+        cfg = RunConfig(dataset="demo", output_path="out", model="random", seed=seed)
+    except UsageError as exc:
+        _one_line(exc)
+        return
+    assert SEED.holds(cfg.seed)
+
+
+@given(st.one_of(st.lists(number_values, max_size=4), number_texts,
+                 st.lists(number_texts, max_size=4).map(",".join)))
+def test_sweep_seeds_are_distinct_ranged_seeds_or_one_line(value):
+    try:
+        seeds = parse_seeds("--seeds", value)
+    except UsageError as exc:
+        _one_line(exc)
+        return
+    assert seeds is None or (seeds and len(set(seeds)) == len(seeds) and all(SEED.holds(s) for s in seeds))
+
+
+@given(st.dictionaries(st.sampled_from(sorted(VLLM_SPANS)), number_texts, max_size=4), st.booleans())
+def test_vllm_options_are_ranged_or_one_line_without_vllm(args, on_gpu):
+    try:
+        opts = EngineOptions.from_args(args)
+    except BackendError as exc:
+        _one_line(exc)
+        return
+    for key, span in VLLM_SPANS.items():
+        value = getattr(opts, key)
+        assert value is None or span.holds(value), (key, value)
+    kwargs = opts.engine_kwargs(on_gpu)  # what vllm.LLM() gets: plain finite numbers, an int64 KV size
+    assert all(not isinstance(v, float) or math.isfinite(v) for v in kwargs.values())
+    assert kwargs.get("kv_cache_memory_bytes", 0) < 2**63
+
+
+@given(st.dictionaries(st.sampled_from(sorted(OPENAI_SPANS)), number_texts, max_size=4))
+def test_openai_numbers_are_ranged_or_one_line(args):
+    try:
+        settings = OpenAISettings.from_args({"model": "m", **args}, frozenset({"decide"}))
+    except BackendError as exc:
+        _one_line(exc)
+        return
+    assert 1 <= settings.concurrency <= 1024 and 0 <= settings.retry.max_retries <= 100
+    assert math.isfinite(settings.timeout_s) and math.isfinite(settings.retry.backoff_s)
+    assert 0 < settings.max_response_bytes <= 4096 * 2**20

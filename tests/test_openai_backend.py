@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import base64
 import json
+import re
 import socket
 import subprocess
 import sys
@@ -253,11 +254,16 @@ def test_describe_and_bad_args():
                     "timeout_s": 120.0, "max_retries": 4, "backoff_s": 0.5, "max_response_bytes": 4 * 2**20,
                     "extra_body": {}, "server": None}
     bad = [({"model": "m", "concurency": "2"}, "unknown model_args"), ({"llm": "a"}, "no model for stage 'decide'"),
-           ({"model": "m", "concurrency": "0"}, "concurrency must be >= 1"),
+           ({"model": "m", "concurrency": "0"}, "concurrency must be an integer in [1, 1024], got 0"),
+           # issue 29: an infinite size was an OverflowError traceback, an infinite timeout or backoff a hang
+           ({"model": "m", "max_response_mb": "inf"}, "max_response_mb must be in [0.001, 4096], got inf"),
+           ({"model": "m", "timeout": "nan"}, "timeout must be in [0.001, 86400], got nan"),
+           ({"model": "m", "backoff": "1e999"}, "backoff must be in [0, 3600], got 1e999"),
+           ({"model": "m", "concurrency": "9" * 30}, "concurrency must be an integer in [1, 1024]"),
            ({"model": "m", "timeout": "soon"}, "not a number"), ({"model": "m", "base_url": "127.0.0.1:8000"}, "http(s)"),
            ({"model": "m", "extra_body": '{"model": "x"}'}, "may not set"), ({"model": "m", "extra_body": "[1"}, "not JSON")]
     for args, message in bad:
-        with pytest.raises(BackendError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        with pytest.raises(BackendError, match=re.escape(message)):
             create(args, frozenset({"translate", "decide"}))
 
 

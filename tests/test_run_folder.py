@@ -63,3 +63,37 @@ def test_in_one_process_the_collectives_are_identities():
     assert (share.mine, share.total, share.already) == (["b", "c"], 3, 1)
     profile = world.pooled_profile(Profiler())
     assert "world_size" not in profile and {"decide", "wall_s", "device"} <= set(profile)
+
+
+# ------------------------------------------------------------- issue 29, item 3: no NaN / Infinity on disk
+def _strict(text: str):
+    """JSON as a strict reader (JavaScript's JSON.parse) reads it: NaN and Infinity are not JSON."""
+    import json
+
+    def refuse(token: str):
+        raise ValueError(f"not JSON: {token}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_the_folders_json_writers_never_write_nan_or_infinity(tmp_path, caplog):
+    """A model's faithful subtask list may hold ``"step": NaN`` (the authors' json.loads reads it); a library may
+    compute one. Was: the bare tokens NaN / Infinity in samples_a2a.jsonl, results.json, first_requests.json."""
+    import math
+
+    from taravln_local.outputs.results import write_json
+    from taravln_local.outputs.upstream import format_log
+
+    folder = RunFolder(tmp_path / "out")
+    record = _record("farm_1")
+    record.subtask_list = [{"step": math.nan, "subtask": "go"}, {"step": math.inf, "subtask": "stop"}]
+    folder.writer(0, 1, "h1").append(record)
+    layout = FolderLayout(tmp_path / "out")
+    line = layout.samples.read_text().strip()
+    assert _strict(line)["subtask_list"] == [{"step": None, "subtask": "go"}, {"step": None, "subtask": "stop"}]
+    assert folder.done("h1")["farm_1"].subtask_list[0]["step"] is None  # read back as written
+    write_json(tmp_path / "x.json", {"config": {"temperature": math.inf}, "results": {"all": {"NE": -math.inf}}})
+    assert _strict((tmp_path / "x.json").read_text()) == {"config": {"temperature": None}, "results": {"all": {"NE": None}}}
+    assert "x.json: non-finite numbers written as null: config.temperature, results.all.NE" in caplog.text
+    assert folder.write_first_requests("h1", {"decide": {"sampling": {"temperature": math.nan}}})
+    assert _strict(layout.first_requests.read_text())["stages"]["decide"]["sampling"]["temperature"] is None
+    _strict(format_log([{"time": "0'0", "subtask_list": [{"step": math.nan, "state": "doing"}]}]))

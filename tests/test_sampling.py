@@ -5,6 +5,8 @@ per-request seed for servers, and an answer cache that never serves a sampled an
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 
 import pytest
 
@@ -87,12 +89,76 @@ def test_the_card_preset_reads_the_cards_structured_recommendation():
 
 @pytest.mark.parametrize("given, message", [
     ("top_p=0.9", "top_p: sampling settings, which need temperature > 0"),
-    ("temperature=-1", "temperature must be >= 0"), ("temperature=0.7,top_p=1.5", "top_p must be in"),
+    ("temperature=-1", "temperature must be 0 or in [0.01, 100] (0: greedy); got '-1'"),
+    ("temperature=0.7,top_p=1.5", "top_p must be in (0, 1]"),
     ("preset=hot", "preset must be one of greedy, card, authors"), ("temperature=warm", "must be a number"),
 ])
 def test_a_bad_sampling_setting_is_one_line(given, message):
-    with pytest.raises(UsageError, match=message):
+    with pytest.raises(UsageError, match=re.escape(message)):
         cfg(gen_kwargs=given)
+
+
+# issue 29, items 1, 2, 3 and 6: each was accepted, hashed and run (an internal error per episode, a 128 TB KV
+# reservation, a bare Infinity in run_config.json, or every sampled answer the last vocabulary id)
+MAX_SEED = "9223372036854775807"
+
+
+@pytest.mark.parametrize("given, message", [
+    ("seed=18446744073709551616,temperature=0.7", f"seed must be an integer in [0, {MAX_SEED}]; got '18446744073709551616'"),
+    ("max_new_tokens=0", "max_new_tokens must be an integer in [1, 32768]; got '0'"),
+    ("max_new_tokens=-5", "max_new_tokens must be an integer in [1, 32768]; got '-5'"),
+    ("max_new_tokens=1000000000000", "max_new_tokens must be an integer in [1, 32768]; got '1000000000000'"),
+    ("max_new_tokens=" + "9" * 5000, "max_new_tokens must be an integer in [1, 32768]; got '9999"),
+    ("temperature=0.7,top_k=100000000000000000000000000000", "top_k must be an integer in [0, 1048576] (0: no top-k)"),
+    ("temperature=0.7,top_k=-1", "top_k must be an integer in [0, 1048576]"),
+    ("temperature=inf", "temperature must be 0 or in [0.01, 100] (0: greedy); got 'inf'"),
+    ("temperature=1e999", "temperature must be 0 or in [0.01, 100] (0: greedy); got '1e999'"),
+    ("temperature=nan", "temperature must be 0 or in [0.01, 100] (0: greedy); got 'nan'"),
+    ("temperature=1e-300", "temperature must be 0 or in [0.01, 100] (0: greedy); got '1e-300'"),
+    ("temperature=0.7,repetition_penalty=inf", "repetition_penalty must be in [0.01, 100]; got 'inf'"),
+    ("temperature=0.7,top_p=nan", "top_p must be in (0, 1]; got 'nan'"),
+    ("temperature=0.5,temperature=0.9", "--gen_kwargs: 'temperature' is given twice ('0.5' and '0.9')"),
+])
+def test_every_setting_is_finite_and_in_its_documented_range(given, message):
+    with pytest.raises(UsageError, match=re.escape(message)):
+        cfg(gen_kwargs=given)
+
+
+@pytest.mark.parametrize("table, message", [
+    ({"temperature": math.inf}, "temperature must be 0 or in [0.01, 100] (0: greedy); got inf"),  # TOML inf, JSON Infinity
+    ({"temperature": math.nan}, "temperature must be 0 or in [0.01, 100] (0: greedy); got nan"),
+    ({"temperature": 10**400}, "temperature must be 0 or in [0.01, 100] (0: greedy); got an integer of about 401 digits"),
+    ({"temperature": 0.7, "seed": 2**64}, f"seed must be an integer in [0, {MAX_SEED}]; got 18446744073709551616"),
+    ({"max_new_tokens": 10**12}, "max_new_tokens must be an integer in [1, 32768]; got 1000000000000"),
+    ({"max_new_tokens": True}, "max_new_tokens must be an integer; got True"),
+])
+def test_a_config_files_table_is_ranged_as_the_flag_is(table, message):
+    with pytest.raises(UsageError, match=re.escape(message)):
+        cfg(llm_gen_kwargs=table)
+
+
+def test_the_runs_seed_and_the_model_args_are_ranged_and_their_keys_given_once():
+    with pytest.raises(UsageError, match=re.escape(f"--seed must be an integer in [0, {MAX_SEED}]; got 18446744073709551616")):
+        cfg(seed=2**64)
+    with pytest.raises(UsageError, match=re.escape("--seed must be an integer in [0,")):
+        cfg(seed=-1)
+    with pytest.raises(UsageError, match="--model_args: model_args key 'model' is given twice; give each key once"):
+        cfg(model_args="model=a,model=b")
+    with pytest.raises(UsageError, match="--llm_model_args: model_args key 'api_key_env' is given twice"):
+        cfg(llm_model="openai", llm_model_args="model=a,api_key_env=A,api_key_env=B")
+    edges = cfg(seed=2**63 - 1, gen_kwargs="temperature=0.01,top_k=1048576,repetition_penalty=100,max_new_tokens=32768")
+    assert (edges.seed, edges.gen_kwargs.max_new_tokens, edges.gen_kwargs.temperature) == (2**63 - 1, 32768, 0.01)
+
+
+def test_a_greedy_request_carries_the_runs_seed_folded_into_31_bits():
+    """Issue 29, item 1: greedy requests sent the run's seed raw (llama.cpp takes a uint32, vLLM an int64)."""
+    meta = conv().meta
+    assert GenerationConfig(seed=5).request_seed(meta) == 5  # below 2**31: the seed itself, as recorded before
+    assert GenerationConfig(seed=2**63 - 1).request_seed(meta) == 2**31 - 1
+    assert GenerationConfig(seed=2**40 + 7).request_seed(meta) == 7
+    assert GenerationConfig().request_seed(meta) is None
+    sampled = GenerationConfig(seed=2**63 - 1, temperature=0.7).request_seed(meta)
+    assert 0 <= sampled < 2**31
 
 
 def test_each_stage_gets_its_roles_sampling_and_seed():
@@ -162,6 +228,44 @@ def test_top_k_on_the_openai_api_is_refused_before_anything_is_sent():
         assert server.chat_requests == []
 
 
+def _openai_run(tmp_path, base_url: str, model_args: str, *flags: str) -> tuple[int, str]:
+    from taravln_local.eval.cli import main
+
+    return main(["run", "--dataset", "demo", "--model", "openai", "--bertscore", "off", "--output_path",
+                 str(tmp_path / "out"), "--model_args", f"base_url={base_url},model=m,{model_args}".rstrip(","),
+                 *flags]), str(tmp_path / "out")
+
+
+@pytest.mark.parametrize("flags, words", [
+    (("--gen_kwargs", "temperature=0.7,top_k=20"), "--gen_kwargs top_k=20: server=openai"),
+    (("--llm_gen_kwargs", "temperature=0.7,repetition_penalty=1.1"), "--llm_gen_kwargs repetition_penalty=1.1"),
+])
+def test_top_k_with_server_openai_is_refused_before_anything_is_written(tmp_path, capsys, flags, words):
+    """Issue 29, item 9. Was: the folder claimed, then every episode an internal error (refused per request)."""
+    with ChatServer() as server:
+        rc, out = _openai_run(tmp_path, server.base_url, "server=openai", *flags)
+        assert server.chat_requests == []
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and words in err[0] and "the OpenAI API has no" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_top_k_on_a_server_detected_as_openai_is_refused_before_the_folder_is_claimed(tmp_path, capsys):
+    """Issue 29, item 9, the detected case: GET /models names OpenAI, asked while the backends are built."""
+    with ChatServer(owned_by="openai") as server:
+        rc, out = _openai_run(tmp_path, server.base_url, "", "--gen_kwargs", "temperature=0.7,top_k=20")
+        assert server.chat_requests == []
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--gen_kwargs top_k=20: the server answers as OpenAI's API" in err[0]
+    assert not (tmp_path / "out" / "run_config.json").exists() and not (tmp_path / "out" / "samples_a2a.jsonl").exists()
+    from test_resume_after_kill import scripted_models
+
+    with ChatServer(owned_by="vllm", responder=scripted_models) as server:  # an engine that has the knob: top_k sent
+        rc, out = _openai_run(tmp_path, server.base_url, "", "--gen_kwargs", "temperature=0.7,top_k=20", "--limit", "1")
+        sampled = [r.body for r in server.chat_requests if r.body["temperature"] == 0.7]  # the navigator's
+    assert rc == 0 and sampled and all(b["top_k"] == 20 for b in sampled)
+
+
 # --------------------------------------------------------------------------------------------- hf
 @pytest.fixture(scope="module")
 def tiny_hf():
@@ -222,3 +326,20 @@ def test_a_sampled_row_answers_the_same_alone_and_in_any_batch(tiny_hf, tmp_path
     assert reseeded != batch
     greedy = GenerationConfig(max_new_tokens=6)
     assert all("sample_seed" not in g.extra for g in tiny_hf.chat(convs[:1], greedy))
+
+
+def test_the_row_sampler_refuses_a_temperature_that_overflows_float32():
+    """Issue 29, item 6. Was: temperature 1e-300 made every logit infinite in float32, and every sampled answer the
+    last vocabulary id (decoded as empty text, reported as an ordinary unparsable answer). The config refuses
+    it (test_every_setting_is_finite_and_in_its_documented_range); the sampler too, for a hand-made config."""
+    pytest.importorskip("transformers")
+    import torch
+
+    from taravln_local.backends.hf.sampling import row_sampler
+
+    for temperature in (1e-300, 0.001, math.inf, math.nan):
+        with pytest.raises(ValueError, match="row sampler: temperature .* is outside"):
+            row_sampler(GenerationConfig(temperature=temperature, seed=1), [1])
+    scores = torch.tensor([[0.0, 3.0, 1.0, -2.0]])
+    picked = row_sampler(GenerationConfig(temperature=0.01, seed=1), [1])(None, scores)
+    assert picked.argmax().item() == 1  # the smallest temperature allowed samples the best token, not the last

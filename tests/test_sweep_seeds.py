@@ -126,3 +126,57 @@ def test_bad_seeds_are_one_line(tmp_path, responses, capsys, value, expected):
     exp = seeded_experiment(tmp_path, responses, seeds=f"seeds = {value}")
     assert main(["sweep", "--config", str(exp)]) == 2
     assert expected in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag, expected", [
+    ("²", "--seeds: '²' is not a seed (an integer in [0, 9223372036854775807])"),  # passes isdigit, fails int
+    ("1" * 5000, "--seeds: '1111"),  # int() refuses it past 4,300 digits
+    ("18446744073709551616", "--seeds: '18446744073709551616' is not a seed"),  # beyond 64 bits
+    ("0,-1", "--seeds: '-1' is not a seed"),
+])
+def test_a_seed_no_backend_can_take_is_one_line_before_anything_runs(tmp_path, responses, capsys, flag, expected):
+    """Issue 29, items 1 and 10. Was: a ValueError traceback (² and 5,000 digits), or every episode an internal
+    error (hf: Overflow when unpacking long long)."""
+    exp = seeded_experiment(tmp_path, responses)
+    assert main(["sweep", "--config", str(exp), "--seeds", flag]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and err[0].startswith("error: ") and expected in err[0] and len(err[0]) < 300
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("seeds, expected", [
+    ('seeds = ["²"]', "is not a seed"), ("seeds = [18446744073709551616]", "is not a seed (an integer in [0,"),
+    ("seeds = [" + "1" * 5000 + "]", "cannot parse (an integer of more than 4,300 digits"),
+    ("seed = 18446744073709551616", "--seed must be an integer in [0, 9223372036854775807]"),
+    ('gen_kwargs = {temperature = inf}', "--gen_kwargs temperature must be 0 or in [0.01, 100] (0: greedy); got inf"),
+    ('gen_kwargs = "temperature=0.7,temperature=0.8"', "'temperature' is given twice"),
+])
+def test_an_experiment_files_numbers_are_ranged_before_anything_runs(tmp_path, responses, capsys, seeds, expected):
+    exp = seeded_experiment(tmp_path, responses, seeds=seeds)
+    assert main(["sweep", "--config", str(exp)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and expected in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_model_arg_out_of_range_in_the_last_row_stops_the_sweep_before_the_first_row_runs(tmp_path, responses,
+                                                                                            capsys):
+    exp = write(tmp_path / "exp.toml", f"""
+dataset = "demo"
+output_path = "{tmp_path / 'out'}"
+episodes = "{EPISODES}"
+bertscore = "off"
+
+[[variant]]
+name = "Random"
+model = "random"
+
+[[variant]]
+name = "Engine"
+model = "vllm"
+model_args = "vlm=tiny:qwen2.5-vl-hd32,kv_cache_gb=inf"
+""")
+    assert main(["sweep", "--config", str(exp)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and "variant 'Engine': vllm: kv_cache_gb must be in (0, 65536], got inf" in err[0]
+    assert not (tmp_path / "out").exists()

@@ -67,9 +67,16 @@ def test_where_the_engine_runs_stays_out_of_the_hash_and_the_pool_key():
 @pytest.mark.parametrize("args, message", [
     ({"kv_cache": "1"}, "vllm: unknown model_args ['kv_cache']"),
     ({"dtype": "fp8"}, "vllm: dtype='fp8'; choose one of auto, bfloat16, float16, float32"),
-    ({"gpu_memory_utilization": "1.5"}, "vllm: gpu_memory_utilization must be in (0.0, 1.0], got 1.5"),
+    ({"gpu_memory_utilization": "1.5"}, "vllm: gpu_memory_utilization must be in (0, 1], got 1.5"),
     ({"max_model_len": "4k"}, "vllm: max_model_len='4k' is not an integer"),
-    ({"tensor_parallel_size": "0"}, "vllm: tensor_parallel_size must be above 0, got 0"),
+    ({"tensor_parallel_size": "0"}, "vllm: tensor_parallel_size must be an integer in [1, 1024], got 0"),
+    # issue 29, item 13: NaN, infinity and a 20-digit integer passed this check, then failed in vllm.LLM()
+    ({"gpu_memory_utilization": "nan"}, "vllm: gpu_memory_utilization must be in (0, 1], got nan"),
+    ({"kv_cache_gb": "inf"}, "vllm: kv_cache_gb must be in (0, 65536], got inf"),
+    ({"kv_cache_gb": "1e999"}, "vllm: kv_cache_gb must be in (0, 65536], got 1e999"),
+    ({"max_num_seqs": "9" * 20}, "vllm: max_num_seqs must be an integer in [1, 1048576], got 99999999999999999999"),
+    ({"max_model_len": "1" * 5000}, "vllm: max_model_len must be an integer in [1, 2147483647], got '1111"),
+    ({"max_pixels": "-inf"}, "vllm: max_pixels='-inf' is not an integer"),
     ({"enforce_eager": "maybe"}, "vllm: enforce_eager='maybe' is not on/off"),
     ({"max_pixels": "1000", "min_pixels": "2000"}, "vllm: min_pixels=2000 is above max_pixels=1000"),
 ])

@@ -42,7 +42,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-from typing import Any
+from typing import Any, Mapping
 
 from taravln_local.backends.base import Backend, Generation, GenerationConfig
 from taravln_local.messages import Conversation, ImagePart
@@ -127,6 +127,12 @@ class CachingBackend:
 
     def describe(self) -> dict[str, Any]:
         return self.inner.describe()
+
+    def check_generation(self, generation: Mapping[str, GenerationConfig]) -> None:
+        """The wrapped backend's check of a run's settings (``runner/backend_pair.check_pair``), if it has one."""
+        check = getattr(self.inner, "check_generation", None)
+        if callable(check):
+            check(generation)
 
     def close(self) -> None:
         self.inner.close()

@@ -21,7 +21,7 @@ from taravln_local.errors import BackendError
 from taravln_local.answer_grammar import AnswerFormat
 from taravln_local.messages import Conversation
 from taravln_local.model_args import parse_model_args
-from taravln_local.sample_seeds import request_seed
+from taravln_local.sample_seeds import greedy_request_seed, request_seed
 
 # re-exported: both live in neutral modules (report/ reads model_args without importing backends/)
 __all__ = ["Backend", "BackendError", "Generation", "GenerationConfig", "parse_model_args"]
@@ -56,9 +56,10 @@ class GenerationConfig:
         return self.temperature > 0
 
     def request_seed(self, meta: Mapping[str, object]) -> int | None:
-        """The seed of one request: derived per conversation when sampling, else ``seed`` as it is."""
+        """The seed of one request: derived per conversation when sampling; else ``seed`` in the range every
+        server takes (:func:`~taravln_local.sample_seeds.greedy_request_seed`: the seed itself below 2**31)."""
         if not self.sampled:
-            return self.seed
+            return greedy_request_seed(self.seed)
         return request_seed(self.seed or 0, meta)
 
     def to_dict(self) -> dict[str, Any]:

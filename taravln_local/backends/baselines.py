@@ -16,6 +16,7 @@ from typing import Any
 from taravln_local.actions import ACTIONS, FORWARD
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.messages import Conversation
+from taravln_local.number_ranges import SEED, NumberError, read_number
 from taravln_local.stages import DECIDE, VLM_STAGES
 
 
@@ -73,15 +74,24 @@ class FixedPolicy(_Policy):
         return {"backend": self.name, "action": self.fixed}
 
 
-def create_random(args: dict[str, str], stages: frozenset[str],
-                  vision_stages: frozenset[str] = VLM_STAGES) -> RandomPolicy:
+def _random_seed(args: dict[str, str]) -> int:
     unknown = set(args) - {"seed"}
     if unknown:
         raise BackendError(f"random: unknown model_args {sorted(unknown)}; expected seed=N")
     try:
-        return RandomPolicy(int(args.get("seed", 0)))
-    except ValueError:
-        raise BackendError(f"random: seed must be an integer, got {args['seed']!r}") from None
+        return int(read_number(args.get("seed", "0"), SEED))
+    except NumberError as exc:
+        raise BackendError(f"random: seed {exc}") from None
+
+
+def check_args_random(args: dict[str, str], generation: object = None) -> None:
+    """``random``'s model_args checked before a run writes anything (``registry.check_args``)."""
+    _random_seed(args)
+
+
+def create_random(args: dict[str, str], stages: frozenset[str],
+                  vision_stages: frozenset[str] = VLM_STAGES) -> RandomPolicy:
+    return RandomPolicy(_random_seed(args))
 
 
 def create_fixed(args: dict[str, str], stages: frozenset[str],

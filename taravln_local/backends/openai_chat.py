@@ -50,7 +50,12 @@ Sampling (``temperature > 0`` in ``--gen_kwargs``): every request carries its ow
 run's seed and the request's episode, stage and step (:mod:`taravln_local.sample_seeds`; recorded per answer
 as ``sample_seed``), so a sampled answer does not depend on which requests share the server with it. ``top_k``
 and ``repetition_penalty`` go out in the engine's spelling (llama.cpp: ``repeat_penalty``) and are refused for
-``server=openai``, whose API has neither; ``describe()["seed_support"]`` says how far the engine honours a seed.
+``server=openai``, whose API has neither: before anything is written when ``server=openai`` is given
+(:func:`check_args`, run while the run is planned), and when the server is detected as OpenAI's, as the run's
+backends are built, before the folder is claimed (:meth:`OpenAIChatBackend.check_generation`) -- never as an
+error per request. A greedy request carries the run's seed folded into 31 bits (the seed itself below 2**31;
+:func:`~taravln_local.sample_seeds.greedy_request_seed`), which every server takes.
+``describe()["seed_support"]`` says how far the engine honours a seed.
 
 ``Generation.latency_s`` is the time of the try that answered (the model's speed, for tokens/s);
 ``extra["wall_s"]`` adds the failed tries and back-off waits, ``extra["tries"]`` counts the tries.
@@ -68,7 +73,7 @@ import urllib.parse
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Mapping
 
 from taravln_local.backends import http_deadline
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
@@ -97,6 +102,7 @@ from taravln_local.backends.openai_guidance import (
 from taravln_local.backends.routing import seeing_stages, slot_for
 from taravln_local.backends.server_facts import ServerFacts
 from taravln_local.messages import Conversation
+from taravln_local.number_ranges import NumberError, Span, read_number, shown
 from taravln_local.reasoning import strip_think
 from taravln_local.stages import ALL_STAGES, LANGUAGE_STAGES, VLM_STAGES
 from taravln_local.text_safety import cap
@@ -186,35 +192,76 @@ class OpenAISettings:
         server = args.get("server") or None
         if server is not None and server not in SERVERS:
             raise BackendError(f"openai: server={server!r}; expected one of {', '.join(SERVERS)}")
-        retry = RetryPolicy(max_retries=_int(args, "max_retries", 4, minimum=0),
-                            backoff_s=_float(args, "backoff", 0.5, minimum=0.0))
-        max_mb = _float(args, "max_response_mb", MAX_RESPONSE_BYTES / 2**20, minimum=1 / 1024)
+        retry = RetryPolicy(max_retries=_int(args, "max_retries", 4), backoff_s=_float(args, "backoff", 0.5))
+        max_mb = _float(args, "max_response_mb", MAX_RESPONSE_BYTES / 2**20)
         return cls(base_url=base_url, models=models, image_models=image_models,
-                   concurrency=_int(args, "concurrency", 8, minimum=1),
-                   timeout_s=_float(args, "timeout", 120.0, minimum=1e-3), retry=retry,
+                   concurrency=_int(args, "concurrency", 8),
+                   timeout_s=_float(args, "timeout", 120.0), retry=retry,
                    max_response_bytes=int(max_mb * 2**20),
                    api_key_env=check_env_name(NAME, args.get("api_key_env", "OPENAI_API_KEY")),
                    extra_body=_extra_body(args.get("extra_body")), server=server)
 
 
-def _int(args: dict[str, str], key: str, default: int, minimum: int) -> int:
-    try:
-        value = int(args.get(key, default))
-    except ValueError:
-        raise BackendError(f"openai: {key}={args[key]!r} is not an integer") from None
-    if value < minimum:
-        raise BackendError(f"openai: {key} must be >= {minimum}, got {value}")
-    return value
+#: each number of the model_args, its documented range: NaN, infinities and 20-digit integers are outside all
+SPANS: dict[str, Span] = {
+    "concurrency": Span(1, 1024, integer=True),
+    "timeout": Span(1e-3, 86400.0),  # seconds: a day per request
+    "max_retries": Span(0, 100, integer=True),
+    "backoff": Span(0.0, 3600.0),  # seconds before the first retry
+    "max_response_mb": Span(0.001, 4096.0),  # 1 KiB to 4 GiB
+}
 
 
-def _float(args: dict[str, str], key: str, default: float, minimum: float) -> float:
+def _number(args: dict[str, str], key: str, default: float) -> Any:
+    """``args[key]`` (``default`` when not given) as a number within :data:`SPANS`; one line otherwise."""
+    if key not in args:
+        return default
     try:
-        value = float(args.get(key, default))
-    except ValueError:
-        raise BackendError(f"openai: {key}={args[key]!r} is not a number") from None
-    if not value >= minimum:
-        raise BackendError(f"openai: {key} must be >= {minimum}, got {value}")
-    return value
+        return read_number(args[key], SPANS[key])
+    except NumberError as exc:
+        if exc.kind_error:
+            raise BackendError(f"openai: {key}={shown(args[key])} is not {SPANS[key].kind()}") from None
+        text = str(args[key]).strip()
+        got = text if len(text) <= 40 else shown(text)
+        raise BackendError(f"openai: {key} must be {SPANS[key].text()}, got {got}") from None
+
+
+def _int(args: dict[str, str], key: str, default: int) -> int:
+    return int(_number(args, key, default))
+
+
+def _float(args: dict[str, str], key: str, default: float) -> float:
+    return float(_number(args, key, default))
+
+
+def engine_knobs(generation: GenerationConfig) -> dict[str, Any]:
+    """The settings of ``generation`` only an engine's own API takes (top_k, the repetition penalty), neutral
+    values (top_k 0, a penalty of 1) left out: they change nothing and are not sent."""
+    wanted = {"top_k": generation.top_k or None, "repetition_penalty": generation.repetition_penalty}
+    return {k: v for k, v in wanted.items() if v is not None and v != 1.0}
+
+
+def no_such_knob(wanted: Mapping[str, Any], stage: str | None = None, detected: bool = False) -> str:
+    """The one line refusing ``wanted`` on the OpenAI API (the flag named by the stage's role)."""
+    flag = ("--llm_gen_kwargs" if stage in LANGUAGE_STAGES else "--gen_kwargs") if stage else \
+        "--gen_kwargs / --llm_gen_kwargs"
+    given = ", ".join(f"{k}={v}" for k, v in wanted.items())
+    server = "the server answers as OpenAI's API (GET /models)" if detected else "server=openai"
+    return (f"openai: {flag} {given}: {server}, and the OpenAI API has no {' or '.join(wanted)}; drop it, or name "
+            f"the engine with --model_args server=vllm|sglang|llamacpp")
+
+
+def check_args(args: dict[str, str], generation: Mapping[str, GenerationConfig] | None = None) -> None:
+    """``--model_args`` checked as :func:`create` checks them, with nothing built or sent, before a run writes
+    anything (:func:`taravln_local.backends.registry.check_args`); with ``server=openai``, also each stage's
+    settings in ``generation`` that the OpenAI API has no knob for."""
+    settings = OpenAISettings.from_args(dict(args), frozenset())
+    if settings.server != "openai":
+        return
+    for stage, gen in sorted((generation or {}).items()):
+        wanted = engine_knobs(gen)
+        if wanted:
+            raise BackendError(no_such_knob(wanted, stage))
 
 
 def _extra_body(text: str | None) -> dict[str, Any]:
@@ -414,15 +461,21 @@ class OpenAIChatBackend:
     def sampler_fields(self, generation: GenerationConfig) -> dict[str, Any]:
         """top_k and the repetition penalty in the server's spelling; a neutral value is not sent (the chat
         completions API has neither knob, and no engine changes anything for top_k 0 or a penalty of 1)."""
-        wanted = {"top_k": generation.top_k or None, "repetition_penalty": generation.repetition_penalty}
-        wanted = {k: v for k, v in wanted.items() if v is not None and v != 1.0}
+        wanted = engine_knobs(generation)
         if not wanted:
             return {}
         kind = self.server_kind()
         if kind == "openai":
-            raise BackendError(f"openai: the OpenAI API has no {' or '.join(wanted)}; drop it from --gen_kwargs / "
-                               f"--llm_gen_kwargs, or name the engine with --model_args server=vllm|sglang|llamacpp")
+            raise BackendError(no_such_knob(wanted))
         return {SAMPLER_FIELDS.get(kind, {}).get(k, k): v for k, v in wanted.items()}
+
+    def check_generation(self, generation: Mapping[str, GenerationConfig]) -> None:
+        """Refuse, before a run claims its folder, settings this server cannot take (``generation``: each stage's);
+        asks the server what it is (``GET /models``, once) only when a stage sets top_k or a repetition penalty."""
+        for stage in sorted(set(generation) & set(self.settings.models)):
+            wanted = engine_knobs(generation[stage])
+            if wanted and self.server_kind() == "openai":
+                raise BackendError(no_such_knob(wanted, stage, detected=self.settings.server is None))
 
     def seed_support(self) -> str:
         """How far a per-request seed fixes a sampled answer on this server (written into results.json)."""

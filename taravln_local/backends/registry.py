@@ -12,15 +12,19 @@ Every target is ``module:function`` with the signature
 (``vision_stages``: the stages whose conversations carry an image, see :mod:`.routing`); the module may declare
 ``sees_images(args) -> bool`` (whether those model_args name a model that reads images, for
 ``--translator_vision`` on ``--llm_model``), ``LOCATION_ARGS``, the ``--model_args`` keys that only say where or
-how fast, and ``SERVED_AT_ARGS``, those of them that say where the model is served (a sweep never shares a
-backend across them).
+how fast, ``SERVED_AT_ARGS``, those of them that say where the model is served (a sweep never shares a
+backend across them), and ``check_args(args, generation)``, the model_args checked as ``create`` checks them --
+every number within its range -- with nothing loaded, started or sent (``generation``: each served stage's
+:class:`~taravln_local.backends.base.GenerationConfig`, for settings the backend can already tell it cannot
+take), which a run calls before it writes anything.
 """
 
 from __future__ import annotations
 
 import importlib
+from typing import Mapping
 
-from taravln_local.backends.base import Backend, BackendError
+from taravln_local.backends.base import Backend, BackendError, GenerationConfig
 from taravln_local.model_args import POLICIES
 from taravln_local.stages import VLM_STAGES
 
@@ -54,6 +58,14 @@ def create_backend(name: str, args: dict[str, str], stages: frozenset[str],
     """The backend ``name`` for ``stages``; ``vision_stages``: those whose conversations carry an image
     (``routing.py``: they need a model that sees)."""
     return getattr(_module(name), MODEL_MAPPING[name].split(":")[1])(args, stages, vision_stages)
+
+
+def check_args(name: str, args: dict[str, str], generation: Mapping[str, GenerationConfig] | None = None) -> None:
+    """Backend ``name``'s ``--model_args`` checked without building it (its ``check_args``; a backend that
+    declares none is checked when it is created)."""
+    check = getattr(_module(name), MODEL_MAPPING[name].split(":")[1].replace("create", "check_args"), None)
+    if callable(check):  # create -> check_args, create_random -> check_args_random
+        check(dict(args), dict(generation or {}))
 
 
 def sees_images(name: str | None, args: dict[str, str]) -> bool:

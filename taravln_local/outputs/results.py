@@ -16,6 +16,7 @@ The JSON field names are a contract (README, "Outputs"): fields are only ever ad
 
 from __future__ import annotations
 
+import logging
 import subprocess
 import sys
 import time
@@ -37,7 +38,9 @@ from taravln_local.protocol.bootstrap import BOOTSTRAP, DEFAULT_RESAMPLES, DEFAU
 from taravln_local.protocol.intervals import SR_INTERVAL, NonFiniteValue, intervals_by_group
 from taravln_local.record import EpisodeRecord
 from taravln_local.stages import ALL_STAGES, CHECK, DECIDE, REPAIR, STL, TRANSLATE
-from taravln_local.text_safety import dumps
+from taravln_local.text_safety import dumps, non_finite_paths
+
+log = logging.getLogger(__name__)
 
 OVERALL = "all"  # the group of every episode
 SPLITS = ("low", "high")  # the complexity groups; every other group is a scene
@@ -518,7 +521,14 @@ def build_results(records: list[EpisodeRecord], *, config: dict[str, Any], promp
 
 
 def write_json(path: Path, data: Any) -> None:
-    """``data`` as indented JSON at ``path``, written beside it and renamed into place (atomic)."""
+    """``data`` as indented JSON at ``path``, written beside it and renamed into place (atomic). A NaN or an
+    infinity is written as null (``text_safety.dumps``: never the bare ``NaN`` / ``Infinity`` JSON has not),
+    and named in a warning: no number a user gives can be one (they are range-checked first), so one here is
+    something a library computed."""
+    odd = non_finite_paths(data)
+    if odd:
+        log.warning("WARNING: %s: non-finite numbers written as null: %s%s", path.name, ", ".join(odd[:10]),
+                    " ..." if len(odd) > 10 else "")
     write_atomically(path, dumps(data, indent=2, default=str))
 
 

@@ -49,7 +49,7 @@ def format_log(log: list[dict]) -> str:
     """log.json as the authors rewrite it: each entry's subtask list on one line."""
     parts = []
     for entry in log:
-        items = ",".join("{" + ",".join(f"{json.dumps(k)}: {json.dumps(v, ensure_ascii=False)}"
+        items = ",".join("{" + ",".join(f"{json.dumps(k)}: {dumps(v)}"  # a model's NaN step as null
                                         for k, v in item.items()) + "}" for item in entry["subtask_list"])
         parts.append('  {\n    "time": ' + json.dumps(entry["time"]) + ',\n    "subtask_list": [' + items + "]\n  }")
     return "[\n" + ",\n".join(parts) + "\n]"

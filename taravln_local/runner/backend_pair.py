@@ -19,10 +19,10 @@ that names a VLM; a text-only ``--llm_model`` is refused (:func:`refuse_blind_tr
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, Mapping, NamedTuple
 
-from taravln_local.backends.base import Backend, parse_model_args
-from taravln_local.backends.registry import create_backend, sees_images
+from taravln_local.backends.base import Backend, GenerationConfig, parse_model_args
+from taravln_local.backends.registry import check_args, create_backend, sees_images
 from taravln_local.config import RunConfig
 from taravln_local.errors import UsageError
 from taravln_local.methods import IMAC
@@ -90,6 +90,24 @@ def backend_requests(cfg: RunConfig) -> tuple[BackendRequest, BackendRequest | N
                 BackendRequest(cfg.llm_model, parse_model_args(cfg.llm_model_args), LANGUAGE_STAGES, seeing))
     stages = frozenset(vlm | {STL} | ({TRANSLATE} if cfg.translator else set()))
     return BackendRequest(cfg.model, nav_args, stages, seeing), None
+
+
+def check_requests(cfg: RunConfig, generation: Mapping[str, GenerationConfig]) -> None:
+    """Each backend's ``--model_args`` checked as its ``create`` checks them, with nothing built, loaded or sent
+    (``registry.check_args``), and the settings it can already tell it cannot take (``server=openai`` with a
+    top_k): one line before the run writes anything. ``generation``: each stage's settings (``wiring.py``)."""
+    for request in backend_requests(cfg):
+        if request is not None:
+            check_args(request.name, request.args, {s: g for s, g in generation.items() if s in request.stages})
+
+
+def check_pair(pair: BackendPair, generation: Mapping[str, GenerationConfig]) -> None:
+    """What only a built backend can tell (a server detected as OpenAI's, with a top_k asked for): each backend's
+    ``check_generation``, when it has one, after building and before the run claims its folder."""
+    for backend in {id(b): b for b in pair if b is not None}.values():  # the navigator's may be the llm's too
+        check = getattr(backend, "check_generation", None)
+        if callable(check):
+            check(generation)
 
 
 def create_requested(request: BackendRequest) -> Backend:

@@ -43,7 +43,8 @@ baseline's seed) is ``k``, so its config hash is its own and it resumes on its o
     # [('baseline/seed-0', 0), ('baseline/seed-1', 1), ...]
 
 Every variant is validated here, before anything runs: a typo in the fifth row is one line naming the file,
-the row and the key, not a failure an hour into the sweep.
+the row and the key, not a failure an hour into the sweep -- its ``model_args`` too, each number within its range
+(``registry.check_args``: nothing loaded or started).
 """
 
 from __future__ import annotations
@@ -56,7 +57,10 @@ from typing import Any
 
 from taravln_local.config import RunConfig, read_config_table
 from taravln_local.config_fields import input_keys, merge_layers, split_list
-from taravln_local.errors import UsageError
+from taravln_local.errors import BackendError, UsageError
+from taravln_local.number_ranges import SEED, NumberError, read_number, shown
+from taravln_local.runner.backend_pair import check_requests
+from taravln_local.runner.wiring import generation_configs
 
 VARIANT_TABLE = "variant"
 #: the key of an experiment file (top level or a variant) that repeats each variant once per seed
@@ -123,7 +127,8 @@ def _check_keys(where: str, table: dict[str, Any], known: set[str]) -> None:
 
 
 def parse_seeds(where: str, value: object) -> list[int] | None:
-    """``[0, 1, 2]`` (a file) or ``"0,1,2"`` (a flag) as distinct non-negative seeds; None when not given.
+    """``[0, 1, 2]`` (a file) or ``"0,1,2"`` (a flag) as distinct seeds, each an integer in ``[0, 2^63-1]``
+    (:data:`~taravln_local.number_ranges.SEED`, the run's ``--seed`` range); None when not given.
 
     >>> parse_seeds("--seeds", "0, 2")
     [0, 2]
@@ -132,13 +137,13 @@ def parse_seeds(where: str, value: object) -> list[int] | None:
         return None
     items = split_list(value) if isinstance(value, str) else value
     if not isinstance(items, (list, tuple)) or not items:
-        raise UsageError(f"{where} must be a non-empty list of seeds (e.g. [0, 1, 2]); got {value!r}")
+        raise UsageError(f"{where} must be a non-empty list of seeds (e.g. [0, 1, 2]); got {shown(value)}")
     seeds: list[int] = []
     for item in items:
-        text = str(item).strip() if not isinstance(item, bool) else ""
-        if not text.isdigit():
-            raise UsageError(f"{where}: {item!r} is not a seed (an integer >= 0)")
-        seeds.append(int(text))
+        try:
+            seeds.append(int(read_number(item, SEED)))
+        except NumberError:  # "²" passes str.isdigit but not int(); 5,000 digits pass neither range nor int()
+            raise UsageError(f"{where}: {shown(item)} is not a seed ({SEED.text()})") from None
     if len(set(seeds)) != len(seeds):
         raise UsageError(f"{where}: {seeds} names a seed twice (two repeats would be one run)")
     return seeds
@@ -163,7 +168,8 @@ def _runs_of(where: str, name: str, folder: str, root: Path, layers: tuple[dict[
         derived = {"label": name, "output_path": str(run_folder)} | ({} if seed is None else {"seed": seed})
         try:
             cfg = RunConfig(**merge_layers(RunConfig, *layers, derived))  # model_args are parsed here too
-        except UsageError as exc:
+            check_requests(cfg, generation_configs(cfg))  # every model_arg in range, before any variant runs
+        except (UsageError, BackendError) as exc:
             raise UsageError(f"{where}: {exc}") from None
         if seed is not None:
             _check_repeatable(where, layers, cfg)

@@ -36,6 +36,7 @@ from typing import Any
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.backends.first_requests import RequestCapture
 from taravln_local.backends.hf.loading import LoadOptions, ModelSource, is_multimodal, read_config, resolve_source
+from taravln_local.backends.hf.loading import check_args as check_loading_args
 from taravln_local.backends.hf.text import HFModel, TextModel
 from taravln_local.backends.hf.vision import VisionModel
 from taravln_local.backends.hf.weights import one_line
@@ -166,6 +167,12 @@ def create(args: dict[str, str], stages: frozenset[str], vision_stages: frozense
             raise BackendError(f"hf: {stage} with an image needs an image-text-to-text model, and llm="
                                f"{args['llm']!r} is text-only; give vlm=<model> (it may equal llm=)")
     return HFBackend(models, text_slots(stages, VLM in models), opts, plan.image_slots)
+
+
+def check_args(args: dict[str, str], generation: object = None) -> None:
+    """The loading options of ``--model_args`` checked without torch, before a run writes anything
+    (``registry.check_args``); the models themselves are checked when they load."""
+    check_loading_args(args)
 
 
 def sees_images(args: dict[str, str]) -> bool:

@@ -25,6 +25,7 @@ from taravln_local import cards
 from taravln_local.backends.base import BackendError
 from taravln_local.backends.hf.weights import one_line, weights_kwargs
 from taravln_local.data_parallel import default_cuda_device_map
+from taravln_local.number_ranges import NumberError, Span, read_number, shown
 from taravln_local.testing.tiny_models import KINDS, tiny_model_path
 
 log = logging.getLogger(__name__)
@@ -47,16 +48,61 @@ def _flag(args: dict[str, str], key: str) -> bool:
     return value in _TRUE
 
 
+#: the integers of the hf model_args: counts and sizes torch and the processors take as an int32
+INT_SPAN = Span(1, 2**31 - 1, integer=True)
+
+
 def _int_arg(args: dict[str, str], key: str) -> int | None:
     if key not in args or args[key] == "":
         return None
     try:
-        value = int(args[key])
-    except ValueError:
-        raise BackendError(f"hf: {key}={args[key]!r} is not an integer") from None
-    if value <= 0:
-        raise BackendError(f"hf: {key} must be positive, got {value}")
-    return value
+        return int(read_number(args[key], INT_SPAN))
+    except NumberError as exc:
+        if exc.kind_error:
+            raise BackendError(f"hf: {key}={shown(args[key])} is not an integer") from None
+        raise BackendError(f"hf: {key} must be {INT_SPAN.text()}, got {shown(args[key].strip())}") from None
+
+
+def _check_choices(dtype: str, quant: str | None, max_pixels: int | None, min_pixels: int | None) -> None:
+    if dtype not in DTYPES:
+        raise BackendError(f"hf: dtype={dtype!r}; choose one of {', '.join(DTYPES)}")
+    if quant is not None and quant not in QUANTS:
+        raise BackendError(f"hf: quant={quant!r}; choose one of {', '.join(QUANTS)}")
+    if max_pixels is not None and min_pixels is not None and min_pixels > max_pixels:
+        raise BackendError(f"hf: min_pixels={min_pixels} is above max_pixels={max_pixels}")
+
+
+def parse_args(args: dict[str, str]) -> dict[str, Any]:
+    """The loading options of ``--model_args``, checked -- keys, switches, choices, each integer in
+    :data:`INT_SPAN` -- without importing torch: what :func:`check_args` runs before a run writes anything."""
+    unknown = sorted(set(args) - KNOWN_ARGS)
+    if unknown:
+        raise BackendError(f"hf: unknown model_args {unknown}; known: {', '.join(sorted(KNOWN_ARGS))}")
+    trust, allow_pickle = (_flag(args, key) for key in ("trust_remote_code", "allow_pickle"))
+    prefix = args.get("prefix_cache", "on").strip().lower()
+    if prefix not in _TRUE | _FALSE:
+        raise BackendError(f"hf: prefix_cache={args['prefix_cache']!r} is not on/off")
+    values: dict[str, Any] = dict(
+        dtype=args.get("dtype", "auto") or "auto",
+        device_map=args.get("device_map") or None,
+        quant=args.get("quant") or None,
+        attn_implementation=args.get("attn_implementation") or None,
+        max_pixels=_int_arg(args, "max_pixels"),
+        min_pixels=_int_arg(args, "min_pixels"),
+        trust_remote_code=trust,
+        allow_pickle=allow_pickle,
+        batch_size=_int_arg(args, "batch_size"),
+        prefix_cache=prefix in _TRUE,
+        prefix_cache_mb=_int_arg(args, "prefix_cache_mb"),
+    )
+    _check_choices(values["dtype"], values["quant"], values["max_pixels"], values["min_pixels"])
+    return values
+
+
+def check_args(args: dict[str, str]) -> None:
+    """``--model_args`` checked as :func:`~taravln_local.backends.hf.backend.create` checks the loading options,
+    before anything loads or is written (:func:`taravln_local.backends.registry.check_args`)."""
+    parse_args(args)
 
 
 @dataclass
@@ -78,12 +124,7 @@ class LoadOptions:
     resolved_dtype: str = field(init=False, default="float32")
 
     def __post_init__(self) -> None:
-        if self.dtype not in DTYPES:
-            raise BackendError(f"hf: dtype={self.dtype!r}; choose one of {', '.join(DTYPES)}")
-        if self.quant is not None and self.quant not in QUANTS:
-            raise BackendError(f"hf: quant={self.quant!r}; choose one of {', '.join(QUANTS)}")
-        if self.max_pixels is not None and self.min_pixels is not None and self.min_pixels > self.max_pixels:
-            raise BackendError(f"hf: min_pixels={self.min_pixels} is above max_pixels={self.max_pixels}")
+        _check_choices(self.dtype, self.quant, self.max_pixels, self.min_pixels)
         if self.device_map is None:  # under a launcher: this rank's own GPU (data_parallel.py)
             self.device_map = default_cuda_device_map() if self.cuda else "cpu"
         if self.dtype != "auto":
@@ -97,29 +138,10 @@ class LoadOptions:
 
     @classmethod
     def from_args(cls, args: dict[str, str]) -> LoadOptions:
-        unknown = sorted(set(args) - KNOWN_ARGS)
-        if unknown:
-            raise BackendError(f"hf: unknown model_args {unknown}; known: {', '.join(sorted(KNOWN_ARGS))}")
-        trust, allow_pickle = (_flag(args, key) for key in ("trust_remote_code", "allow_pickle"))
-        prefix = args.get("prefix_cache", "on").strip().lower()
-        if prefix not in _TRUE | _FALSE:
-            raise BackendError(f"hf: prefix_cache={args['prefix_cache']!r} is not on/off")
+        values = parse_args(args)
         import torch
 
-        return cls(
-            dtype=args.get("dtype", "auto") or "auto",
-            device_map=args.get("device_map") or None,
-            quant=args.get("quant") or None,
-            attn_implementation=args.get("attn_implementation") or None,
-            max_pixels=_int_arg(args, "max_pixels"),
-            min_pixels=_int_arg(args, "min_pixels"),
-            trust_remote_code=trust,
-            allow_pickle=allow_pickle,
-            batch_size=_int_arg(args, "batch_size"),
-            prefix_cache=prefix in _TRUE,
-            prefix_cache_mb=_int_arg(args, "prefix_cache_mb"),
-            cuda=torch.cuda.is_available(),
-        )
+        return cls(**values, cuda=torch.cuda.is_available())
 
     def torch_dtype(self):
         import torch

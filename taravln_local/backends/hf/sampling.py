@@ -14,13 +14,20 @@ draws the same on CPU and GPU; a finished row's later draws go to padding and to
     model.generate(**batch, generation_config=greedy_cfg, logits_processor=processors)
 
 The processor's ``settings`` are what it samples with (tests read them; ``first_requests.json`` records them).
+
+A temperature divides float32 logits: below ~1e-37 they overflow to infinity and every answer becomes the last
+vocabulary id. ``--gen_kwargs`` refuses temperatures below :data:`~taravln_local.gen_kwargs.MIN_TEMPERATURE`
+(0.01, where vLLM clamps; ``temperature=0`` is greedy) before a run starts, and this sampler refuses them too,
+for a caller that builds a ``GenerationConfig`` by hand: a wrong answer is never drawn quietly.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from taravln_local.backends.base import GenerationConfig
+from taravln_local.gen_kwargs import MAX_TEMPERATURE, MIN_TEMPERATURE
 
 
 def sampling_settings(gen: GenerationConfig) -> dict[str, float | int | None]:
@@ -34,6 +41,9 @@ def row_sampler(gen: GenerationConfig, seeds: list[int]) -> Any:
     import torch
     from transformers import LogitsProcessor, TemperatureLogitsWarper, TopKLogitsWarper, TopPLogitsWarper
 
+    if not (math.isfinite(gen.temperature) and MIN_TEMPERATURE <= gen.temperature <= MAX_TEMPERATURE):
+        raise ValueError(f"row sampler: temperature {gen.temperature!r} is outside [{MIN_TEMPERATURE}, "
+                         f"{MAX_TEMPERATURE}] (float32 logits overflow below it); 0 is greedy")
     warpers: list[Any] = [TemperatureLogitsWarper(gen.temperature)]
     if gen.top_k:
         warpers.append(TopKLogitsWarper(top_k=gen.top_k))

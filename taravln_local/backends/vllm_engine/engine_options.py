@@ -17,6 +17,11 @@ cache's size, what ``VLLM_CPU_KVCACHE_SPACE`` sets on CPU; on a CPU with neither
 ``gpu_memory_utilization``, :data:`CPU_KV_CACHE_GB`: vLLM's own CPU default reserves 92% of the machine's memory
 for each engine, which refuses to start beside anything else, and two engines cannot share), ``max_num_seqs``, ``enforce_eager`` (default on for
 CPU, whose graph compilation doubles the start-up time, off on a GPU), ``prefix_cache`` (on|off, default on).
+
+Every number is checked against its range in :data:`SPANS` here, without vLLM: ``gpu_memory_utilization`` in
+(0, 1], ``kv_cache_gb`` in (0, 65536], ``tensor_parallel_size`` in [1, 1024], ``max_num_seqs`` in [1, 1048576],
+``max_model_len``, ``max_pixels`` and ``min_pixels`` in [1, 2^31-1]. NaN, an infinity or a 20-digit integer is
+one line naming the key and its range, not an ``OverflowError`` inside the engine's constructor.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from taravln_local.backends.base import BackendError
+from taravln_local.number_ranges import NumberError, Span, read_number, shown
 
 DTYPES = ("auto", "bfloat16", "float16", "float32")
 MODEL_KEYS = ("llm", "vlm")
@@ -48,17 +54,32 @@ def _flag(args: dict[str, str], key: str, default: bool | None) -> bool | None:
     return value in _TRUE
 
 
-def _number(args: dict[str, str], key: str, kind: type, low: float, high: float | None = None) -> Any:
+#: the largest count or size vLLM's C++ side takes as an int32
+INT32_MAX = 2**31 - 1
+#: each number's documented range; NaN, infinities and 20-digit integers are outside every one
+SPANS: dict[str, Span] = {
+    "max_pixels": Span(1, INT32_MAX, integer=True),
+    "min_pixels": Span(1, INT32_MAX, integer=True),
+    "gpu_memory_utilization": Span(0.0, 1.0, low_open=True),
+    "tensor_parallel_size": Span(1, 1024, integer=True),
+    "max_model_len": Span(1, INT32_MAX, integer=True),
+    "kv_cache_gb": Span(0.0, 65536.0, low_open=True),  # 64 TiB: int(kv_cache_gb * 2**30) stays an int64
+    "max_num_seqs": Span(1, 1_048_576, integer=True),
+}
+
+
+def _number(args: dict[str, str], key: str) -> Any:
+    """``args[key]`` as a number within :data:`SPANS` (None when not given); one line otherwise."""
     if not args.get(key, "").strip():
         return None
     try:
-        value = kind(args[key])
-    except ValueError:
-        raise BackendError(f"vllm: {key}={args[key]!r} is not {'an integer' if kind is int else 'a number'}") from None
-    if value <= low or (high is not None and value > high):
-        bound = f"in ({low}, {high}]" if high is not None else f"above {low}"
-        raise BackendError(f"vllm: {key} must be {bound}, got {args[key]}")
-    return value
+        return read_number(args[key], SPANS[key])
+    except NumberError as exc:
+        if exc.kind_error:
+            raise BackendError(f"vllm: {key}={shown(args[key])} is not {SPANS[key].kind()}") from None
+        text = args[key].strip()
+        got = text if len(text) <= 40 else shown(text)
+        raise BackendError(f"vllm: {key} must be {SPANS[key].text()}, got {got}") from None
 
 
 @dataclass(frozen=True)
@@ -86,15 +107,15 @@ class EngineOptions:
         dtype = args.get("dtype", "").strip() or "auto"
         if dtype not in DTYPES:
             raise BackendError(f"vllm: dtype={dtype!r}; choose one of {', '.join(DTYPES)}")
-        opts = cls(dtype=dtype, max_pixels=_number(args, "max_pixels", int, 0),
-                   min_pixels=_number(args, "min_pixels", int, 0),
+        opts = cls(dtype=dtype, max_pixels=_number(args, "max_pixels"),
+                   min_pixels=_number(args, "min_pixels"),
                    trust_remote_code=bool(_flag(args, "trust_remote_code", False)),
                    allow_pickle=bool(_flag(args, "allow_pickle", False)),
-                   gpu_memory_utilization=_number(args, "gpu_memory_utilization", float, 0.0, 1.0),
-                   tensor_parallel_size=_number(args, "tensor_parallel_size", int, 0),
-                   max_model_len=_number(args, "max_model_len", int, 0),
-                   kv_cache_gb=_number(args, "kv_cache_gb", float, 0.0),
-                   max_num_seqs=_number(args, "max_num_seqs", int, 0),
+                   gpu_memory_utilization=_number(args, "gpu_memory_utilization"),
+                   tensor_parallel_size=_number(args, "tensor_parallel_size"),
+                   max_model_len=_number(args, "max_model_len"),
+                   kv_cache_gb=_number(args, "kv_cache_gb"),
+                   max_num_seqs=_number(args, "max_num_seqs"),
                    enforce_eager=_flag(args, "enforce_eager", None),
                    prefix_cache=bool(_flag(args, "prefix_cache", True)))
         if opts.max_pixels is not None and opts.min_pixels is not None and opts.min_pixels > opts.max_pixels:

@@ -35,7 +35,7 @@ from taravln_local.messages import Conversation
 from taravln_local.backends.routing import VLM, batch_route, pick_slot, plan_slots, text_slots
 from taravln_local.stages import VLM_STAGES
 
-__all__ = ["LOCATION_ARGS", "VllmBackend", "create"]
+__all__ = ["LOCATION_ARGS", "VllmBackend", "check_args", "create"]
 
 
 class VllmBackend:
@@ -134,6 +134,12 @@ def _start(src: ModelSource, opts: EngineOptions, want: str) -> OfflineEngine:
     except (OSError, ValueError, RuntimeError) as exc:  # a missing folder, an unsupported model, an engine that died
         raise BackendError(f"vllm: cannot start {want}={src.name!r} ({src.path}): "
                            f"{one_line(str(exc)) or type(exc).__name__}") from exc
+
+
+def check_args(args: dict[str, str], generation: object = None) -> None:
+    """The engine options of ``--model_args`` checked without vLLM (:mod:`.engine_options`), before a run
+    writes anything (``registry.check_args``)."""
+    EngineOptions.from_args(dict(args))
 
 
 def create(args: dict[str, str], stages: frozenset[str],
