@@ -258,7 +258,7 @@ def test_a_long_integer_in_a_config_file_is_one_line(tmp_path, capsys, name, bod
     (tmp_path / name).write_text(body)
     out = tmp_path / "o"
     assert cli("run", "--config", tmp_path / name, "--output_path", out) == 2
-    assert "cannot parse (Exceeds the limit (4300 digits) for integer string conversion)" in one_error(capsys)
+    assert "cannot parse (an integer of more than 4,300 digits; no option takes one)" in one_error(capsys)
     assert not out.exists()
 
 
