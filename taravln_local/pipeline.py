@@ -118,15 +118,21 @@ def plan_run(cfg: RunConfig) -> RunPlan:
                    resume=cfg.resume, folder_config=config_block(cfg, root, prompt_hashes=prompt_hashes))
 
 
-def episodes_to_run(plan: RunPlan, samples: RecordQueries, resume: bool) -> list[str]:
-    """The selected episodes minus those already in the samples file; aborts a later run may not meet
-    (a backend gave up, our code failed) are run again."""
+def pending(plan: RunPlan, samples: RecordQueries, resume: bool) -> tuple[list[str], list[str]]:
+    """``(to do, retried)``: the selected episodes minus those already in the folder's records, and among them
+    the aborts a later run may not meet (a backend gave up, our code failed), which are run again. The one
+    decision of what a run still has to do: ``run`` resumes by it, a sweep's finished check asks it too."""
     done = samples.latest_by_episode(plan.run_hash) if resume else {}
     retry = sorted(e for e in plan.selected if e in done and done[e].retry_on_resume)
+    return [e for e in plan.selected if e not in done or e in retry], retry
+
+
+def episodes_to_run(plan: RunPlan, samples: RecordQueries, resume: bool) -> list[str]:
+    """:func:`pending`'s episodes to do, saying what a resume skips and retries."""
+    todo, retry = pending(plan, samples, resume)
     if retry:
         log.info("resuming: retrying %d episodes a backend gave up on or an internal error stopped (%s%s)",
                  len(retry), ", ".join(retry[:5]), " ..." if len(retry) > 5 else "")
-    todo = [e for e in plan.selected if e not in done or e in retry]
     if len(todo) < len(plan.selected):
         log.info("resuming: %d of %d episodes already done in %s", len(plan.selected) - len(todo),
                  len(plan.selected), samples.path)

@@ -35,12 +35,11 @@ from taravln_local.data.load import discover_episodes, load_episode
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import EpisodeAborted, UsageError
 from taravln_local.identity import score_hash
-from taravln_local.outputs.folder_identity import read_run_config
 from taravln_local.outputs.folder_lock import FolderLock
 from taravln_local.outputs.json_block import ShapeError
-from taravln_local.outputs.layout import CONFIG_NAME, SAMPLES_NAME
-from taravln_local.outputs.results import ResultsConfig, ResultsFileError, RunResults, build_results, write_results
-from taravln_local.outputs.samples import SamplesFile
+from taravln_local.outputs.layout import CONFIG_NAME
+from taravln_local.outputs.results import ResultsConfig, ResultsFileError, RunResults, build_results
+from taravln_local.outputs.run_folder import RunFolder
 from taravln_local.outputs.table import format_table
 from taravln_local.outputs.upstream import read_upstream_episode
 from taravln_local.protocol.scoring import score_record
@@ -114,7 +113,7 @@ SETTINGS = ("protocol", "protocol_variant", "complexity")
 def _results_or_none(runs: Path) -> RunResults | None:
     """The folder's results.json, or None (missing or unusable: the records are what is scored)."""
     try:
-        return RunResults.read(runs)
+        return RunFolder(runs).read_results()
     except ResultsFileError:
         return None
 
@@ -134,9 +133,9 @@ def _run_config(runs: Path, lock: dict[str, Any] | None, results: RunResults | N
 
 
 def read_our_folder(runs: Path) -> Source:
-    lock = read_run_config(runs)
+    lock = RunFolder(runs).read_run_config()
     run_hash = lock["config_hash"] if lock is not None else None
-    records = SamplesFile(runs / SAMPLES_NAME).latest_by_episode(run_hash)
+    records = RunFolder(runs).records(run_hash)
     if run_hash is None and records:  # a folder without its run_config.json: trust the records
         hashes = {r.config_hash for r in records.values()}
         run_hash = hashes.pop() if len(hashes) == 1 else None
@@ -173,7 +172,7 @@ def _check_output(out: Path, runs: Path) -> None:
     if out_r == runs_r or runs_r in out_r.parents:
         raise UsageError(f"--output_path {out} is inside --runs {runs}: score never writes into the folder it "
                          "reads; choose another --output_path")
-    if (out / CONFIG_NAME).exists():
+    if RunFolder(out).holds_run():
         raise UsageError(f"--output_path {out} holds a run (its {CONFIG_NAME}); scoring into it would replace "
                          "that run's records; choose another --output_path")
 
@@ -193,7 +192,7 @@ def score_runs(cfg: ScoreConfig) -> RunResults:
 def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: float) -> RunResults:
     """Read ``--runs``, score the selected episodes, write the records and results into ``out``."""
     dataset_ids = discover_episodes(root)
-    source = read_our_folder(runs) if (runs / SAMPLES_NAME).exists() else read_authors_folder(runs)
+    source = read_our_folder(runs) if RunFolder(runs).layout.samples.exists() else read_authors_folder(runs)
     field = _instruction_field(cfg, source, runs)
     ids = _selected_ids(cfg, root, runs, source, dataset_ids)
     out_hash = _output_hash(cfg, source, runs)
@@ -202,12 +201,12 @@ def _score_into(cfg: ScoreConfig, root: Path, runs: Path, out: Path, started: fl
     for record in records:
         record.config_hash = out_hash
 
-    SamplesFile.write_all(out / SAMPLES_NAME, records)
+    RunFolder(out).write_records(records)
     config = config_block(cfg, root, hash=out_hash, command="score", source=source.description)
     results = build_results(records, config=config, prompt_hashes=source.prompt_hashes or {}, profile=None,
                             started=started, complexity=cfg.complexity, n_selected=len(ids),
                             n_in_dataset=len(dataset_ids), runs_path=str(runs.resolve()))
-    write_results(out, results)
+    RunFolder(out).write_results(results)
     print(format_table(results))
     return results
 

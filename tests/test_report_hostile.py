@@ -139,8 +139,9 @@ def test_hostile_text_is_drawn_as_written_in_every_chart_and_timeline(hostile, t
     for text in (ablation, latency):  # the run names: the labels, told apart by the folder names
         assert LABEL in text and all(f in text for f in FOLDERS)
     assert BASE_LABEL in latency  # Table 2's chart calls the translator-off row "Baseline"
-    # the log axes' own tick labels (powers of ten) are still typeset, not printed as "$\mathdefault..."
-    assert any(how is True for _, how in drawn(figures[1])) and "mathdefault" not in latency
+    # the log axes' own tick labels are plain text too (``200 ms``, ``5k``: charts.readable_log_axis), never
+    # printed as "$\mathdefault..."
+    assert "mathdefault" not in latency and re.search(r"\d (s|ms|µs)\b", latency)
     joined = " ".join(timeline.split())  # the instructions are wrapped into lines, a word never split
     assert TRANSLATION in joined and INSTRUCTION in joined and LABEL in timeline
     for word in MATH:

@@ -20,6 +20,17 @@ them, in the order it does it, so ``pipeline.py`` never names a file or a helper
 
 The samples file is opened once, on first use, and kept: opening it for writing cuts a partial last line
 (which only the lock holder may do; readers such as ``score`` and ``report`` skip it), and the open file warns about an unreadable line only once however often it is read.
+
+The same class is the one door for the commands that only read a folder, or write a whole one at once
+(``score``, ``report``, a sweep's finished check): nothing outside ``outputs/`` names a file of a folder.
+
+    folder = RunFolder("out/demo")
+    folder.has_records()                        # is there a samples_a2a.jsonl (a regular file)
+    folder.records(run_hash)                    # {episode_id: latest record}, read only: a torn line skipped
+    folder.read_log()                           # samples file + part files, read only (RecordQueries)
+    folder.read_results()                       # results.json (ResultsFileError: one line)
+    folder.holds_run()                          # a run_config.json: a folder some run owns
+    folder.write_records(records)               # a whole samples file at once (score's output)
 """
 
 from __future__ import annotations
@@ -82,6 +93,32 @@ class RunFolder:
         refuse_links([*layout.run_files(), *layout.parts()])
         refuse_directories(layout.run_files())
         return RunLog(self.samples, layout)
+
+    # ----------------------------------------------------------------- readers: no lock, nothing written
+    def has_records(self) -> bool:
+        """Whether the folder holds a samples file (a regular file; a folder or FIFO of that name is not one)."""
+        return self.layout.samples.is_file()
+
+    def records(self, run_hash: str | None = None) -> dict[str, EpisodeRecord]:
+        """The latest record of each episode (written under ``run_hash`` when given), read without the lock:
+        a torn last line (a run appending right now) is skipped, never cut."""
+        return SamplesFile(self.layout.samples).latest_by_episode(run_hash)
+
+    def read_log(self) -> RunLog:
+        """The samples file and the part files a killed launched run left, read only (see :meth:`records`)."""
+        return RunLog(SamplesFile(self.layout.samples), self.layout)
+
+    def read_results(self) -> RunResults:
+        """``results.json`` (:class:`~taravln_local.outputs.results.ResultsFileError`: one line)."""
+        return RunResults.read(self.root)
+
+    def holds_run(self) -> bool:
+        """Whether a ``run`` claimed this folder (its ``run_config.json`` is there)."""
+        return self.layout.run_config.exists()
+
+    def write_records(self, records: list[EpisodeRecord]) -> None:
+        """A whole samples file at once (``score``'s output folder, which no run shares)."""
+        SamplesFile.write_all(self.layout.samples, records)
 
     def read_run_config(self) -> dict[str, Any] | None:
         """``run_config.json`` (the config that claimed the folder, and its hash), or None."""

@@ -37,7 +37,7 @@ from taravln_local.errors import UsageError
 from taravln_local.outputs.layout import RESULTS_NAME, SAMPLES_NAME
 from taravln_local.outputs.results import (GroupMetrics, GroupSpans, IntervalMethod, ResultsConfig, ResultsFileError,
                                            RunResults, interval_blocks)
-from taravln_local.outputs.samples import SamplesFile
+from taravln_local.outputs.run_folder import RunFolder
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES, aggregate
 from taravln_local.report.profile_check import plausible_profile
 from taravln_local.report.record_check import plausible_records
@@ -162,15 +162,16 @@ def read_input(path: Path) -> RunInput:
     path = Path(path)
     if not path.is_dir():
         raise UsageError(f"--inputs {path}: not a folder")
+    folder = RunFolder(path)
     try:
-        results = RunResults.read(path)
+        results = folder.read_results()
     except ResultsFileError as exc:
         raise UsageError(f"--inputs {exc}") from None
-    if not (path / SAMPLES_NAME).is_file():
+    if not folder.has_records():
         raise UsageError(f"--inputs {path}: no {SAMPLES_NAME}; the report recomputes every number from it")
     config = results.config
     try:
-        by_id = SamplesFile(path / SAMPLES_NAME).latest_by_episode(config.hash)
+        by_id = folder.records(config.hash)
     except OSError as exc:
         raise UsageError(f"--inputs {path}: {SAMPLES_NAME} cannot be read ({exc.strerror or exc})") from None
     records = select_records(by_id, config)

@@ -45,11 +45,10 @@ from taravln_local.backends.base import BackendError
 from taravln_local.config import RunConfig
 from taravln_local.config_fields import ON_OFF, check_fields, option, split_list
 from taravln_local.errors import IncompleteRun, UsageError
-from taravln_local.outputs.layout import SAMPLES_NAME
 from taravln_local.outputs.results import ResultsFileError, RunResults
-from taravln_local.outputs.samples import SamplesFile
+from taravln_local.outputs.run_folder import RunFolder
 from taravln_local.outputs.table import format_table
-from taravln_local.pipeline import plan_run, run_evaluation
+from taravln_local.pipeline import pending, plan_run, run_evaluation
 from taravln_local.report.build import write_report
 from taravln_local.report.inputs import comparable_key, read_inputs
 from taravln_local.stages import STL, TRANSLATE
@@ -121,9 +120,9 @@ def finished_results(cfg: RunConfig) -> RunResults | None:
     which ``run`` would raise too."""
     if not cfg.resume:
         return None
-    out = Path(cfg.output_path)
+    folder = RunFolder(cfg.output_path)
     try:
-        results = RunResults.read(out)
+        results = folder.read_results()
     except ResultsFileError:
         return None  # nothing finished here (checked first: planning repeats run's --limit warning)
     config = results.config
@@ -137,10 +136,8 @@ def finished_results(cfg: RunConfig) -> RunResults | None:
         return None
     if results.n_samples.internal_errors:
         return None
-    done = SamplesFile(out / SAMPLES_NAME).latest_by_episode(plan.run_hash)
-    if any(e not in done or done[e].retry_on_resume for e in plan.selected):
-        return None
-    return results
+    todo, _ = pending(plan, folder.read_log(), resume=True)  # what `run` would do here: nothing, or not finished
+    return None if todo else results
 
 
 def write_reports(inputs: list[Path], output_path: Path) -> list[Path]:
