@@ -61,8 +61,10 @@ class RunConfig:
     llm_model: str | None = option(None, "separate backend for the translator and the subtask list",
                                    LANGUAGE_BACKENDS, role=OUTPUT)
     llm_model_args: str = option("", "options of --llm_model, k=v,k=v", takes="table", role=OUTPUT)
-    translator: bool = option(True, "off gives the AgriVLN baseline (instruction straight to the subtask list); "
-                              "set by --method agrivln / imac", role=OUTPUT, form=ON_OFF)
+    # unset: the method's own (on for tara, off for agrivln and imac), resolved before anything reads it
+    translator: bool = option(None, "off gives the AgriVLN baseline (instruction straight to the subtask list) "
+                              "(default: on; off for --method agrivln / imac, where on is refused)",
+                              role=OUTPUT, form=ON_OFF)
     principles: str = option(",".join(PRINCIPLE_NAMES), "translation principles, any subset of IR,ER,HL,RR,RM "
                              "(empty string: none)", takes="list", role=OUTPUT)
     translator_vision: str = option("off", "first_frame: the translator reads frame 0'0 with the instruction, on a "

@@ -11,16 +11,23 @@
 The method and the translator switch are one setting written two ways, so :func:`resolve` makes them agree
 (``--translator off`` *is* ``agrivln``) and a run's identity hashes the method only where the switch cannot
 say it (:func:`implied_by_translator`): every run made before the method existed keeps its config hash.
+Unset (None), the switch is the method's own: on for ``tara``, off for the others; set on beside a method
+that runs no translator, it contradicts the method and is refused, never quietly dropped.
 
     >>> resolve("tara", False, None)
     ('agrivln', False, 'tara')
-    >>> resolve("imac", True, None)
+    >>> resolve("imac", None, None)
     ('imac', False, 'imac')
-    >>> resolve("imac", True, "agrivln")
+    >>> resolve("imac", None, "agrivln")
     ('imac', False, 'agrivln')
+    >>> resolve("imac", True, None)
+    Traceback (most recent call last):
+    taravln_local.errors.UsageError: --method imac runs no translator, yet --translator on was given; drop --translator (or use --method tara)
 """
 
 from __future__ import annotations
+
+from taravln_local.errors import UsageError
 
 TARA = "tara"
 AGRIVLN = "agrivln"
@@ -35,11 +42,17 @@ def implied_by_translator(translator: bool) -> str:
     return TARA if translator else AGRIVLN
 
 
-def resolve(method: str, translator: bool, variant: str | None) -> tuple[str, bool, str]:
-    """``(method, translator, protocol_variant)`` made consistent: a method without the translator turns it
-    off; ``tara`` with it off is ``agrivln``; an unset variant is the method's own (``imac``) or ``tara``."""
+def resolve(method: str, translator: bool | None, variant: str | None) -> tuple[str, bool, str]:
+    """``(method, translator, protocol_variant)`` made consistent: an unset translator is the method's own;
+    ``tara`` with it off is ``agrivln``; an unset variant is the method's own (``imac``) or ``tara``. The
+    translator set on beside a method that runs none is a :class:`UsageError` (one line)."""
     if method != TARA:
+        if translator:
+            raise UsageError(f"--method {method} runs no translator, yet --translator on was given; drop "
+                             "--translator (or use --method tara)")
         translator = False
+    elif translator is None:
+        translator = True
     elif not translator:
         method = AGRIVLN
     if variant is None:

@@ -19,6 +19,7 @@ from a2a_builders import SHORT_LABELS, write_episode
 from helpers import read_results, run_cli, samples_by_id
 from taravln_local.backends.replay import ReplayBackend
 from taravln_local.config import RunConfig
+from taravln_local.errors import UsageError
 from taravln_local.identity import config_hash
 from taravln_local.messages import TextPart
 from taravln_local.pipeline import run_evaluation
@@ -298,6 +299,24 @@ def test_imac_with_an_action_policy_is_refused_in_one_line(tmp_path):
     res = run_cli("run", "--dataset", "demo", "--output_path", tmp_path / "o", "--model", "random",
                   "--method", "imac", expect=2)
     assert "--method imac needs a VLM" in res.err and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("method", ["imac", "agrivln"])
+def test_an_explicit_translator_on_beside_a_method_without_one_is_one_line(tmp_path, method):
+    """``--method imac --translator on`` ran quietly without a translator; now the contradiction is refused
+    before anything is written, from the command line and from a config file alike. Unset, the switch is the
+    method's own, and ``--translator off`` beside either method is what the method does anyway."""
+    res = run_cli("run", "--dataset", "demo", "--output_path", tmp_path / "o", "--model", "replay",
+                  "--method", method, "--translator", "on", expect=2)
+    assert res.err.strip().splitlines()[-1] == (f"error: --method {method} runs no translator, yet --translator on "
+                                                "was given; drop --translator (or use --method tara)")
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(UsageError, match=f"--method {method} runs no translator"):
+        RunConfig(dataset="demo", output_path="o", model="replay", method=method, translator=True)
+    for translator in (None, False):
+        cfg = RunConfig(dataset="demo", output_path="o", model="replay", method=method, translator=translator)
+        assert (cfg.method, cfg.translator, cfg.to_dict()["translator"]) == (method, False, "off")
+    assert RunConfig(dataset="demo", output_path="o", model="replay").to_dict()["translator"] == "on"
 
 
 # ---------------------------------------------------------------------------------------- the role

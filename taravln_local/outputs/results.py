@@ -195,7 +195,7 @@ class ResultsConfig(JsonBlock):
     model_args: str | None = None
     llm_model: str | None = None
     llm_model_args: str | None = None
-    translator: str | bool = _run_default("translator")
+    translator: str | bool = True  # absent: on (RunConfig leaves it unset until the method resolves it: tara, on)
     method: str | None = None  # tara | agrivln | imac; absent from files written before --method
     principles: str | list[str] = _run_default("principles")
     instruction_field: str | None = None  # A2A-MI: what the model read; absent (None) in runs from before it
