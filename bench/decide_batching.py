@@ -31,10 +31,10 @@ os.environ.setdefault("TQDM_DISABLE", "1")
 
 from report import write_report  # noqa: E402
 
-from taravln_local.config import RunConfig  # noqa: E402
+from taravln_local.config.run_config import RunConfig  # noqa: E402
 from taravln_local.data.dataset_root import resolve_dataset_root  # noqa: E402
 from taravln_local.data.demo import RESPONSES_FILE  # noqa: E402
-from taravln_local.pipeline import run_evaluation  # noqa: E402
+from taravln_local.commands.run_command import run_evaluation  # noqa: E402
 
 AUTHORS = "authors"
 

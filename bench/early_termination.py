@@ -23,11 +23,11 @@ from PIL import Image
 from report import write_report
 
 from taravln_local.actions import ACTIONS, FORWARD, LEFT_ROTATE, RIGHT_ROTATE, STOP, WAIT
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.demo import RESPONSES_FILE
 from taravln_local.data.episode import SCENES
-from taravln_local.pipeline import run_evaluation
+from taravln_local.commands.run_command import run_evaluation
 from taravln_local.timecode import horizon_tara
 
 STL = ('<subtask_list>[{"step": 1, "subtask": "walk", "start_condition": "always", "end_condition": "near"}, '

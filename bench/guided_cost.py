@@ -20,8 +20,8 @@ from pathlib import Path
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TQDM_DISABLE", "1")
 
-from taravln_local.config import RunConfig  # noqa: E402
-from taravln_local.pipeline import run_evaluation  # noqa: E402
+from taravln_local.config.run_config import RunConfig  # noqa: E402
+from taravln_local.commands.run_command import run_evaluation  # noqa: E402
 from taravln_local.stages import STAGES  # noqa: E402
 
 DEFAULT_EPISODES = "farm_1,greenhouse_1,forest_1,mountain_1,garden_1,village_1"

@@ -44,5 +44,5 @@ class BackendError(RuntimeError):
     """A backend cannot be built or used at all (bad model_args, missing dependency, ...).
 
     Declared here, not in ``backends/``, so that code which only reads ``--model_args`` (``report``,
-    :mod:`taravln_local.model_args`) can catch it without importing a backend;
+    :mod:`taravln_local.config.model_args`) can catch it without importing a backend;
     ``taravln_local.backends.base.BackendError`` is this same class."""

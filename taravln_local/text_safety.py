@@ -76,7 +76,7 @@ def dumps(data: Any, **kwargs: Any) -> str:
     Never the bare tokens ``NaN`` / ``Infinity``, which ``json.dumps`` writes by default and JSON has not
     (JavaScript's ``JSON.parse`` refuses the file, ``jq`` reads 1.8e308): a NaN or infinite float is written as
     ``null`` (:func:`finite`). Every number a user gives is refused before a run starts when it is not finite
-    (:mod:`taravln_local.number_ranges`), so in a run's files this only meets what a model wrote (a subtask
+    (:mod:`taravln_local.config.ranges`), so in a run's files this only meets what a model wrote (a subtask
     list's ``"step": NaN``, read as the authors' ``json.loads`` reads it) or a library computed."""
     kwargs["allow_nan"] = False
     try:

@@ -16,10 +16,10 @@ import pytest
 from chat_server import ChatServer
 from helpers import read_results, run_cli, samples_by_id
 from taravln_local.bertscore import minilm_path
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.load import load_episode
-from taravln_local.identity import config_hash
+from taravln_local.config.identity import config_hash
 from test_resume_after_kill import scripted_models
 
 WITH_MI = ("farm_1", "farm_2")

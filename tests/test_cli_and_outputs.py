@@ -158,7 +158,7 @@ def test_score_reports_corrupt_run_files_and_scores_the_rest(dataset, tmp_path, 
 
 
 def test_import_of_the_package_stays_light():
-    code = ("import sys, taravln_local, taravln_local.eval.cli, taravln_local.pipeline, taravln_local.score;"
+    code = ("import sys, taravln_local, taravln_local.eval.cli, taravln_local.commands.run_command, taravln_local.commands.score_command;"
             "bad = [m for m in ('torch', 'transformers', 'bitsandbytes', 'httpx', 'bert_score') if m in sys.modules];"
             "print(bad); sys.exit(1 if bad else 0)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -103,7 +103,7 @@ def test_secret_looking_llm_model_args_and_config_files_are_refused(tmp_path, ca
 
 
 def test_naming_the_variable_is_fine(tmp_path):
-    from taravln_local.secret_args import secret_problems
+    from taravln_local.config.secret_args import secret_problems
 
     assert secret_problems({"api_key_env": "MY_KEY", "base_url": "https://api.example.org/v1", "llm": "qwen"}) == []
 

@@ -11,13 +11,13 @@ from pathlib import Path
 
 import pytest
 
-from taravln_local.config import RunConfig, config_from_args
-from taravln_local.config_fields import spec_of, split_list
+from taravln_local.config.run_config import RunConfig, config_from_args
+from taravln_local.config.fields import spec_of, split_list
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.eval.cli import build_parser
-from taravln_local.gen_kwargs import GenKwargs
-from taravln_local.score import ScoreConfig
-from taravln_local.sweep.run import SweepConfig
+from taravln_local.config.gen_kwargs import GenKwargs
+from taravln_local.commands.score_command import ScoreConfig
+from taravln_local.commands.sweep_command import SweepConfig
 
 BASE = ["run", "--dataset", "demo", "--output_path", "out", "--model", "random"]
 
@@ -142,7 +142,7 @@ def test_score_takes_runs_declarations_and_says_where_it_differs():
 
 def test_the_config_modules_import_nothing_from_the_runner():
     package = Path(__file__).resolve().parents[1] / "taravln_local"
-    for module in ("config.py", "config_fields.py", "config_sections.py", "gen_kwargs.py", "data/selection.py"):
+    for module in ("config/run_config.py", "config/fields.py", "config/sections.py", "config/gen_kwargs.py", "data/selection.py"):
         tree = ast.parse((package / module).read_text(encoding="utf-8"))
         imported = [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module]
         assert not [m for m in imported if m.startswith("taravln_local.runner")], module

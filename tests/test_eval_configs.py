@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 
 from taravln_local.cards import load_cards
-from taravln_local.config import RunConfig, config_from_args, load_config_file
+from taravln_local.config.run_config import RunConfig, config_from_args, load_config_file
 from taravln_local.eval.cli import build_parser
-from taravln_local.identity import config_hash
+from taravln_local.config.identity import config_hash
 from taravln_local.roles.prompt_set import PRINCIPLES
 from taravln_local.sweep.experiment import load_experiment
 

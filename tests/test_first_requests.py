@@ -12,12 +12,12 @@ import pytest
 
 from taravln_local.backends.base import GenerationConfig
 from taravln_local.backends.first_requests import FirstRequestWatch, image_placeholder, without_image_bytes
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.demo import RESPONSES_FILE
 from taravln_local.messages import Conversation, ImagePart, TextPart
 from taravln_local.outputs.layout import FIRST_REQUESTS_NAME
-from taravln_local.pipeline import run_evaluation
+from taravln_local.commands.run_command import run_evaluation
 
 sys.path.insert(0, str(Path(__file__).parent))
 from chat_server import ChatServer  # noqa: E402

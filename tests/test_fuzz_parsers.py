@@ -410,9 +410,9 @@ def test_a_labels_file_of_any_content_gives_entries_and_one_line_problems(lines,
 from taravln_local.backends.base import BackendError  # noqa: E402
 from taravln_local.backends.openai_chat import SPANS as OPENAI_SPANS, OpenAISettings  # noqa: E402
 from taravln_local.backends.vllm_engine.engine_options import SPANS as VLLM_SPANS, EngineOptions  # noqa: E402
-from taravln_local.config import RunConfig  # noqa: E402
-from taravln_local.gen_kwargs import RANGES  # noqa: E402
-from taravln_local.number_ranges import SEED  # noqa: E402
+from taravln_local.config.run_config import RunConfig  # noqa: E402
+from taravln_local.config.gen_kwargs import RANGES  # noqa: E402
+from taravln_local.config.ranges import SEED  # noqa: E402
 from taravln_local.sweep.experiment import parse_seeds  # noqa: E402
 
 #: numbers as a user types them, and as TOML / JSON give them: edges, NaN and infinities, huge integers

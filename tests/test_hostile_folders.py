@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from taravln_local.backends.registry import served_at_args
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.eval.cli import main
 from taravln_local.guided_budget import grammar_tokens, over_budget
 from taravln_local.outputs.part_files import fold_part_files
@@ -68,7 +68,7 @@ def test_rows_on_two_servers_are_two_backends_with_one_config_hash():
     configs = [RunConfig(dataset="demo", model="openai", model_args=f"model=qwen,base_url={r.args['base_url']}",
                          output_path=f"/tmp/x{i}") for i, r in enumerate((a, b))]
     assert len(ModelPool(configs)._stages) == 2
-    from taravln_local.identity import config_hash  # the hash still leaves the address out
+    from taravln_local.config.identity import config_hash  # the hash still leaves the address out
     assert config_hash(configs[0].to_dict(), {}) == config_hash(configs[1].to_dict(), {})
 
 

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from taravln_local.backends.registry import location_args
-from taravln_local.config import RunConfig
-from taravln_local.identity import config_diff, config_hash, score_hash
+from taravln_local.config.run_config import RunConfig
+from taravln_local.config.identity import config_diff, config_hash, score_hash
 
 EXTRA = {"dataset_path": "/data/A2A", "prompt_hashes": {"navigator_system": "abc"}}
 
@@ -66,8 +66,8 @@ def test_an_option_added_later_keeps_old_hashes_at_its_default():
 def test_the_hash_lists_follow_from_each_fields_identity_role():
     from dataclasses import fields
 
-    from taravln_local.config_fields import LATER, LOCATION, identity_roles
-    from taravln_local.identity import LATER_FIELDS, NON_OUTPUT_FIELDS
+    from taravln_local.config.fields import LATER, LOCATION, identity_roles
+    from taravln_local.config.identity import LATER_FIELDS, NON_OUTPUT_FIELDS
 
     roles = identity_roles(RunConfig)  # raises when a field has none
     assert list(roles) == [f.name for f in fields(RunConfig)]
@@ -86,7 +86,7 @@ def test_a_new_field_without_an_identity_role_is_refused():
 
     import pytest
 
-    from taravln_local.config_fields import OUTPUT, identity_roles, option
+    from taravln_local.config.fields import OUTPUT, identity_roles, option
 
     @dataclass
     class Grown(RunConfig):
@@ -140,7 +140,7 @@ def test_configs_of_existing_runs_keep_their_hashes_and_written_blocks():
 
 
 def test_the_new_spellings_give_the_same_hash():
-    from taravln_local.gen_kwargs import GenKwargs
+    from taravln_local.config.gen_kwargs import GenKwargs
 
     old = PINNED["cbb32d1ce632f12f"]
     new = {**old, "guided": True, "early_stop": False, "bertscore": False, "resume": False}

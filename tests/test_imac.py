@@ -18,11 +18,11 @@ import pytest
 from a2a_builders import SHORT_LABELS, write_episode
 from helpers import read_results, run_cli, samples_by_id
 from taravln_local.backends.replay import ReplayBackend
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.errors import UsageError
-from taravln_local.identity import config_hash
+from taravln_local.config.identity import config_hash
 from taravln_local.messages import TextPart
-from taravln_local.pipeline import run_evaluation
+from taravln_local.commands.run_command import run_evaluation
 from taravln_local.roles import PromptSet, SubtaskTracker, Verifier
 from taravln_local.roles.verifier import NO_CURRENT, current_subtask
 from taravln_local.runner.backend_pair import BackendPair
@@ -431,10 +431,10 @@ def test_the_repaired_instruction_is_scored_like_a_translation(mi_set, scorer, t
 def test_the_method_and_stage_docstrings_hold():
     import doctest
 
-    import taravln_local.methods
+    import taravln_local.config.methods
     import taravln_local.stages
 
-    for module in (taravln_local.methods, taravln_local.stages):
+    for module in (taravln_local.config.methods, taravln_local.stages):
         failed, attempted = doctest.testmod(module)
         assert attempted and not failed, module.__name__
 

@@ -153,7 +153,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_the_package_import_graph_has_no_cycle_type_only_imports_included():
     graph = {name: {e.target for e in edges} for name, edges in package_graph().items()}
-    assert len(graph) > 40 and graph["taravln_local.pipeline"]  # the walk saw the package
+    assert len(graph) > 40 and graph["taravln_local.commands.run_command"]  # the walk saw the package
     cycle = find_cycle(graph)
     assert cycle is None, " -> ".join(cycle)
 
@@ -275,7 +275,7 @@ class NoAV:
             raise ImportError("No module named 'av' (blocked by the test)")
 sys.meta_path.insert(0, NoAV())
 sys.modules.pop("av", None)
-import taravln_local, taravln_local.eval.cli, taravln_local.pipeline, taravln_local.recordings.command
+import taravln_local, taravln_local.eval.cli, taravln_local.commands.run_command, taravln_local.commands.prepare_command
 import taravln_local.recordings.frames, taravln_local.recordings.example
 assert "av" not in sys.modules
 sys.exit(taravln_local.eval.cli.main(sys.argv[1:]))

@@ -150,8 +150,8 @@ def test_llamacpp_translates_for_an_in_process_navigator(llama_server, tmp_path)
     import json
 
     pytest.importorskip("transformers")
-    from taravln_local.config import RunConfig
-    from taravln_local.pipeline import run_evaluation
+    from taravln_local.config.run_config import RunConfig
+    from taravln_local.commands.run_command import run_evaluation
 
     out = tmp_path / "o"
     res = run_evaluation(RunConfig(
@@ -173,8 +173,8 @@ def test_llamacpp_guided_answers_all_parse_under_the_faithful_protocol(llama_ser
 
     pytest.importorskip("transformers")
     pytest.importorskip("xgrammar")
-    from taravln_local.config import RunConfig
-    from taravln_local.pipeline import run_evaluation
+    from taravln_local.config.run_config import RunConfig
+    from taravln_local.commands.run_command import run_evaluation
 
     out = tmp_path / "o"
     res = run_evaluation(RunConfig(

@@ -19,10 +19,10 @@ from a2a_builders import write_episode
 from helpers import read_samples, samples_by_id
 from PIL import Image
 
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.data.safe_files import Confinement
 from taravln_local.eval.cli import main
-from taravln_local.pipeline import run_evaluation
+from taravln_local.commands.run_command import run_evaluation
 from taravln_local.recordings.checks import episode_problems
 from taravln_local.recordings.example import write_example, write_video
 from taravln_local.recordings.frames import grid_time

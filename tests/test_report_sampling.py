@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.demo import RESPONSES_FILE
-from taravln_local.pipeline import run_evaluation
+from taravln_local.commands.run_command import run_evaluation
 from taravln_local.report.build import build_report
 from taravln_local.report.sampling_text import role_text
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.data import demo
 from taravln_local.eval.cli import main
 from taravln_local.outputs.json_block import JsonBlock, ShapeError
@@ -109,7 +109,7 @@ def test_a_key_the_file_lacks_is_none_or_runs_own_default():
     config = ResultsConfig.from_json({"model": "hf"})
     assert config.protocol is None and config.hash is None and config.limit is None
     defaults = RunConfig.__dataclass_fields__
-    assert config.translator == defaults["translator"].default
+    assert config.translator is True and defaults["translator"].default is None  # unset until the method says
     assert config.principles == defaults["principles"].default
     assert config.complexity == defaults["complexity"].default
     assert config.has("model") and not config.has("complexity")
@@ -186,7 +186,7 @@ def test_a_required_key_that_is_missing_is_named():
 
 # ------------------------------------------------------------------------- the readers go through it
 READERS = ["outputs/table.py", "report/tables.py", "report/build.py", "report/inputs.py", "report/names.py",
-           "report/charts.py", "sweep/run.py", "score.py"]
+           "report/charts.py", "commands/sweep_command.py", "commands/score_command.py"]
 
 
 @pytest.mark.parametrize("module", READERS)

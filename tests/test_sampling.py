@@ -14,13 +14,13 @@ from chat_server import ChatServer
 from taravln_local.backends.answer_cache import conversation_key
 from taravln_local.backends.base import BackendError, GenerationConfig
 from taravln_local.backends.openai_chat import create as create_openai
-from taravln_local.config import RunConfig
-from taravln_local.config_fields import merge_layers
+from taravln_local.config.run_config import RunConfig
+from taravln_local.config.fields import merge_layers
 from taravln_local.errors import UsageError
-from taravln_local.identity import config_hash
+from taravln_local.config.identity import config_hash
 from taravln_local.messages import Conversation, ImagePart, TextPart
 from taravln_local.runner.wiring import generation_configs
-from taravln_local.sample_seeds import request_seed
+from taravln_local.backends.sample_seeds import request_seed
 
 EXTRA = {"dataset_path": "/data/A2A", "prompt_hashes": {"navigator_system": "abc"}}
 OLLAMA = {"temperature": 0.8, "top_p": 0.9, "top_k": 40, "repetition_penalty": 1.1}  # docs/evaluator.md

@@ -19,8 +19,8 @@ import sys
 import pytest
 
 from test_data_parallel import ENV, _by_id, _torchrun
-from taravln_local.config import RunConfig
-from taravln_local.pipeline import run_evaluation
+from taravln_local.config.run_config import RunConfig
+from taravln_local.commands.run_command import run_evaluation
 
 pytest.importorskip("transformers")
 

@@ -27,7 +27,7 @@ import pytest
 from taravln_local.backends.base import BackendError
 from taravln_local.backends.credentials import url_credentials
 from taravln_local.backends.openai_chat import create
-from taravln_local.config import load_config_file
+from taravln_local.config.run_config import load_config_file
 from taravln_local.errors import UsageError
 from taravln_local.eval.cli import main
 from taravln_local.outputs.atomic_file import write_atomically

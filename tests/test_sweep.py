@@ -15,11 +15,11 @@ import pytest
 
 from helpers import read_results, read_samples
 from taravln_local.backends import baselines, replay
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.demo import RESPONSES_FILE
 from taravln_local.eval.cli import main
-from taravln_local.pipeline import run_evaluation
+from taravln_local.commands.run_command import run_evaluation
 from taravln_local.report import inputs as report_inputs
 
 EPISODES = "farm_1,farm_2,garden_1"

@@ -14,11 +14,11 @@ import pytest
 
 from chat_server import ChatServer
 from helpers import read_results, run_cli, samples_by_id
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.demo import RESPONSES_FILE
 from taravln_local.data.load import load_episode
-from taravln_local.identity import config_hash
+from taravln_local.config.identity import config_hash
 from taravln_local.outputs.layout import FIRST_REQUESTS_NAME
 from taravln_local.roles.prompt_set import PromptSet
 from taravln_local.stages import VLM_STAGES

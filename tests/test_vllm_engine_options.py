@@ -29,8 +29,8 @@ from taravln_local.backends.vllm_engine.engine_options import EngineOptions
 from taravln_local.backends.vllm_engine.offline_engine import checkpoint_min_pixels, image_runs
 from taravln_local.backends.vllm_engine.request_metrics import request_timings
 from taravln_local.backends.vllm_engine.request_params import settings
-from taravln_local.config import RunConfig
-from taravln_local.identity import config_diff, config_hash
+from taravln_local.config.run_config import RunConfig
+from taravln_local.config.identity import config_diff, config_hash
 from taravln_local.messages import Conversation, ImagePart, TextPart
 from taravln_local.profiling import Profiler
 from taravln_local.runner.backend_pair import BackendRequest

@@ -19,7 +19,7 @@ What an answer is keyed on -- everything that decides it, and nothing else:
   sweep (``seeds``, one run per seed) share their greedy translations and subtask lists.
 
 A sampled answer is cached too: its seed is derived from (seed, episode, stage, step)
-(:mod:`taravln_local.sample_seeds`), all in the key, so asking again would draw the same answer: reusing it
+(:mod:`taravln_local.backends.sample_seeds`), all in the key, so asking again would draw the same answer: reusing it
 changes nothing but the time. An answer the backend gave up on (``error`` set) is not cached, so a later variant asks again.
 
 A reused answer is a copy of the first one with ``extra["cached"] = True`` (recorded with the episode, see

@@ -20,8 +20,8 @@ from typing import Any, Mapping, Protocol, runtime_checkable
 from taravln_local.errors import BackendError
 from taravln_local.answer_grammar import AnswerFormat
 from taravln_local.messages import Conversation
-from taravln_local.model_args import parse_model_args
-from taravln_local.sample_seeds import greedy_request_seed, request_seed
+from taravln_local.config.model_args import parse_model_args
+from taravln_local.backends.sample_seeds import greedy_request_seed, request_seed
 
 # re-exported: both live in neutral modules (report/ reads model_args without importing backends/)
 __all__ = ["Backend", "BackendError", "Generation", "GenerationConfig", "parse_model_args"]
@@ -32,7 +32,7 @@ class GenerationConfig:
     """Decoding settings; ``temperature == 0`` means greedy (the default, so runs repeat).
 
     Sampling (``temperature > 0``) is reproducible per request: each conversation samples with
-    :meth:`request_seed`, derived from ``seed`` and the conversation's identity (:mod:`taravln_local.sample_seeds`),
+    :meth:`request_seed`, derived from ``seed`` and the conversation's identity (:mod:`taravln_local.backends.sample_seeds`),
     so its answer never depends on the batch it came in. ``top_k`` None or 0 and ``top_p`` 1.0 filter
     nothing; ``repetition_penalty`` None leaves the backend's own (hf: the checkpoint's generation config).
 
@@ -57,7 +57,7 @@ class GenerationConfig:
 
     def request_seed(self, meta: Mapping[str, object]) -> int | None:
         """The seed of one request: derived per conversation when sampling; else ``seed`` in the range every
-        server takes (:func:`~taravln_local.sample_seeds.greedy_request_seed`: the seed itself below 2**31)."""
+        server takes (:func:`~taravln_local.backends.sample_seeds.greedy_request_seed`: the seed itself below 2**31)."""
         if not self.sampled:
             return greedy_request_seed(self.seed)
         return request_seed(self.seed or 0, meta)

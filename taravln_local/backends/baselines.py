@@ -16,7 +16,7 @@ from typing import Any
 from taravln_local.actions import ACTIONS, FORWARD
 from taravln_local.backends.base import BackendError, Generation, GenerationConfig
 from taravln_local.messages import Conversation
-from taravln_local.number_ranges import SEED, NumberError, read_number
+from taravln_local.config.ranges import SEED, NumberError, read_number
 from taravln_local.stages import DECIDE, VLM_STAGES
 
 

@@ -50,14 +50,14 @@ it is replaced by ``[REDACTED]`` before the Generation leaves the backend (``ext
 counts them). A key sent over plain ``http://`` to a host that is not loopback is warned about once.
 
 Sampling (``temperature > 0`` in ``--gen_kwargs``): every request carries its own ``seed``, derived from the
-run's seed and the request's episode, stage and step (:mod:`taravln_local.sample_seeds`; recorded per answer
+run's seed and the request's episode, stage and step (:mod:`taravln_local.backends.sample_seeds`; recorded per answer
 as ``sample_seed``), so a sampled answer does not depend on which requests share the server with it. ``top_k``
 and ``repetition_penalty`` go out in the engine's spelling (llama.cpp: ``repeat_penalty``) and are refused for
 ``server=openai``, whose API has neither: before anything is written when ``server=openai`` is given
 (:func:`check_args`, run while the run is planned), and when the server is detected as OpenAI's, as the run's
 backends are built, before the folder is claimed (:meth:`OpenAIChatBackend.check_generation`) -- never as an
 error per request. A greedy request carries the run's seed folded into 31 bits (the seed itself below 2**31;
-:func:`~taravln_local.sample_seeds.greedy_request_seed`), which every server takes.
+:func:`~taravln_local.backends.sample_seeds.greedy_request_seed`), which every server takes.
 ``describe()["seed_support"]`` says how far the engine honours a seed.
 
 ``Generation.latency_s`` is the time of the try that answered (the model's speed, for tokens/s);
@@ -106,7 +106,7 @@ from taravln_local.backends.openai_guidance import (
 from taravln_local.backends.routing import seeing_stages, slot_for
 from taravln_local.backends.server_facts import ServerFacts
 from taravln_local.messages import Conversation
-from taravln_local.number_ranges import NumberError, Span, read_number, shown
+from taravln_local.config.ranges import NumberError, Span, read_number, shown
 from taravln_local.reasoning import strip_think
 from taravln_local.stages import ALL_STAGES, LANGUAGE_STAGES, VLM_STAGES
 from taravln_local.text_safety import cap

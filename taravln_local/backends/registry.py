@@ -25,7 +25,7 @@ import importlib
 from typing import Mapping
 
 from taravln_local.backends.base import Backend, BackendError, GenerationConfig
-from taravln_local.model_args import POLICIES
+from taravln_local.config.model_args import POLICIES
 from taravln_local.stages import VLM_STAGES
 
 MODEL_MAPPING: dict[str, str] = {

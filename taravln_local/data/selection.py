@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterable
 
-from taravln_local.config_fields import split_list
+from taravln_local.config.fields import split_list
 from taravln_local.data.episode import scene_of
 
 

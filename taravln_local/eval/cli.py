@@ -17,14 +17,14 @@ import logging
 import sys
 
 from taravln_local.backends.base import BackendError
-from taravln_local.config import RunConfig, add_arguments, config_from_args
-from taravln_local.config_fields import input_keys
+from taravln_local.config.run_config import RunConfig, add_arguments, config_from_args
+from taravln_local.config.fields import input_keys
 from taravln_local.errors import IncompleteRun, UsageError
-from taravln_local.pipeline import run_evaluation
-from taravln_local.recordings.command import PrepareConfig, run_prepare
-from taravln_local.report.report_command import ReportConfig, report_command
-from taravln_local.score import ScoreConfig, score_runs
-from taravln_local.sweep.run import NOT_FOR_VARIANTS, SWEEP_OPTIONS, SweepConfig, run_sweep
+from taravln_local.commands.run_command import run_evaluation
+from taravln_local.commands.prepare_command import PrepareConfig, run_prepare
+from taravln_local.commands.report_command import ReportConfig, report_command
+from taravln_local.commands.score_command import ScoreConfig, score_runs
+from taravln_local.commands.sweep_command import NOT_FOR_VARIANTS, SWEEP_OPTIONS, SweepConfig, run_sweep
 
 
 class _StderrHandler(logging.StreamHandler):

@@ -2,7 +2,7 @@
 
 Two witnesses say it: ``OUT/run_config.json`` (the config and its hash, written by the run that claimed
 the folder) and the ``config_hash`` of every record in ``samples_a2a.jsonl``. A run whose hash differs
-from either is refused with what differs (:func:`taravln_local.identity.config_diff`) and how to go on
+from either is refused with what differs (:func:`taravln_local.config.identity.config_diff`) and how to go on
 (a new folder, or ``--resume off`` to start over) -- so a deleted or corrupt ``run_config.json`` cannot let a
 second config write into the folder.
 
@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.errors import UsageError
-from taravln_local.identity import config_diff
+from taravln_local.config.identity import config_diff
 from taravln_local.outputs.json_file import JsonFileError, read_json_file
 from taravln_local.outputs.layout import CONFIG_NAME, SAMPLES_NAME, FolderLayout
 from taravln_local.outputs.results import write_json

@@ -27,7 +27,7 @@ from typing import Any
 
 import taravln_local
 from taravln_local.actions import ACTIONS
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.errors import UsageError
 from taravln_local.outputs.atomic_file import write_atomically
 from taravln_local.outputs.json_block import JsonBlock, ShapeError, json_key

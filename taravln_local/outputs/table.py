@@ -15,7 +15,7 @@ from __future__ import annotations
 from taravln_local.outputs.results import (OVERALL, SPLITS, CallTotals, GroupMetrics, GroupSpans, IntervalMethod,
                                            MetricSpan, Profile, RunResults)
 from taravln_local.guided_budget import budget_line, over_budget, stage_budgets
-from taravln_local.methods import IMAC
+from taravln_local.config.methods import IMAC
 from taravln_local.stages import ALL_STAGES, IMAC_STAGES
 
 MAX_ABORTS_LISTED = 10

@@ -29,7 +29,7 @@ from typing import Callable
 
 from taravln_local.cards import TINY_PREFIX, load_cards
 from taravln_local.errors import BackendError
-from taravln_local.model_args import POLICIES, parse_model_args
+from taravln_local.config.model_args import POLICIES, parse_model_args
 from taravln_local.outputs.results import ResultsConfig
 from taravln_local.roles.prompt_set import PRINCIPLES
 

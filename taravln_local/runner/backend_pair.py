@@ -23,9 +23,9 @@ from typing import Any, Callable, Mapping, NamedTuple
 
 from taravln_local.backends.base import Backend, GenerationConfig, parse_model_args
 from taravln_local.backends.registry import check_args, create_backend, sees_images
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.errors import UsageError
-from taravln_local.methods import IMAC
+from taravln_local.config.methods import IMAC
 from taravln_local.roles.translator import FIRST_FRAME
 from taravln_local.stages import CHECK, DECIDE, LANGUAGE_STAGES, REPAIR, STL, TRANSLATE, VLM_STAGES
 

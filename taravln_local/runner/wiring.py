@@ -19,7 +19,7 @@ from typing import Any, Callable
 from taravln_local.answer_grammar import ANSWER_FORMATS
 from taravln_local.backends.base import GenerationConfig
 from taravln_local.bertscore import ScorerSource, scorer_for_run
-from taravln_local.config import RunConfig
+from taravln_local.config.run_config import RunConfig
 from taravln_local.data.episode import Episode
 from taravln_local.data.load import load_episode
 from taravln_local.data.validate import check_frame_readable
@@ -31,7 +31,7 @@ from taravln_local.roles.subtask_state import SubtaskTracker
 from taravln_local.roles.subtasks import SubtaskListBuilder
 from taravln_local.roles.translator import FIRST_FRAME, Translator
 from taravln_local.runner.backend_pair import BackendPair
-from taravln_local.methods import IMAC
+from taravln_local.config.methods import IMAC
 from taravln_local.roles.verifier import Verifier
 from taravln_local.runner.episode_stages import Stages
 from taravln_local.stages import CHECK, DECIDE, REPAIR, STL, TRANSLATE

@@ -1,6 +1,6 @@
 """Experiment files: one file per experiment of the paper, one ``[[variant]]`` table per row of its table.
 
-The keys are ``run``'s keys (:class:`~taravln_local.config.RunConfig` fields). Top-level keys are shared by
+The keys are ``run``'s keys (:class:`~taravln_local.config.run_config.RunConfig` fields). Top-level keys are shared by
 every variant; each ``[[variant]]`` has a ``name`` (the row's name in reports: it becomes ``RunConfig.label``,
 which is not part of the config hash) and the keys it sets for itself. A variant's key replaces the shared
 one whole (a variant's ``model_args`` is its entire ``model_args``, not merged into the shared one), but for
@@ -55,10 +55,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taravln_local.config import RunConfig, read_config_table
-from taravln_local.config_fields import input_keys, merge_layers, split_list
+from taravln_local.config.run_config import RunConfig, read_config_table
+from taravln_local.config.fields import input_keys, merge_layers, split_list
 from taravln_local.errors import BackendError, UsageError
-from taravln_local.number_ranges import SEED, NumberError, read_number, shown
+from taravln_local.config.ranges import SEED, NumberError, read_number, shown
 from taravln_local.runner.backend_pair import check_requests
 from taravln_local.runner.wiring import generation_configs
 
@@ -128,7 +128,7 @@ def _check_keys(where: str, table: dict[str, Any], known: set[str]) -> None:
 
 def parse_seeds(where: str, value: object) -> list[int] | None:
     """``[0, 1, 2]`` (a file) or ``"0,1,2"`` (a flag) as distinct seeds, each an integer in ``[0, 2^63-1]``
-    (:data:`~taravln_local.number_ranges.SEED`, the run's ``--seed`` range); None when not given.
+    (:data:`~taravln_local.config.ranges.SEED`, the run's ``--seed`` range); None when not given.
 
     >>> parse_seeds("--seeds", "0, 2")
     [0, 2]

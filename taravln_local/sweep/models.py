@@ -2,7 +2,7 @@
 
 A backend is identified by its registry name and its ``--model_args`` without the keys that only say where
 or how fast (``LOCATION_ARGS``: ``device_map``, ``batch_size``, a server's ``concurrency``...; the same split
-as the config hash, :mod:`taravln_local.identity`) -- except where the model is served (``SERVED_AT_ARGS``:
+as the config hash, :mod:`taravln_local.config.identity`) -- except where the model is served (``SERVED_AT_ARGS``:
 a server's ``base_url``): two rows on two servers get two backends, though their config hashes agree. So the six rows of the principle ablation share one 7B
 navigator and one translator LLM, loaded once.
 
@@ -40,8 +40,8 @@ from taravln_local.backends.answer_cache import AnswerCache, CachingBackend
 from taravln_local.backends.base import Backend, BackendError
 from taravln_local.backends.registry import served_at_args
 from taravln_local.bertscore import BertScorer, ScorerCache
-from taravln_local.config import RunConfig
-from taravln_local.identity import output_model_args
+from taravln_local.config.run_config import RunConfig
+from taravln_local.config.identity import output_model_args
 from taravln_local.stages import LANGUAGE_STAGES, VLM_STAGES
 from taravln_local.runner.backend_pair import (BackendPair, BackendRequest, backend_requests, build_backends,
                                                create_requested)

@@ -25,7 +25,7 @@ from taravln_local import cards
 from taravln_local.backends.base import BackendError
 from taravln_local.backends.hf.weights import one_line, weights_kwargs
 from taravln_local.data_parallel import default_cuda_device_map
-from taravln_local.number_ranges import NumberError, Span, read_number, shown
+from taravln_local.config.ranges import NumberError, Span, read_number, shown
 from taravln_local.testing.tiny_models import KINDS, tiny_model_path
 
 log = logging.getLogger(__name__)

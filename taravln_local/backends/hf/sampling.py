@@ -6,7 +6,7 @@ data-parallel rank (the batch-size trap lm-evaluation-harness #3357 reports for 
 certain). Here ``generate`` stays in its greedy loop and :func:`row_sampler`, the last logits processor,
 does the sampling: it applies transformers' own temperature, top-k and top-p warpers (the same semantics
 as ``do_sample=True``), draws one uniform per row from that row's CPU ``torch.Generator`` (seeded with the
-request's seed, :mod:`taravln_local.sample_seeds`), picks the token by inverse CDF, and returns scores that
+request's seed, :mod:`taravln_local.backends.sample_seeds`), picks the token by inverse CDF, and returns scores that
 are 0 at that token and -inf elsewhere, which the greedy argmax then takes. The CPU generators make the
 draws the same on CPU and GPU; a finished row's later draws go to padding and touch no other row.
 
@@ -16,7 +16,7 @@ draws the same on CPU and GPU; a finished row's later draws go to padding and to
 The processor's ``settings`` are what it samples with (tests read them; ``first_requests.json`` records them).
 
 A temperature divides float32 logits: below ~1e-37 they overflow to infinity and every answer becomes the last
-vocabulary id. ``--gen_kwargs`` refuses temperatures below :data:`~taravln_local.gen_kwargs.MIN_TEMPERATURE`
+vocabulary id. ``--gen_kwargs`` refuses temperatures below :data:`~taravln_local.config.gen_kwargs.MIN_TEMPERATURE`
 (0.01, where vLLM clamps; ``temperature=0`` is greedy) before a run starts, and this sampler refuses them too,
 for a caller that builds a ``GenerationConfig`` by hand: a wrong answer is never drawn quietly.
 """
@@ -27,7 +27,7 @@ import math
 from typing import Any
 
 from taravln_local.backends.base import GenerationConfig
-from taravln_local.gen_kwargs import MAX_TEMPERATURE, MIN_TEMPERATURE
+from taravln_local.config.gen_kwargs import MAX_TEMPERATURE, MIN_TEMPERATURE
 
 
 def sampling_settings(gen: GenerationConfig) -> dict[str, float | int | None]:

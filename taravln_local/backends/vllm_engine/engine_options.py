@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from taravln_local.backends.base import BackendError
-from taravln_local.number_ranges import NumberError, Span, read_number, shown
+from taravln_local.config.ranges import NumberError, Span, read_number, shown
 
 DTYPES = ("auto", "bfloat16", "float16", "float32")
 MODEL_KEYS = ("llm", "vlm")

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taravln_local.config_fields import check_fields, option, split_list, written_config
+from taravln_local.config.fields import check_fields, option, split_list, written_config
 from taravln_local.report.build import build_report
 from taravln_local.report.inputs import GROUP_KEYS
 

@@ -11,7 +11,7 @@ here lets ``report/`` read a run's config without depending on ``backends/``.
 from __future__ import annotations
 
 from taravln_local.errors import BackendError
-from taravln_local.number_ranges import shown
+from taravln_local.config.ranges import shown
 
 #: the paper's action baselines: ``--model`` values with no language model behind them
 POLICIES = ("random", "fixed")

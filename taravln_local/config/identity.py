@@ -7,7 +7,7 @@ timeout). So a run can be resumed with another batch size, extended to more epis
 vLLM server on a new port; a change that would change outputs is refused with the differing keys.
 
 Which config fields are location/speed-only is each field's own declaration (its identity role, in
-:mod:`taravln_local.config_sections` or ``config.py``); which ``--model_args`` keys are is each backend's
+:mod:`taravln_local.config.sections` or ``config.py``); which ``--model_args`` keys are is each backend's
 (``LOCATION_ARGS`` in its module, read through the registry).
 
     h = config_hash(cfg, {"dataset_path": "/data/A2A", "prompt_hashes": prompts.hashes(cfg.principle_list)})
@@ -23,9 +23,9 @@ from typing import Any
 
 from taravln_local.backends.base import parse_model_args
 from taravln_local.backends.registry import location_args
-from taravln_local.config import RunConfig
-from taravln_local.config_fields import LATER, LOCATION, identity_roles, written_defaults
-from taravln_local.methods import hashed_method
+from taravln_local.config.run_config import RunConfig
+from taravln_local.config.fields import LATER, LOCATION, identity_roles, written_defaults
+from taravln_local.config.methods import hashed_method
 
 # Each RunConfig field declares its role where it is declared (config_fields.OUTPUT / LOCATION / LATER);
 # the two lists below follow from those declarations, in field order.

@@ -26,15 +26,15 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.bertscore import BertScorer, score_translations, scorer_for_run
-from taravln_local.config import config_block
-from taravln_local.config_fields import check_fields, option, split_list, written_config
-from taravln_local.config_sections import DatasetOptions, OutputOptions, ScoringOptions, SelectionOptions
+from taravln_local.config.run_config import config_block
+from taravln_local.config.fields import check_fields, option, split_list, written_config
+from taravln_local.config.sections import DatasetOptions, OutputOptions, ScoringOptions, SelectionOptions
 from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.episode import SCENES, scene_of
 from taravln_local.data.load import discover_episodes, load_episode
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import EpisodeAborted, UsageError
-from taravln_local.identity import score_hash
+from taravln_local.config.identity import score_hash
 from taravln_local.outputs.folder_lock import FolderLock
 from taravln_local.outputs.json_block import ShapeError
 from taravln_local.outputs.layout import CONFIG_NAME

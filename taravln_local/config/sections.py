@@ -14,10 +14,10 @@ The choices of ``--protocol``, ``--protocol_variant`` and ``--complexity`` are r
 
 from __future__ import annotations
 
-from taravln_local.config_fields import LATER, LOCATION, ON_OFF, OUTPUT, Option
+from taravln_local.config.fields import LATER, LOCATION, ON_OFF, OUTPUT, Option
 from taravln_local.data.load import INSTRUCTION_FIELDS
-from taravln_local.gen_kwargs import GenKwargs, GenKwargsForm
-from taravln_local.number_ranges import SEED, Span
+from taravln_local.config.gen_kwargs import GenKwargs, GenKwargsForm
+from taravln_local.config.ranges import SEED, Span
 from taravln_local.protocol.aggregate import COMPLEXITY_CHOICES
 from taravln_local.protocol.scoring import PROTOCOLS, VARIANTS
 
@@ -60,7 +60,7 @@ class ScoringOptions:
 
 
 class GenerationOptions:
-    """How the models answer (:mod:`taravln_local.gen_kwargs` for the per-role settings)."""
+    """How the models answer (:mod:`taravln_local.config.gen_kwargs` for the per-role settings)."""
 
     seed = Option(0, "seed for sampling backends and the random baseline, an integer in [0, 2^63-1]", role=OUTPUT,
                   span=SEED)

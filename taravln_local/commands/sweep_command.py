@@ -3,7 +3,7 @@
     python -m taravln_local.eval sweep --config eval/ablation_principles.toml --dataset /data/A2A
     python -m taravln_local.eval sweep --config eval/comparison.toml --output_path out/cmp --variants random,fixed
 
-Each variant is a ``run`` (:func:`taravln_local.pipeline.run_evaluation`, the same code path: folder lock,
+Each variant is a ``run`` (:func:`taravln_local.commands.run_command.run_evaluation`, the same code path: folder lock,
 identity check, resume, results) into ``<output_path>/<slug of its name>``; the sweep hands it the models
 from one :class:`~taravln_local.sweep.models.ModelPool`, so a model that several rows use is loaded once,
 and a translation or subtask list that several rows share is computed once. At the end ``report`` runs over
@@ -42,13 +42,13 @@ from pathlib import Path
 from typing import Any
 
 from taravln_local.backends.base import BackendError
-from taravln_local.config import RunConfig
-from taravln_local.config_fields import ON_OFF, check_fields, option, split_list
+from taravln_local.config.run_config import RunConfig
+from taravln_local.config.fields import ON_OFF, check_fields, option, split_list
 from taravln_local.errors import IncompleteRun, UsageError
 from taravln_local.outputs.results import ResultsFileError, RunResults
 from taravln_local.outputs.run_folder import RunFolder
 from taravln_local.outputs.table import format_table
-from taravln_local.pipeline import pending, plan_run, run_evaluation
+from taravln_local.commands.run_command import pending, plan_run, run_evaluation
 from taravln_local.report.build import write_report
 from taravln_local.report.inputs import comparable_key, read_inputs
 from taravln_local.stages import STL, TRANSLATE

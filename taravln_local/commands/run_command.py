@@ -1,7 +1,7 @@
 """``run``: one evaluation as four named steps -- plan, claim, execute (this rank's share), finish.
 
-    from taravln_local.config import RunConfig, config_block
-    from taravln_local.pipeline import run_evaluation
+    from taravln_local.config.run_config import RunConfig, config_block
+    from taravln_local.commands.run_command import run_evaluation
     results = run_evaluation(RunConfig(dataset="demo", output_path="out/demo", model="random"))
 
 The steps (:class:`Run`), in the order resuming needs:
@@ -43,13 +43,13 @@ from typing import Any, Callable
 from taravln_local.backends.base import BackendError
 from taravln_local.backends.first_requests import first_requests, watch_pair
 from taravln_local.bertscore import ScorerSource
-from taravln_local.config import RunConfig, config_block
+from taravln_local.config.run_config import RunConfig, config_block
 from taravln_local.data.dataset_root import resolve_dataset_root
 from taravln_local.data.load import discover_episodes
 from taravln_local.data_parallel import World, ranks
 from taravln_local.errors import IncompleteRun, UsageError
-from taravln_local.identity import config_hash
-from taravln_local.methods import IMAC
+from taravln_local.config.identity import config_hash
+from taravln_local.config.methods import IMAC
 from taravln_local.outputs.results import RunResults, build_results
 from taravln_local.outputs.run_folder import RunFolder
 from taravln_local.outputs.samples import RecordQueries

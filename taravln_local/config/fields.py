@@ -3,10 +3,10 @@ its flag parses, its part in a run's identity and the form it is written in.
 
 Every config class (``RunConfig``, ``ScoreConfig``, ``SweepConfig`` ...) is a dataclass whose fields come
 from :meth:`Option.field` -- an option shared by several commands is declared once, in
-:mod:`taravln_local.config_sections` -- or from :func:`option` for a field only one class has. Everything
+:mod:`taravln_local.config.sections` -- or from :func:`option` for a field only one class has. Everything
 else reads those declarations instead of repeating them: the argparse flags (``config.add_arguments``),
 the type checks of config-file values (:func:`check_fields`), the config block written into
-``results.json`` and hashed (:func:`written_config`), and the hash lists of :mod:`taravln_local.identity`
+``results.json`` and hashed (:func:`written_config`), and the hash lists of :mod:`taravln_local.config.identity`
 (:func:`identity_roles`).
 
     batch_size: int = option(8, "episodes stepped together", role=LOCATION)
@@ -27,7 +27,7 @@ from dataclasses import Field, dataclass, field, fields, replace
 from typing import Any
 
 from taravln_local.errors import UsageError
-from taravln_local.number_ranges import Span, shown
+from taravln_local.config.ranges import Span, shown
 
 OUTPUT = "output"
 LOCATION = "location"
@@ -105,7 +105,7 @@ class Option:
     """One config field's declaration. ``takes="list"``: a comma-separated flag, also written as a list in a
     config file; ``takes="table"``: ``k=v,k=v`` options, also written as a table (TOML) or an object (JSON);
     ``takes="paths"``: one or more values after the flag (``--inputs A B``), kept as a list of strings;
-    ``span``: a number's documented range (:mod:`taravln_local.number_ranges`), checked with the types."""
+    ``span``: a number's documented range (:mod:`taravln_local.config.ranges`), checked with the types."""
 
     default: Any
     help: str

@@ -10,7 +10,7 @@ The hf backend seeds one generator per row with it; a server gets it as the requ
 
 A greedy request samples nothing, but a server still gets the run's seed (OpenAI's API uses it for its best
 effort at repeatable answers, temperature 0 included), folded into the same 31 bits: a run's seed may be any
-integer in ``[0, 2^63-1]`` (:data:`~taravln_local.number_ranges.SEED`), which llama.cpp's uint32 or an int32
+integer in ``[0, 2^63-1]`` (:data:`~taravln_local.config.ranges.SEED`), which llama.cpp's uint32 or an int32
 cannot hold. Below 2**31 -- every seed a run used before seeds were ranged -- it is the seed itself, so the
 request bodies recorded for those runs are unchanged.
 

@@ -30,8 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from taravln_local.config_fields import check_fields, option, split_list, written_config
-from taravln_local.config_sections import OutputOptions
+from taravln_local.config.fields import check_fields, option, split_list, written_config
+from taravln_local.config.sections import OutputOptions
 from taravln_local.data.episode import Segment, first_stop_start
 from taravln_local.data.load import discover_episodes
 from taravln_local.data.safe_files import Confinement

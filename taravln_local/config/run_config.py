@@ -1,15 +1,15 @@
 """Run configuration: one dataclass, validated in ``__post_init__``, exposed through argparse,
 loadable from a TOML/JSON file (``--config``), and written into results. How each field is declared
-(help, choices, identity role, written form) is :mod:`taravln_local.config_fields`'s; the options
-``run`` shares with ``score`` and ``sweep`` are declared once in :mod:`taravln_local.config_sections`;
-which fields make a run's identity (the config hash) :mod:`taravln_local.identity` derives from them.
+(help, choices, identity role, written form) is :mod:`taravln_local.config.fields`'s; the options
+``run`` shares with ``score`` and ``sweep`` are declared once in :mod:`taravln_local.config.sections`;
+which fields make a run's identity (the config hash) :mod:`taravln_local.config.identity` derives from them.
 
     cfg = RunConfig(dataset="demo", output_path="out/demo", model="random", guided="on")
     cfg.guided, cfg.to_dict()["guided"]   # (True, 'on'): a real bool, written as it always was
 
 The switches (``translator``, ``early_stop``, ``resume``, ``bertscore``, ``guided``) are bools:
 ``--guided`` / ``--no-guided`` on the command line, also ``--guided on|off``; ``true`` or ``"on"`` in a
-file. The generation settings are one argument per role (:mod:`taravln_local.gen_kwargs`).
+file. The generation settings are one argument per role (:mod:`taravln_local.config.gen_kwargs`).
 """
 
 from __future__ import annotations
@@ -22,21 +22,21 @@ from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
 from taravln_local.backends.registry import LANGUAGE_BACKENDS, MODEL_MAPPING
-from taravln_local.config_fields import (LATER, LOCATION, ON_OFF, OUTPUT, OnOff, alias_clashes, check_fields,
+from taravln_local.config.fields import (LATER, LOCATION, ON_OFF, OUTPUT, OnOff, alias_clashes, check_fields,
                                          fold_aliases, input_keys, merge_layers, option, spec_of, split_list,
                                          WrittenWhenSet, written_config)
-from taravln_local.config_sections import (DatasetOptions, GenerationOptions, OutputOptions, ScoringOptions,
+from taravln_local.config.sections import (DatasetOptions, GenerationOptions, OutputOptions, ScoringOptions,
                                            SelectionOptions)
 from taravln_local.data.episode import SCENES as SCENE_NAMES
 from taravln_local.data.selection import EpisodeSelection
 from taravln_local.errors import UsageError
-from taravln_local.gen_kwargs import GenKwargs
-from taravln_local.methods import IMAC, METHODS, TARA, resolve
-from taravln_local.model_args import POLICIES
+from taravln_local.config.gen_kwargs import GenKwargs
+from taravln_local.config.methods import IMAC, METHODS, TARA, resolve
+from taravln_local.config.model_args import POLICIES
 from taravln_local.roles.prompt_set import PRINCIPLES as PRINCIPLE_NAMES
 from taravln_local.roles.translator import VISION_MODES
-from taravln_local.sampling_presets import resolve_presets
-from taravln_local.secret_args import refuse_secrets
+from taravln_local.config.sampling_presets import resolve_presets
+from taravln_local.config.secret_args import refuse_secrets
 from taravln_local.stages import STL_FALLBACKS
 
 Config = TypeVar("Config")

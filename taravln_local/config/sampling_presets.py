@@ -27,8 +27,8 @@ from typing import Mapping, Protocol
 
 from taravln_local.cards import ModelCard, load_cards
 from taravln_local.errors import UsageError
-from taravln_local.gen_kwargs import GenKwargs
-from taravln_local.model_args import parse_model_args
+from taravln_local.config.gen_kwargs import GenKwargs
+from taravln_local.config.model_args import parse_model_args
 
 
 

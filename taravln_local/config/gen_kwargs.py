@@ -14,7 +14,7 @@ Sampling (issue 20) is five more settings: ``temperature``, ``top_p``, ``top_k``
 written as ``temperature`` / ``llm_temperature`` and reaches
 :class:`~taravln_local.backends.base.GenerationConfig` by its name. ``seed`` is written as ``sampling_seed``
 (``llm_sampling_seed``): the bare name is the run's ``--seed``, which a role without its own seed samples
-with. ``preset=greedy|card|authors`` names a set of values (:mod:`taravln_local.sampling_presets`); it is
+with. ``preset=greedy|card|authors`` names a set of values (:mod:`taravln_local.config.sampling_presets`); it is
 resolved into explicit settings when the run's config is made and never written, so a preset and the values
 it stands for are one config. ``temperature=0`` is greedy: it drops the other sampling settings.
 
@@ -36,9 +36,9 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 from typing import Mapping, Union
 
-from taravln_local.config_fields import Form, split_table
+from taravln_local.config.fields import Form, split_table
 from taravln_local.errors import UsageError
-from taravln_local.number_ranges import SEED, NumberError, Span, read_number, shown
+from taravln_local.config.ranges import SEED, NumberError, Span, read_number, shown
 
 Setting = Union[int, float, str]
 
