@@ -4,7 +4,7 @@ The launchers people already use (``accelerate launch``, ``torchrun``, ``srun to
 all start one process per rank and say so in the environment; ``accelerate.PartialState`` reads it and
 sets up ``torch.distributed`` (NCCL on CUDA, gloo on CPU). ``run`` then gives rank r
 ``todo[r::world]`` of one list that rank 0 made and broadcast, and rank 0 merges by episode id
-(``pipeline.py``, ``outputs/part_files.py``).
+(``commands/run_command.py``, ``outputs/part_files.py``).
 
 A plain process (no launcher, or a world of one) never imports torch here: :func:`ranks` returns
 :class:`SingleProcess`, whose collectives are the identity, so the one-process path is unchanged and

@@ -21,6 +21,7 @@ import contextlib
 import io
 import json
 import os
+import shutil
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -147,3 +148,10 @@ def write_run_folder(out: Path, records: list, **config) -> Path:
     write_results(out, build_results(records, config=block, prompt_hashes={}, profile=None, started=time.time(),
                                      complexity=block["complexity"]))
     return out
+
+
+def copy_of(finished: Path, tmp_path: Path, name: str = "run") -> Path:
+    """A copy of a finished run's folder to edit (its lock files left out), so a module's one run serves many tests."""
+    dst = tmp_path / name
+    shutil.copytree(finished, dst, ignore=shutil.ignore_patterns(".taravln*"))
+    return dst

@@ -11,11 +11,11 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 from pathlib import Path
 
 import pytest
 
+from helpers import copy_of
 from taravln_local.backends.registry import served_at_args
 from taravln_local.config.run_config import RunConfig
 from taravln_local.eval.cli import main
@@ -39,12 +39,6 @@ def finished(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("hostile_folders") / "base"
     assert cli("run", "--output_path", out, *COMMON) == 0
     return out
-
-
-def copy_of(finished: Path, tmp_path: Path, name: str = "run") -> Path:
-    dst = tmp_path / name
-    shutil.copytree(finished, dst, ignore=shutil.ignore_patterns(".taravln*"))
-    return dst
 
 
 def one_error(capsys) -> str:

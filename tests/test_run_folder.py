@@ -1,4 +1,4 @@
-"""``RunFolder`` and the world's collectives, without a run (issue 18): the pieces ``pipeline.py`` is built on.
+"""``RunFolder`` and the world's collectives, without a run (issue 18): the pieces ``commands/run_command.py`` is built on.
 
 - a plain process appends straight to samples_a2a.jsonl, a launched run's ranks each to their own part file,
   every record stamped with the run's hash; the claim folds in a killed run's parts; rank 0 and the other

@@ -18,12 +18,12 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import shutil
 import threading
 from pathlib import Path
 
 import pytest
 
+from helpers import copy_of
 from taravln_local.backends.base import BackendError
 from taravln_local.backends.credentials import url_credentials
 from taravln_local.backends.openai_chat import create
@@ -62,12 +62,6 @@ def finished(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("secret_doors") / "base"
     assert cli("run", "--output_path", out, *COMMON) == 0
     return out
-
-
-def copy_of(finished: Path, tmp_path: Path, name: str = "run") -> Path:
-    dst = tmp_path / name
-    shutil.copytree(finished, dst, ignore=shutil.ignore_patterns(".taravln*"))
-    return dst
 
 
 def finishes(fn, fifo: Path, timeout: float = 30.0) -> BaseException | None:

@@ -1,7 +1,7 @@
 """``RunFolder``: the one owner of a ``run``'s output folder -- what is done with each file under ``OUT``.
 
 :class:`~taravln_local.outputs.layout.FolderLayout` says where the files are; this says what a run does with
-them, in the order it does it, so ``pipeline.py`` never names a file or a helper module of ``outputs/``:
+them, in the order it does it, so ``commands/run_command.py`` never names a file or a helper module of ``outputs/``:
 
     folder = RunFolder("out/demo")
     with folder.lock("run", rank=0):            # rank 0: .taravln.lock; rank r > 0: .taravln.rank<r>.lock

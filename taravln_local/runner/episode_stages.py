@@ -1,6 +1,6 @@
 """What the episode loop is given to turn an episode into a record: backends, roles and the run's settings.
 
-Built once per run (``pipeline.py``) and read by the loop (:mod:`.loop`) and by the stages before the
+Built once per run (``commands/run_command.py``) and read by the loop (:mod:`.loop`) and by the stages before the
 first frame (:mod:`.language_stages`); kept apart from both so that neither imports the other for it.
 
     stages = Stages(navigator_backend=backend, llm_backend=backend, translator=None, stl_builder=builder,
