@@ -15,9 +15,17 @@ from __future__ import annotations
 
 import os
 import sys
-from typing import TextIO
+from typing import Protocol, TextIO
 
-from taravln_local.record import EpisodeRecord
+
+class Outcome(Protocol):
+    """What the bar reads of a finished episode (an :class:`~taravln_local.record.EpisodeRecord` has it): typed
+    here so the progress line, which ``prepare`` uses too, does not depend on the record."""
+
+    @property
+    def ok(self) -> bool: ...
+
+    SR: float | None
 
 WIDTH = 30  # characters of the bar between the brackets
 
@@ -67,7 +75,7 @@ class ProgressBar(ProgressLine):
         super().__init__(total, already, mode, stream)
         self.sr_sum, self.scored, self.aborted = 0.0, 0, 0
 
-    def update(self, record: EpisodeRecord) -> None:
+    def update(self, record: Outcome) -> None:
         self.done += 1
         if record.ok:
             self.scored += 1

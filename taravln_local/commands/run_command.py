@@ -73,19 +73,6 @@ SHARED_ERRORS = (UsageError, BackendError, IncompleteRun)
 OFFLINE_VARS = ("HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE", "HF_DATASETS_OFFLINE")
 
 
-def select_episodes(all_ids: list[str], cfg: RunConfig) -> list[str]:
-    missing = cfg.selection.missing(all_ids)
-    if missing:
-        raise UsageError(f"--episodes: not in the dataset: {', '.join(missing)}")
-    if cfg.limit is not None:
-        log.warning("WARNING: --limit %d runs only the first %d episodes. "
-                    "Use it for testing only; the results are NOT comparable to the paper.", cfg.limit, cfg.limit)
-    ids = cfg.selection.choose(all_ids)
-    if not ids:
-        raise UsageError("no episodes selected (check --scenes / --episodes)")
-    return ids
-
-
 @dataclass
 class RunPlan:
     """What a run is, fixed before the output folder is touched: dataset, episodes, prompts, identity."""
@@ -98,6 +85,7 @@ class RunPlan:
     run_hash: str
     resume: bool
     folder_config: dict[str, Any]  # what run_config.json holds
+    written: dict[str, Any]  # cfg.to_dict(), made once: the hash, the folder's config and a sweep's check read it
 
 
 def run_stages(cfg: RunConfig) -> tuple[str, ...]:
@@ -109,15 +97,17 @@ def plan_run(cfg: RunConfig) -> RunPlan:
     """Step 1: the dataset read, the episodes selected, the prompts and the config hash fixed."""
     root = resolve_dataset_root(cfg.dataset)
     all_ids = discover_episodes(root)
-    selected = select_episodes(all_ids, cfg)
+    selected = cfg.selection.select(all_ids)
     prompts = PromptSet()
     refuse_blind_translator(cfg)  # before anything is written
     check_requests(cfg, generation_configs(cfg))  # every model_arg in range, no top_k for server=openai
     prompt_hashes = prompts.hashes(cfg.principle_list, vision=cfg.translator_vision == FIRST_FRAME,
                                    imac=cfg.method == IMAC)
     located = {"dataset_path": str(root), "prompt_hashes": prompt_hashes}
-    return RunPlan(root, all_ids, selected, prompts, prompt_hashes, config_hash(cfg.to_dict(), located),
-                   resume=cfg.resume, folder_config=config_block(cfg, root, prompt_hashes=prompt_hashes))
+    written = cfg.to_dict()
+    return RunPlan(root, all_ids, selected, prompts, prompt_hashes, config_hash(written, located),
+                   resume=cfg.resume, folder_config=config_block(written, root, prompt_hashes=prompt_hashes),
+                   written=written)
 
 
 def pending(plan: RunPlan, samples: RecordQueries, resume: bool) -> tuple[list[str], list[str]]:

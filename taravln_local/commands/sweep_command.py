@@ -131,7 +131,7 @@ def finished_results(cfg: RunConfig) -> RunResults | None:
     plan = plan_run(cfg)
     if config.hash != plan.run_hash:
         return None
-    written = cfg.to_dict()
+    written = plan.written
     if any(getattr(config, k) != written[k] for k in SELECTION_KEYS):
         return None
     if results.n_samples.internal_errors:

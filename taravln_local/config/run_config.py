@@ -174,8 +174,10 @@ if alias_clashes(RunConfig):
 
 def config_block(cfg: Any, dataset_path: Path | str, **extra: Any) -> dict[str, Any]:
     """What a folder's ``results.json`` ``config`` and ``run_config.json`` ``config`` hold: the written
-    config, the resolved dataset folder, then ``extra`` in the order given (hash, command, prompt hashes)."""
-    return {**cfg.to_dict(), "dataset_path": str(dataset_path), **extra}
+    config (a config, or its ``to_dict()`` made already), the resolved dataset folder, then ``extra`` in the
+    order given (hash, command, prompt hashes)."""
+    written = cfg if isinstance(cfg, dict) else cfg.to_dict()
+    return {**written, "dataset_path": str(dataset_path), **extra}
 
 
 # ----------------------------------------------------------------------------------------- files

@@ -9,15 +9,20 @@ episodes. ``limit`` keeps the first N of the wanted episodes in the order given 
     sel = EpisodeSelection.of(scenes="farm,forest", limit=2)
     sel.choose(["farm_1", "farm_2", "forest_1", "garden_1"])   # ['farm_1', 'farm_2']
     sel.wants("garden_1")                                        # False
+    sel.select(["farm_1", "forest_1"])   # what ``run`` runs: unknown --episodes and an empty choice are one line
 """
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Iterable
 
 from taravln_local.config.fields import split_list
 from taravln_local.data.episode import scene_of
+from taravln_local.errors import UsageError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -47,3 +52,17 @@ class EpisodeSelection:
         """Named ``--episodes`` that are not among ``ids`` (the dataset's)."""
         known = set(ids)
         return [e for e in self.episodes if e not in known]
+
+    def select(self, ids: list[str]) -> list[str]:
+        """The episodes a run covers among the dataset's ``ids``: a named ``--episodes`` the dataset lacks, or a
+        selection that keeps nothing, is a :class:`UsageError`; a ``limit`` is warned about (not the paper's)."""
+        missing = self.missing(ids)
+        if missing:
+            raise UsageError(f"--episodes: not in the dataset: {', '.join(missing)}")
+        if self.limit is not None:
+            log.warning("WARNING: --limit %d runs only the first %d episodes. "
+                        "Use it for testing only; the results are NOT comparable to the paper.", self.limit, self.limit)
+        chosen = self.choose(ids)
+        if not chosen:
+            raise UsageError("no episodes selected (check --scenes / --episodes)")
+        return chosen
