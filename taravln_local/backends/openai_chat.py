@@ -106,7 +106,7 @@ from taravln_local.backends.openai_guidance import (
 from taravln_local.backends.routing import seeing_stages, slot_for
 from taravln_local.backends.server_facts import ServerFacts
 from taravln_local.messages import Conversation
-from taravln_local.config.ranges import NumberError, Span, read_number, shown
+from taravln_local.config.ranges import Span, read_arg
 from taravln_local.reasoning import strip_think
 from taravln_local.stages import ALL_STAGES, LANGUAGE_STAGES, VLM_STAGES
 from taravln_local.text_safety import cap
@@ -219,16 +219,8 @@ SPANS: dict[str, Span] = {
 
 def _number(args: dict[str, str], key: str, default: float) -> Any:
     """``args[key]`` (``default`` when not given) as a number within :data:`SPANS`; one line otherwise."""
-    if key not in args:
-        return default
-    try:
-        return read_number(args[key], SPANS[key])
-    except NumberError as exc:
-        if exc.kind_error:
-            raise BackendError(f"openai: {key}={shown(args[key])} is not {SPANS[key].kind()}") from None
-        text = str(args[key]).strip()
-        got = text if len(text) <= 40 else shown(text)
-        raise BackendError(f"openai: {key} must be {SPANS[key].text()}, got {got}") from None
+    value = read_arg(NAME, args, key, SPANS[key])
+    return default if value is None else value
 
 
 def _int(args: dict[str, str], key: str, default: int) -> int:

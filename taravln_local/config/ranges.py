@@ -23,6 +23,9 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
+from typing import Mapping
+
+from taravln_local.errors import BackendError
 
 #: the most digits an integer may have (2**63 - 1 has 19); a longer one is refused before ``int()`` reads it
 MAX_INT_DIGITS = 40
@@ -121,6 +124,22 @@ def read_number(value: object, span: Span) -> int | float:
     if not span.holds(number):
         raise out_of_range
     return number
+
+
+def read_arg(backend: str, args: Mapping[str, str], key: str, span: Span) -> int | float | None:
+    """A backend's ``--model_args`` number, ``args[key]``, within ``span``; None when not given (absent or blank).
+    One :class:`BackendError` line names the backend and the key: ``vllm: max_num_seqs='4k' is not an integer``,
+    ``openai: timeout must be in [0.001, 86400], got inf``."""
+    text = str(args.get(key, "")).strip()
+    if not text:
+        return None
+    try:
+        return read_number(text, span)
+    except NumberError as exc:
+        if exc.kind_error:
+            raise BackendError(f"{backend}: {key}={shown(text)} is not {span.kind()}") from None
+        got = text if len(text) <= 40 else shown(text)
+        raise BackendError(f"{backend}: {key} must be {span.text()}, got {got}") from None
 
 
 #: a seed: the run's ``--seed``, a role's ``seed=``, a sweep's ``--seeds``, ``random``'s ``seed=``

@@ -25,7 +25,7 @@ from taravln_local import cards
 from taravln_local.backends.base import BackendError
 from taravln_local.backends.hf.weights import one_line, weights_kwargs
 from taravln_local.data_parallel import default_cuda_device_map
-from taravln_local.config.ranges import NumberError, Span, read_number, shown
+from taravln_local.config.ranges import Span, read_arg
 from taravln_local.testing.tiny_models import KINDS, tiny_model_path
 
 log = logging.getLogger(__name__)
@@ -53,14 +53,8 @@ INT_SPAN = Span(1, 2**31 - 1, integer=True)
 
 
 def _int_arg(args: dict[str, str], key: str) -> int | None:
-    if key not in args or args[key] == "":
-        return None
-    try:
-        return int(read_number(args[key], INT_SPAN))
-    except NumberError as exc:
-        if exc.kind_error:
-            raise BackendError(f"hf: {key}={shown(args[key])} is not an integer") from None
-        raise BackendError(f"hf: {key} must be {INT_SPAN.text()}, got {shown(args[key].strip())}") from None
+    value = read_arg("hf", args, key, INT_SPAN)
+    return None if value is None else int(value)
 
 
 def _check_choices(dtype: str, quant: str | None, max_pixels: int | None, min_pixels: int | None) -> None:

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from taravln_local.backends.base import BackendError
-from taravln_local.config.ranges import NumberError, Span, read_number, shown
+from taravln_local.config.ranges import Span, read_arg
 
 DTYPES = ("auto", "bfloat16", "float16", "float32")
 MODEL_KEYS = ("llm", "vlm")
@@ -70,16 +70,7 @@ SPANS: dict[str, Span] = {
 
 def _number(args: dict[str, str], key: str) -> Any:
     """``args[key]`` as a number within :data:`SPANS` (None when not given); one line otherwise."""
-    if not args.get(key, "").strip():
-        return None
-    try:
-        return read_number(args[key], SPANS[key])
-    except NumberError as exc:
-        if exc.kind_error:
-            raise BackendError(f"vllm: {key}={shown(args[key])} is not {SPANS[key].kind()}") from None
-        text = args[key].strip()
-        got = text if len(text) <= 40 else shown(text)
-        raise BackendError(f"vllm: {key} must be {SPANS[key].text()}, got {got}") from None
+    return read_arg("vllm", args, key, SPANS[key])
 
 
 @dataclass(frozen=True)
