@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from taravln_local.backends.base import BackendError
-from taravln_local.backends.frame_budget import FROM_FRAME, FROM_MODEL_ARGS, default_max_pixels
+from taravln_local.backends.frame_budget import FROM_FRAME, FROM_MODEL_ARGS, default_max_pixels, rounded_size
 from taravln_local.backends.hf.loading import LoadOptions, ModelSource, load_processor, model_kwargs
 from taravln_local.backends.hf.prefix import PrefixCache, ReusePlan
 from taravln_local.backends.hf.text import HFModel
@@ -75,13 +75,10 @@ def budget_source(budget: tuple[int, int] | None, opts: LoadOptions) -> str | No
     return FROM_MODEL_ARGS if opts.max_pixels else FROM_FRAME
 
 
-def visual_tokens_for(height: int, width: int, factor: int, budget: tuple[int, int]) -> int | None:
-    """Visual tokens of one ``height x width`` frame under ``budget`` (qwen-vl-utils' smart_resize)."""
-    try:
-        from qwen_vl_utils import smart_resize
-    except Exception:  # qwen-vl-utils (or the torchvision it imports) is missing
-        return None
-    h, w = smart_resize(height, width, factor=factor, min_pixels=budget[0], max_pixels=budget[1])
+def visual_tokens_for(height: int, width: int, factor: int, budget: tuple[int, int]) -> int:
+    """Visual tokens of one ``height x width`` frame under ``budget`` (qwen-vl-utils' smart_resize rule, as
+    :func:`~taravln_local.backends.frame_budget.rounded_size` computes it without that optional package)."""
+    h, w = rounded_size(height, width, factor, budget[0], budget[1])
     return (h // factor) * (w // factor)
 
 
