@@ -58,15 +58,14 @@ MIN_TEMPERATURE = 0.01
 MAX_TEMPERATURE = 100.0
 #: above every vocabulary (Gemma 3: 262,144 tokens); 0 is "no top-k"
 MAX_TOP_K = 2**20
-#: the penalty divides (or multiplies) every seen token's logit: outside this it pushes them past float32's range
-REPETITION_PENALTY = Span(0.01, 100.0)
 #: each setting's documented range (docs/cli.md, --gen_kwargs), checked before anything is written
 RANGES: dict[str, Span] = {
     "max_new_tokens": Span(1, MAX_NEW_TOKENS, integer=True),
     "temperature": Span(MIN_TEMPERATURE, MAX_TEMPERATURE, also=0.0),
     "top_p": Span(0.0, 1.0, low_open=True),
     "top_k": Span(0, MAX_TOP_K, integer=True),
-    "repetition_penalty": REPETITION_PENALTY,
+    # the penalty divides (or multiplies) every seen token's logit: outside this it pushes them past float32's range
+    "repetition_penalty": Span(0.01, 100.0),
     "seed": SEED,
 }
 _NOTES = {"temperature": " (0: greedy)", "top_k": " (0: no top-k)"}
