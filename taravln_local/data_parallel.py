@@ -23,6 +23,7 @@ from __future__ import annotations
 import atexit
 import logging
 import os
+import sys
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any, Callable, TypeVar
@@ -197,6 +198,24 @@ def _leave_group() -> None:
 
     if dist.is_initialized():
         dist.destroy_process_group()
+
+
+def leave(code: int) -> int:
+    """The exit of a command: ``code`` as it is for a plain process. A launched rank whose command has returned
+    (every record fsync'd, every file renamed into place) leaves the group and ends at once with ``os._exit``:
+    even with the group torn down, the interpreter's own teardown still aborted a finished rank now and then
+    (``terminate called without an active exception`` from a C++ thread at exit, SIGABRT), which the launcher
+    reports as a failed run."""
+    if launched_world_size() <= 1:
+        return code
+    _leave_group()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken stream: nothing more can reach it
+            pass
+    os._exit(code)
 
 
 #: a run's world, one process or several ranks (both offer the same collectives)

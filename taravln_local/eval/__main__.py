@@ -1,5 +1,6 @@
 """``python -m taravln_local.eval``: the command line (:mod:`taravln_local.eval.cli`)."""
 
+from taravln_local.data_parallel import leave
 from taravln_local.eval.cli import main
 
-raise SystemExit(main())
+raise SystemExit(leave(main()))
